@@ -1,0 +1,189 @@
+"""Cross-attention capture by swapping the UNet's `attn2` processors (diffusers' own mechanism).
+
+Only cross-attention layers get the capturing processor; self-attention keeps scaled-dot-product
+attention. The capturing processor always computes its output with SDPA as well: the probabilities
+are computed beside it, and only at the steps being recorded, so capture never changes the image and
+costs two extra `QK^T` products per layer at two of T steps.
+
+Layers: SD 1.x has cross-attention at latent/1, /2, /4 (64, 32, 16 for a 512 image) and /8 (mid,
+8x8). By default the /2 and /4 layers are aggregated. The 16x16 layers carry the most object-level
+semantics (prompt-to-prompt and DAAM both find word maps clearest there) and 32x32 adds the boundary
+detail the matcher needs; the 64x64 layers are dominated by local texture and hold 4096 queries per
+head, the most memory and time, and the 8x8 mid block is too coarse to separate neighbouring objects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+
+import torch
+import torch.nn.functional as F
+from diffusers.models.attention_processor import Attention, AttnProcessor2_0
+
+from paca.attention.tokens import WordTokens
+
+DEFAULT_LAYER_FACTORS = (2, 4)
+
+
+def default_record_steps(steps: int) -> tuple[int, int]:
+    """Loop indices of t = T/2 and t = 1 (the last step) in a T-step denoising loop."""
+    return (steps // 2, steps - 1)
+
+
+class AttentionStore:
+    """Per-word maps at the recorded steps, held as running sums: O(objects x H x W) memory."""
+
+    def __init__(
+        self,
+        words: list[WordTokens],
+        record_steps: Iterable[int],
+        latent_size: tuple[int, int],
+        image_size: tuple[int, int],
+        cfg: bool,
+        layer_factors: Iterable[int] = DEFAULT_LAYER_FACTORS,
+    ) -> None:
+        self.words = words
+        self.record_steps = frozenset(record_steps)
+        self.latent_size = latent_size
+        self.image_size = image_size
+        self.cfg = cfg
+        self.layer_factors = frozenset(layer_factors)
+        if not self.layer_factors:
+            raise ValueError("layer_factors must name at least one resolution")
+        self.acc_size = (latent_size[0] // min(self.layer_factors), latent_size[1] // min(self.layer_factors))
+        self.step = 0
+        self.active = False
+        self.maps: dict[int, torch.Tensor] = {}
+        self.layers_seen: dict[int, int] = {}
+        self._acc: torch.Tensor | None = None
+        self._count = 0
+        self.peak_bytes = 0
+
+    # -- driven by the denoising loop ---------------------------------------------------------
+    def start(self) -> None:
+        self.step, self.active, self.maps, self._acc, self._count = 0, True, {}, None, 0
+
+    def stop(self) -> None:
+        self.active = False
+        self._acc = None
+
+    def end_step(self, step: int) -> None:
+        if step in self.record_steps and self._acc is not None:
+            mean = self._acc / max(self._count, 1)
+            self.maps[step] = F.interpolate(mean, size=self.image_size, mode="bilinear", align_corners=False)
+            self.layers_seen[step] = self._count
+        self._acc, self._count = None, 0
+        self.step = step + 1
+        self._track()
+
+    def on_step_end(self, pipe, step: int, timestep, callback_kwargs: dict) -> dict:
+        """`callback_on_step_end` for diffusers pipelines."""
+        self.end_step(step)
+        return callback_kwargs
+
+    # -- called by the processors ------------------------------------------------------------
+    def wants(self, queries: int) -> int | None:
+        """The layer's downsampling factor if this layer is recorded now, else None."""
+        if not self.active or self.step not in self.record_steps:
+            return None
+        lh, lw = self.latent_size
+        for f in self.layer_factors:
+            if (lh // f) * (lw // f) == queries:
+                return f
+        return None
+
+    def add(self, probs: torch.Tensor, batch: int, heads: int, factor: int) -> None:
+        """probs: (batch*heads, queries, text_len) attention probabilities of one layer."""
+        rows = probs.shape[0] // heads
+        if rows != batch:
+            raise RuntimeError(f"attention batch {rows} does not match hidden states batch {batch}")
+        if self.cfg:
+            if batch % 2:
+                raise RuntimeError(f"classifier-free guidance expects an even batch, got {batch}")
+            cond = slice(batch // 2, batch)  # diffusers orders the batch as [uncond, cond]
+        else:
+            cond = slice(0, batch)  # guidance off: the batch is the conditional branch alone
+        p = probs.view(batch, heads, *probs.shape[1:])[cond].float().mean(dim=1)  # (B, Q, S)
+        per_word = torch.stack([p[..., list(w.positions)].mean(dim=-1) for w in self.words], dim=1)
+        h, w = self.latent_size[0] // factor, self.latent_size[1] // factor
+        per_word = per_word.view(per_word.shape[0], len(self.words), h, w)
+        if (h, w) != self.acc_size:
+            per_word = F.interpolate(per_word, size=self.acc_size, mode="bilinear", align_corners=False)
+        self._acc = per_word if self._acc is None else self._acc + per_word
+        self._count += 1
+        self._track()
+
+    def _track(self) -> None:
+        self.peak_bytes = max(self.peak_bytes, self.nbytes())
+
+    def nbytes(self) -> int:
+        held = sum(t.numel() * t.element_size() for t in self.maps.values())
+        return held + (0 if self._acc is None else self._acc.numel() * self._acc.element_size())
+
+    # -- results -------------------------------------------------------------------------------
+    def normalized(self, step: int) -> torch.Tensor:
+        """(B, words, H, W) map of a recorded step, each word min-max normalised to [0, 1]."""
+        if step not in self.maps:
+            raise KeyError(f"step {step} was not recorded; recorded: {sorted(self.maps)}")
+        m = self.maps[step]
+        lo = m.amin(dim=(-2, -1), keepdim=True)
+        hi = m.amax(dim=(-2, -1), keepdim=True)
+        return (m - lo) / (hi - lo).clamp_min(1e-12)
+
+
+class CrossAttentionCapture(AttnProcessor2_0):
+    """SDPA for the output; the probabilities beside it when the store asks for this layer."""
+
+    def __init__(self, store: AttentionStore) -> None:
+        super().__init__()
+        self.store = store
+
+    def __call__(
+        self,
+        attn: Attention,
+        hidden_states: torch.Tensor,
+        encoder_hidden_states: torch.Tensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        temb: torch.Tensor | None = None,
+        *args,
+        **kwargs,
+    ) -> torch.Tensor:
+        if encoder_hidden_states is not None and hidden_states.ndim == 3:
+            factor = self.store.wants(hidden_states.shape[1])
+            if factor is not None:
+                self._record(attn, hidden_states, encoder_hidden_states, attention_mask, factor)
+        return super().__call__(attn, hidden_states, encoder_hidden_states, attention_mask, temb, *args, **kwargs)
+
+    @torch.no_grad()
+    def _record(self, attn: Attention, hidden_states: torch.Tensor, context: torch.Tensor,
+                attention_mask: torch.Tensor | None, factor: int) -> None:
+        batch = hidden_states.shape[0]
+        if attn.group_norm is not None:
+            hidden_states = attn.group_norm(hidden_states.transpose(1, 2)).transpose(1, 2)
+        if attn.norm_cross:
+            context = attn.norm_encoder_hidden_states(context)
+        if attention_mask is not None:
+            attention_mask = attn.prepare_attention_mask(attention_mask, context.shape[1], batch)
+        query = attn.head_to_batch_dim(attn.to_q(hidden_states))
+        key = attn.head_to_batch_dim(attn.to_k(context))
+        probs = attn.get_attention_scores(query, key, attention_mask)
+        self.store.add(probs, batch=batch, heads=attn.heads, factor=factor)
+
+
+def is_cross_attention(name: str) -> bool:
+    return name.endswith("attn2.processor")
+
+
+@contextmanager
+def capture_cross_attention(unet, store: AttentionStore) -> Iterator[AttentionStore]:
+    """Swap every `attn2` processor for a capturing one; restore the originals afterwards."""
+    original = unet.attn_processors
+    capture = CrossAttentionCapture(store)
+    unet.set_attn_processor({n: (capture if is_cross_attention(n) else p) for n, p in original.items()})
+    store.start()
+    try:
+        yield store
+    finally:
+        store.stop()
+        unet.set_attn_processor(original)

@@ -1,0 +1,67 @@
+"""The `paca` command: serve the services, run the demo."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+
+SERVICES = ("generator", "attention")
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from services.common.serve import serve
+
+    names = list(dict.fromkeys(args.names))
+    if args.port is not None and len(names) > 1:
+        print("--port applies to a single service; set PACA_<SERVICE>_PORT style ports per service instead",
+              file=sys.stderr)
+        return 2
+    apps = []
+    for name in names:
+        if name == "generator":
+            from services.generator.app import create_app
+            from services.generator.settings import GeneratorSettings as Settings
+        else:
+            from services.attention.app import create_app
+            from services.attention.settings import AttentionSettings as Settings
+        settings = Settings()
+        host = args.host or settings.host
+        port = args.port if args.port is not None else settings.port
+        # Services in one process with the same weights share one engine (one model, one queue).
+        apps.append((create_app(settings), host, port))
+        print(f"paca {name}: http://{host}:{port}  (model {settings.model})", flush=True)
+    asyncio.run(serve(apps, log_level=args.log_level))
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from paca.demo import run_demo
+
+    run_demo(args.out, size=args.size, steps=args.steps, seed=args.seed)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="paca", description="PACA: tidy a table from a sentence")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("serve", help="run services: generator, attention (several names share one model)")
+    p.add_argument("names", nargs="+", choices=SERVICES)
+    p.add_argument("--host", default=None)
+    p.add_argument("--port", type=int, default=None)
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(func=_serve)
+    d = sub.add_parser("demo", help="the method in-process on a synthetic scene; writes pictures")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--size", type=int, default=256)
+    d.add_argument("--steps", type=int, default=50)
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_demo)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,38 @@
+"""The perspective condition of 6-DoF: a Hough line map of the real RGB image.
+
+Canny edges, then the probabilistic Hough transform, drawn as thin white lines on black at the
+generation size: the input the MLSD line ControlNet was trained on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class LineMap:
+    image: np.ndarray  # (H, W, 3) uint8, white lines on black
+    segments: np.ndarray  # (N, 4) int: x1, y1, x2, y2 at the generation size
+
+    @property
+    def count(self) -> int:
+        return len(self.segments)
+
+
+def hough_line_map(rgb: np.ndarray, height: int, width: int, canny: tuple[int, int] = (50, 150),
+                   min_length: float = 0.05, max_gap: float = 0.01) -> LineMap:
+    """Lines shorter than `min_length` (fraction of the shorter side) are dropped as texture."""
+    rgb = cv2.resize(np.asarray(rgb, dtype=np.uint8), (width, height), interpolation=cv2.INTER_AREA)
+    gray = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), (3, 3), 0)
+    edges = cv2.Canny(gray, *canny)
+    side = min(height, width)
+    found = cv2.HoughLinesP(edges, rho=1, theta=np.pi / 180, threshold=max(10, side // 16),
+                            minLineLength=max(4, int(min_length * side)), maxLineGap=max(1, int(max_gap * side)))
+    segments = np.zeros((0, 4), dtype=np.int32) if found is None else found.reshape(-1, 4).astype(np.int32)
+    out = np.zeros((height, width, 3), dtype=np.uint8)
+    for x1, y1, x2, y2 in segments:
+        cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), (255, 255, 255), 1, cv2.LINE_8)
+    return LineMap(image=out, segments=segments)

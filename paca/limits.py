@@ -1,0 +1,32 @@
+"""Argument checks shared by the library and the HTTP models, raised up front like diffusers does."""
+
+from __future__ import annotations
+
+from paca.errors import InputError
+
+MODES = ("3dof", "6dof")
+MIN_STEPS, MAX_STEPS = 2, 200
+MAX_SIDE = 1024  # default; services may lower it
+
+
+def check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise InputError("mode", f"must be one of {MODES}, got {mode!r}")
+
+
+def check_steps(steps: int, field: str = "steps") -> None:
+    if not MIN_STEPS <= steps <= MAX_STEPS:
+        raise InputError(field, f"must be between {MIN_STEPS} and {MAX_STEPS}, got {steps}")
+
+
+def check_side(value: int, field: str, multiple: int = 8, max_side: int = MAX_SIDE) -> None:
+    if value <= 0 or value % multiple:
+        raise InputError(field, f"must be a positive multiple of {multiple}, got {value}")
+    if value > max_side:
+        raise InputError(field, f"must be at most {max_side}, got {value}")
+
+
+def check_record_steps(record_steps: tuple[int, ...], steps: int) -> None:
+    bad = [s for s in record_steps if not 0 <= s < steps]
+    if bad or len(record_steps) != 2:
+        raise InputError("record_steps", f"must be two loop indices in [0, {steps}), got {record_steps}")

@@ -1,0 +1,90 @@
+"""Pydantic models of the HTTP APIs, and the one place results become wire JSON.
+
+Images are base64 PNG; a representation is two 8-bit PNG masks (255 inside) and, when asked,
+the [0, 1] maps as 16-bit PNG (value / 65535). See `paca.codec` for every encoding.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+from paca import codec
+from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
+from paca.limits import MAX_STEPS, MIN_STEPS
+
+Mode = Literal["3dof", "6dof"]
+
+
+class Maps(BaseModel):
+    mid: str = Field(description="M(w, T/2) as a 16-bit PNG, value / 65535 in [0, 1]")
+    final: str = Field(description="M(w, 1) as a 16-bit PNG, value / 65535 in [0, 1]")
+
+
+class RepresentationOut(BaseModel):
+    region: str = Field(description="Step(M(w, T/2), tau_region) as an 8-bit PNG mask, 255 inside")
+    core: str = Field(description="Step(M(w, 1), tau_core) as an 8-bit PNG mask, 255 inside")
+    maps: Maps | None = None
+
+
+class CaptureFields(BaseModel):
+    steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS, description="DDIM steps T")
+    return_maps: bool = False
+    tau_region: float = Field(TAU_REGION, ge=0.0, le=1.0)
+    tau_core: float = Field(TAU_CORE, ge=0.0, le=1.0)
+
+
+class GenerateRequest(CaptureFields):
+    prompt: str = Field(min_length=1, examples=["apple, orange, plate"])
+    objects: list[str] | None = Field(None, description="object words; default: the prompt's comma-separated words")
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    mode: Mode = "3dof"
+    image: str | None = Field(None, description="real RGB as base64 PNG or JPEG; required for 6dof")
+    guidance_scale: float = Field(7.5, ge=0.0, le=50.0)
+    height: int = Field(512, gt=0, multiple_of=8)
+    width: int = Field(512, gt=0, multiple_of=8)
+    return_depth: bool = False
+
+
+class GenerateResponse(BaseModel):
+    image: str
+    seed: int
+    line_map: str | None
+    objects: dict[str, RepresentationOut]
+    depth: str | None = Field(None, description="goal depth, relative [0, 1] as a 16-bit PNG (value / 65535)")
+    timings: dict[str, float]
+    warnings: list[str] = []
+
+
+class InvertRequest(CaptureFields):
+    image: str = Field(description="real RGB as base64 PNG or JPEG; sides multiples of 8")
+    prompt: str = Field(min_length=1)
+    objects: list[str] | None = None
+    mode: Mode = "3dof"
+
+
+class InvertResponse(BaseModel):
+    reconstruction: str
+    objects: dict[str, RepresentationOut]
+    psnr: float | None = Field(description="reconstruction against the input, dB; null if identical")
+    line_map: str | None = None
+    timings: dict[str, float]
+    warnings: list[str] = []
+
+
+def representation_out(rep: Representation, maps: bool) -> RepresentationOut:
+    return RepresentationOut(
+        region=codec.encode_mask(rep.region),
+        core=codec.encode_mask(rep.core),
+        maps=Maps(mid=codec.encode_map(rep.mid), final=codec.encode_map(rep.final)) if maps else None,
+    )
+
+
+def representations_out(reps: dict[str, Representation], maps: bool) -> dict[str, RepresentationOut]:
+    return {word: representation_out(rep, maps) for word, rep in reps.items()}
+
+
+def finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None

@@ -1,0 +1,45 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, FastAPI
+from starlette.concurrency import run_in_threadpool
+
+from paca import codec
+from paca.attention.tokens import split_objects
+from paca.denoise import CaptureOptions
+from paca.real import RealResult, invert_real
+from paca.real.inversion import check_invert_args
+from proto.http import InvertRequest, InvertResponse, finite_or_none, representations_out
+from services.common.engine import NotReady
+from services.common.model_app import EngineDep, SettingsDep
+
+router = APIRouter(prefix="/v1", tags=["attention"])
+
+
+def _response(result: RealResult, req: InvertRequest) -> InvertResponse:
+    return InvertResponse(
+        reconstruction=codec.encode_rgb(result.reconstruction),
+        objects=representations_out(result.objects, req.return_maps),
+        psnr=finite_or_none(result.psnr),
+        line_map=codec.encode_rgb(result.line_map.image) if result.line_map is not None else None,
+        timings=result.timings,
+        warnings=result.warnings,
+    )
+
+
+@router.post("/invert")
+async def invert(req: InvertRequest, engine: EngineDep, settings: SettingsDep) -> InvertResponse:
+    """The real scene's representation: DDIM inversion, then reconstruction with capture."""
+    if engine.models is None:
+        raise NotReady(engine.error or "models are still loading")
+    image = await run_in_threadpool(codec.decode_rgb, req.image, "image")
+    objects = req.objects or split_objects(req.prompt)
+    args = dict(image=image, prompt=req.prompt, objects=objects, mode=req.mode, steps=req.steps,
+                max_side=settings.max_side)
+    check_invert_args(engine.models, **args)
+    capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
+    result = await engine.run(lambda m: invert_real(m, capture=capture, **args), settings.request_timeout_s)
+    return await run_in_threadpool(_response, result, req)
+
+
+def include(app: FastAPI) -> None:
+    app.include_router(router)

@@ -1,0 +1,1 @@
+"""What every PACA service shares: settings base, inference engine, errors, metrics, health."""

@@ -1,0 +1,35 @@
+"""Settings from the environment (pydantic-settings), `PACA_` prefix, one class per service."""
+
+from __future__ import annotations
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from paca.models import ModelSpec
+
+
+class ServiceSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="PACA_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+    log_level: str = "info"
+
+
+class ModelServiceSettings(ServiceSettings):
+    """A GPU service: which weights, where they run, and how much work it accepts."""
+
+    model: str = Field("tiny", description="'tiny', 'sd15-random', a hub id or a local folder")
+    controlnet_model: str | None = None
+    depth_model: str | None = None
+    device: str = "auto"
+    dtype: str = "auto"
+    weights_seed: int = 0
+    queue_size: int = Field(4, ge=0, description="requests waiting behind the one running")
+    request_timeout_s: float = Field(300.0, gt=0)
+    max_side: int = Field(1024, ge=64)
+    warmup: bool = True
+
+    def model_spec(self) -> ModelSpec:
+        return ModelSpec(model=self.model, controlnet=self.controlnet_model, depth=self.depth_model,
+                         device=self.device, dtype=self.dtype, seed=self.weights_seed)

@@ -1,0 +1,49 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, FastAPI
+from starlette.concurrency import run_in_threadpool
+
+from paca import codec
+from paca.attention.tokens import split_objects
+from paca.denoise import CaptureOptions
+from paca.goal import GoalResult, generate_goal
+from paca.goal.generate import check_goal_args
+from proto.http import GenerateRequest, GenerateResponse, representations_out
+from services.common.engine import NotReady
+from services.common.model_app import EngineDep, SettingsDep
+
+router = APIRouter(prefix="/v1", tags=["generator"])
+
+
+def _response(result: GoalResult, req: GenerateRequest) -> GenerateResponse:
+    return GenerateResponse(
+        image=codec.encode_rgb(result.image),
+        seed=result.seed,
+        line_map=codec.encode_rgb(result.line_map.image) if result.line_map is not None else None,
+        objects=representations_out(result.objects, req.return_maps),
+        depth=codec.encode_map(result.depth) if result.depth is not None else None,
+        timings=result.timings,
+        warnings=result.warnings,
+    )
+
+
+@router.post("/generate")
+async def generate(req: GenerateRequest, engine: EngineDep, settings: SettingsDep) -> GenerateResponse:
+    """The goal scene for a prompt (3dof) or a prompt and the real RGB's line map (6dof)."""
+    if engine.models is None:
+        raise NotReady(engine.error or "models are still loading")
+    image = await run_in_threadpool(codec.decode_rgb, req.image, "image") if req.image else None
+    objects = req.objects or split_objects(req.prompt)
+    args = dict(prompt=req.prompt, objects=objects, mode=req.mode, image=image, steps=req.steps,
+                guidance_scale=req.guidance_scale, height=req.height, width=req.width,
+                max_side=settings.max_side)
+    check_goal_args(engine.models, **args)
+    capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
+    result = await engine.run(
+        lambda m: generate_goal(m, seed=req.seed, depth=req.return_depth, capture=capture, **args),
+        settings.request_timeout_s)
+    return await run_in_threadpool(_response, result, req)
+
+
+def include(app: FastAPI) -> None:
+    app.include_router(router)
