@@ -11,7 +11,7 @@ import pytest
 import torch
 import uvicorn
 
-from paca.models import ModelSpec, Models, load_models
+from paca.models import Models, ModelSpec, load_models
 
 
 def pytest_collection_modifyitems(config, items):

@@ -5,7 +5,7 @@ from diffusers import DDIMInverseScheduler
 
 from paca.errors import InputError
 from paca.models.presets import sd_scheduler
-from paca.real import encode_image, invert_real, inverse_scheduler, psnr
+from paca.real import encode_image, inverse_scheduler, invert_real, psnr
 from paca.real.inversion import ddim_invert
 
 PROMPT = "apple, orange, plate"
