@@ -38,8 +38,9 @@ def _serve(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from paca.demo import run_demo
+    from services.common.settings import ModelServiceSettings
 
-    run_demo(args.out, size=args.size, steps=args.steps, seed=args.seed)
+    run_demo(args.out, ModelServiceSettings().model_spec(), size=args.size, steps=args.steps, seed=args.seed)
     return 0
 
 

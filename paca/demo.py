@@ -1,0 +1,94 @@
+"""The method in-process on a synthetic scene: goal, real-scene inversion, representations, pictures.
+
+This is what `make demo` runs until the orchestrator and robot bridge carry it over zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PIL import Image
+
+from paca.attention.representation import Representation
+from paca.goal import generate_goal
+from paca.models import ModelSpec, Models, load_models
+from paca.real import invert_real
+from paca.scenes import make_scene, oblique_camera, top_down_camera
+
+OBJECTS = ["apple", "orange", "plate"]
+PRESET_NOTE = (
+    "The '{model}' preset has random weights: its goal and reconstruction pictures are noise and its "
+    "attention maps carry no meaning; the pictures show the pipeline runs end to end. For real goals "
+    "set PACA_MODEL to a Stable Diffusion 1.5 folder or hub id (e.g. "
+    "PACA_MODEL=stable-diffusion-v1-5/stable-diffusion-v1-5), with PACA_CONTROLNET_MODEL and "
+    "PACA_DEPTH_MODEL for 6-DoF."
+)
+
+
+def overlay(rgb: np.ndarray, rep: Representation) -> np.ndarray:
+    """The T/2 map as a heat map over the image, region outlined in white, core in green."""
+    heat = cv2.cvtColor(cv2.applyColorMap((rep.mid * 255).astype(np.uint8), cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
+    out = np.ascontiguousarray((0.5 * rgb + 0.5 * heat).astype(np.uint8))
+    for mask, colour in ((rep.region, (255, 255, 255)), (rep.core, (0, 255, 0))):
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, colour, 1)
+    return out
+
+
+def _save(path: Path, rgb: np.ndarray) -> None:
+    Image.fromarray(rgb).save(path)
+
+
+def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: int) -> dict:
+    camera = top_down_camera(size) if mode == "3dof" else oblique_camera(size, tilt_deg=45.0)
+    scene = make_scene(OBJECTS, camera=camera, seed=seed)
+    prompt = scene.prompt
+    goal = generate_goal(models, prompt, OBJECTS, seed=seed, mode=mode, image=scene.rgb, steps=steps,
+                         height=size, width=size, depth=mode == "6dof")
+    real = invert_real(models, scene.rgb, prompt, OBJECTS, mode=mode, steps=steps)
+    d = out / mode
+    d.mkdir(parents=True, exist_ok=True)
+    _save(d / "real.png", scene.rgb)
+    _save(d / "goal.png", goal.image)
+    _save(d / "reconstruction.png", real.reconstruction)
+    if goal.line_map is not None:
+        _save(d / "line_map.png", goal.line_map.image)
+    if goal.depth is not None:
+        _save(d / "goal_depth.png", (goal.depth * 255).astype(np.uint8))
+    for word in OBJECTS:
+        _save(d / f"attention_goal_{word}.png", overlay(goal.image, goal.objects[word]))
+        _save(d / f"attention_real_{word}.png", overlay(scene.rgb, real.objects[word]))
+    return {
+        "prompt": prompt,
+        "psnr": real.psnr,
+        "line_segments": goal.line_map.count if goal.line_map is not None else None,
+        "timings": {"goal": goal.timings, "real": real.timings},
+        "warnings": goal.warnings + real.warnings,
+        "region_fraction": {
+            side: {w: float(r.objects[w].region.mean()) for w in OBJECTS} for side, r in (("goal", goal),
+                                                                                        ("real", real))
+        },
+    }
+
+
+def run_demo(out_dir: str | Path, spec: ModelSpec | None = None, size: int = 256, steps: int = 50,
+             seed: int = 0) -> dict:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = spec or ModelSpec()
+    t0 = time.perf_counter()
+    models = load_models(spec)
+    summary = {"model": models.info, "size": size, "steps": steps, "seed": seed,
+               "load_s": time.perf_counter() - t0, "modes": {}}
+    for mode in ("3dof", "6dof"):
+        summary["modes"][mode] = run_mode(models, mode, out, size, steps, seed)
+        print(f"{mode}: reconstruction PSNR {summary['modes'][mode]['psnr']:.1f} dB", flush=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"pictures and summary.json written to {out.resolve()}")
+    if spec.model in ("tiny", "sd15-random"):
+        print(PRESET_NOTE.format(model=spec.model))
+    return summary
