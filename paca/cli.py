@@ -15,7 +15,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     names = list(dict.fromkeys(args.names))
     if args.port is not None and len(names) > 1:
-        print("--port applies to a single service; set PACA_<SERVICE>_PORT style ports per service instead",
+        print("--port applies to a single service; set PACA_GENERATOR_PORT and PACA_ATTENTION_PORT instead",
               file=sys.stderr)
         return 2
     apps = []

@@ -9,7 +9,7 @@ from paca.models import ModelSpec
 
 
 class ServiceSettings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix="PACA_", extra="ignore")
+    model_config = SettingsConfigDict(env_prefix="PACA_", extra="ignore", populate_by_name=True)
 
     host: str = "127.0.0.1"
     port: int = 8000

@@ -1,9 +1,11 @@
 from __future__ import annotations
 
+from pydantic import AliasChoices, Field
+
 from services.common.settings import ModelServiceSettings
 
 
 class GeneratorSettings(ModelServiceSettings):
     """Thread A: Stable Diffusion, line ControlNet and Marigold (`PACA_*` variables)."""
 
-    port: int = 8001
+    port: int = Field(8001, validation_alias=AliasChoices("PACA_GENERATOR_PORT", "PACA_PORT"))

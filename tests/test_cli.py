@@ -1,0 +1,50 @@
+"""`paca serve` as a user runs it: a subprocess on loopback ports, stopped with SIGTERM."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+
+from paca import codec
+from tests.conftest import free_port
+
+
+def wait_ready(port: int, proc: subprocess.Popen, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None, "server exited"
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        assert time.monotonic() < deadline, "service did not become ready"
+        time.sleep(0.2)
+
+
+def test_serve_generator_and_attention_in_one_process():
+    gport, aport = free_port(), free_port()
+    env = os.environ | {"PACA_DEVICE": "cpu", "PACA_GENERATOR_PORT": str(gport), "PACA_ATTENTION_PORT": str(aport)}
+    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "generator", "attention",
+                             "--log-level", "warning"], env=env)
+    try:
+        wait_ready(gport, proc)
+        wait_ready(aport, proc)
+        rgb = np.full((64, 64, 3), 100, dtype=np.uint8)
+        rgb[10:30, 10:50] = (200, 40, 40)
+        for mode in ("3dof", "6dof"):
+            body = dict(prompt="apple, orange, plate", mode=mode, image=codec.encode_rgb(rgb), steps=4)
+            g = httpx.post(f"http://127.0.0.1:{gport}/v1/generate", json=body | dict(height=64, width=64), timeout=60)
+            a = httpx.post(f"http://127.0.0.1:{aport}/v1/invert", json=body, timeout=60)
+            assert g.status_code == a.status_code == 200, (g.text, a.text)
+            assert set(g.json()["objects"]) == set(a.json()["objects"]) == {"apple", "orange", "plate"}
+            assert codec.decode_rgb(g.json()["image"]).shape == (64, 64, 3)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
