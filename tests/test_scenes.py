@@ -101,9 +101,7 @@ def test_mask_centroid_matches_projection(cam) -> None:
     s = render_scene([disc], cam)
     pose = s.poses["plate"][0].camera_from_object
     ring = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
-    circle = np.stack(
-        [0.09 * np.cos(ring), 0.09 * np.sin(ring), np.full_like(ring, 0.001), np.ones_like(ring)]
-    )
+    circle = np.stack([0.09 * np.cos(ring), 0.09 * np.sin(ring), np.full_like(ring, 0.001), np.ones_like(ring)])
     pc = (pose @ circle)[:3]
     outline = np.stack([cam.fx * pc[0] / pc[2] + cam.cx, cam.fy * pc[1] / pc[2] + cam.cy], axis=1)
     assert np.linalg.norm(_centroid(s.masks["plate"][0]) - _polygon_centroid(outline)) < 1.0

@@ -16,6 +16,7 @@ from paca.scenes.scene import (
     place_instance,
     prompt_for,
     render_scene,
+    visibility,
 )
 
 __all__ = [
@@ -47,4 +48,5 @@ __all__ = [
     "render_scene",
     "rigid_inverse",
     "top_down_camera",
+    "visibility",
 ]

@@ -126,9 +126,7 @@ def _table_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (1.0 + grain)[..., None] * TABLE_COLOUR
 
 
-def render(
-    camera: Camera, objects: list[SceneObject], table_size: tuple[float, float] = (1.6, 1.6)
-) -> Render:
+def render(camera: Camera, objects: list[SceneObject], table_size: tuple[float, float] = (1.6, 1.6)) -> Render:
     """Colour, z-buffered depth and object-index image of the objects on a finite table."""
     origin, dirs = camera_rays(camera)
     h, w = camera.height, camera.width

@@ -111,9 +111,7 @@ def _resolve_words(objects: str | Sequence[str]) -> list[str]:
 
 def _table_point(camera: Camera, u: float, v: float) -> tuple[float, float] | None:
     """Where the ray through pixel (u, v) meets the table top, or None if it misses."""
-    d = camera.table_from_camera[:3, :3] @ np.array(
-        [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0]
-    )
+    d = camera.table_from_camera[:3, :3] @ np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
     if d[2] > -1e-9:
         return None
     t = -camera.position[2] / d[2]
@@ -124,8 +122,7 @@ def _in_view(camera: Camera, obj: SceneObject, margin_px: float) -> bool:
     ring = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     r = obj.radius
     pts = [
-        np.stack([obj.x + r * np.cos(ring), obj.y + r * np.sin(ring), np.full(12, z)], axis=1)
-        for z in (0.0, obj.top)
+        np.stack([obj.x + r * np.cos(ring), obj.y + r * np.sin(ring), np.full(12, z)], axis=1) for z in (0.0, obj.top)
     ]
     proj = camera.project(np.concatenate(pts))
     return bool(
@@ -170,10 +167,38 @@ def _place_randomly(
                 out[i] = cand
                 break
         else:
-            raise ValueError(
-                f"could not place {len(objs)} objects without overlap; use fewer or a wider view"
-            )
+            raise ValueError(f"could not place {len(objs)} objects without overlap; use fewer or a wider view")
     return out  # type: ignore[return-value]
+
+
+def visibility(
+    objects: Sequence[SceneObject], camera: Camera, table_size: tuple[float, float] = (1.6, 1.6)
+) -> list[float]:
+    """Visible share of each object's own silhouette (1.0 = not occluded by the others)."""
+    ids = render(camera, list(objects), table_size).ids
+    out = []
+    for i, obj in enumerate(objects):
+        alone = int((render(camera, [obj], table_size).ids == 0).sum())
+        out.append(float((ids == i).sum()) / alone if alone else 0.0)
+    return out
+
+
+def _layout(
+    objs: list[SceneObject],
+    camera: Camera,
+    rng: np.random.Generator,
+    table_size: tuple[float, float],
+    gap: float,
+    margin_px: float,
+    min_visible: float | None,
+    attempts: int = 100,
+) -> list[SceneObject]:
+    """Random layout; with min_visible, redrawn until no object is occluded below that share."""
+    for _ in range(attempts):
+        placed = _place_randomly(objs, camera, rng, table_size, gap, margin_px)
+        if min_visible is None or min(visibility(placed, camera, table_size)) >= min_visible:
+            return placed
+    raise ValueError(f"no layout with every object at least {min_visible:.0%} visible in {attempts} tries")
 
 
 def render_scene(
@@ -193,9 +218,7 @@ def render_scene(
     for index, obj in enumerate(objects):
         masks.setdefault(obj.word, []).append(r.ids == index)
         t_obj = obj.table_from_object
-        poses.setdefault(obj.word, []).append(
-            InstancePose(obj.x, obj.y, obj.theta, t_obj, cam_from_table @ t_obj)
-        )
+        poses.setdefault(obj.word, []).append(InstancePose(obj.x, obj.y, obj.theta, t_obj, cam_from_table @ t_obj))
     depth = r.depth
     if noise is not None:
         depth = noise.apply(r.depth, np.random.default_rng([seed, revision, 7]))
@@ -227,10 +250,12 @@ def make_scene(
     gap: float = 0.015,
     margin_px: float = 3.0,
     table_size: tuple[float, float] = (1.6, 1.6),
+    min_visible: float | None = None,
 ) -> Scene:
     """A seeded scene of `objects` (a set name, 'apple, orange' or a list; repeats give instances).
 
-    Poses are drawn without overlap and fully in view unless given as (x, y, theta) per object.
+    Poses are drawn without overlap and fully in view unless given as (x, y, theta) per object;
+    `min_visible` (e.g. 0.98) also rejects layouts where one object hides part of another.
     """
     words = _resolve_words(objects)
     if not words:
@@ -243,7 +268,7 @@ def make_scene(
         objs.append(build_object(w, counts.get(w, 0), rng, size_jitter))
         counts[w] = counts.get(w, 0) + 1
     if poses is None:
-        objs = _place_randomly(objs, camera, rng, table_size, gap, margin_px)
+        objs = _layout(objs, camera, rng, table_size, gap, margin_px, min_visible)
     else:
         if len(poses) != len(objs):
             raise ValueError(f"poses has {len(poses)} entries for {len(objs)} objects")
@@ -256,9 +281,7 @@ def _ground_truth(real: SceneObject, goal: SceneObject, camera: Camera) -> Groun
     dtheta = math.atan2(math.sin(goal.theta - real.theta), math.cos(goal.theta - real.theta))
     table_t = goal.table_from_object @ np.linalg.inv(real.table_from_object)
     cam_t = camera.camera_from_table @ table_t @ camera.table_from_camera
-    return GroundTruth(
-        real.word, real.instance, PlanarMove(goal.x - real.x, goal.y - real.y, dtheta), table_t, cam_t
-    )
+    return GroundTruth(real.word, real.instance, PlanarMove(goal.x - real.x, goal.y - real.y, dtheta), table_t, cam_t)
 
 
 def make_goal_pair(
@@ -280,20 +303,20 @@ def make_goal_pair(
     real = make_scene(objects, camera=camera, seed=seed, noise=noise, poses=poses, **kwargs)
     if moves is None:
         rng = np.random.default_rng([seed, 1])
-        goal_objs = _place_randomly(
+        goal_objs = _layout(
             real.objects,
             real.camera,
             rng,
             real.table_size,
             kwargs.get("gap", 0.015),
             kwargs.get("margin_px", 3.0),
+            kwargs.get("min_visible"),
         )
     else:
         if len(moves) != len(real.objects):
             raise ValueError(f"moves has {len(moves)} entries for {len(real.objects)} objects")
         goal_objs = [
-            o.moved(o.x + m.dx, o.y + m.dy, o.theta + m.dtheta)
-            for o, m in zip(real.objects, moves, strict=True)
+            o.moved(o.x + m.dx, o.y + m.dy, o.theta + m.dtheta) for o, m in zip(real.objects, moves, strict=True)
         ]
     goal = render_scene(
         goal_objs,
@@ -334,9 +357,7 @@ def apply_camera_transform(scene: Scene, word: str, instance: int, camera_transf
     i = scene.find(word, instance)
     obj = scene.objects[i]
     table_t = (
-        scene.camera.table_from_camera
-        @ np.asarray(camera_transform, dtype=np.float64)
-        @ scene.camera.camera_from_table
+        scene.camera.table_from_camera @ np.asarray(camera_transform, dtype=np.float64) @ scene.camera.camera_from_table
     )
     new_pose = table_t @ obj.table_from_object
     theta = math.atan2(new_pose[1, 0], new_pose[0, 0])

@@ -1,0 +1,78 @@
+"""Matching (PACA steps 4 and 5): instances, assignment, 3-DoF and 6-DoF transforms, pick and place poses."""
+
+from paca.matching.assign import assign, descriptor_cost
+from paca.matching.instances import Instance, describe, principal_axes, split_instances
+from paca.matching.match import MODES, MatchConfig, match, parse_intrinsics
+from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
+from paca.matching.poses import grasp_frame, matrix_from_quaternion, quaternion_from_matrix
+from paca.matching.spatial import (
+    SpatialFit,
+    TablePlane,
+    align_depth,
+    angle_about,
+    backproject,
+    fit_table_plane,
+    lift_mask,
+    ray_plane,
+    register,
+    rotation_about,
+)
+from paca.matching.types import (
+    DEPTH_MISSING,
+    EMPTY_REPRESENTATION,
+    NO_GOAL_INSTANCE,
+    NO_REAL_INSTANCE,
+    REASONS,
+    WORD_NOT_IN_GOAL,
+    WORD_NOT_IN_REAL,
+    DepthAlignment,
+    Intrinsics,
+    MatchResult,
+    ObjectMatch,
+    Pose,
+    Unmatched,
+)
+
+__all__ = [
+    "DEPTH_MISSING",
+    "EMPTY_REPRESENTATION",
+    "MODES",
+    "NO_GOAL_INSTANCE",
+    "NO_REAL_INSTANCE",
+    "REASONS",
+    "WORD_NOT_IN_GOAL",
+    "WORD_NOT_IN_REAL",
+    "DepthAlignment",
+    "Instance",
+    "Intrinsics",
+    "MatchConfig",
+    "MatchResult",
+    "ObjectMatch",
+    "PlanarFit",
+    "Pose",
+    "SpatialFit",
+    "TablePlane",
+    "Unmatched",
+    "align_depth",
+    "angle_about",
+    "assign",
+    "backproject",
+    "boundary_points",
+    "describe",
+    "descriptor_cost",
+    "fit_planar",
+    "fit_table_plane",
+    "grasp_frame",
+    "icp_2d",
+    "lift_mask",
+    "match",
+    "matrix_from_quaternion",
+    "parse_intrinsics",
+    "principal_axes",
+    "quaternion_from_matrix",
+    "ray_plane",
+    "register",
+    "rigid_fit_2d",
+    "rotation_about",
+    "split_instances",
+]

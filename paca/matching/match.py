@@ -1,0 +1,421 @@
+"""Step 4 and 5 of PACA: match goal and real representations per word, then pick and place poses."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from paca.errors import InputError
+from paca.matching.assign import assign
+from paca.matching.instances import Instance, split_instances
+from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
+from paca.matching.poses import grasp_frame, quaternion_from_matrix
+from paca.matching.spatial import (
+    TablePlane,
+    align_depth,
+    angle_about,
+    fit_table_plane,
+    lift_mask,
+    lift_mask_dense,
+    ray_plane,
+    register,
+)
+from paca.matching.types import (
+    DEPTH_MISSING,
+    EMPTY_REPRESENTATION,
+    NO_GOAL_INSTANCE,
+    NO_REAL_INSTANCE,
+    WORD_NOT_IN_GOAL,
+    WORD_NOT_IN_REAL,
+    DepthAlignment,
+    Intrinsics,
+    MatchResult,
+    ObjectMatch,
+    Pose,
+    Unmatched,
+)
+
+MODES = ("3dof", "6dof")
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Tunables of the matcher; the defaults suit 128-512 px images of a table seen from ~0.3-1 m."""
+
+    min_area: int = 20
+    travel_weight: float = 0.05
+    core_weight: float = 0.5
+    pixel_tolerance: float = 2.0
+    max_points: int = 2000
+    table_margin_px: int = 3
+    depth_threshold: float = 0.005
+    plane_threshold: float = 0.004
+    min_depth_points: int = 30
+    voxel: float = 0.002
+    seed: int = 0
+
+
+def parse_intrinsics(value: Any, field: str = "intrinsics") -> Intrinsics:
+    """Accept Intrinsics, (fx, fy, cx, cy), a mapping or anything with those attributes; check them."""
+    if isinstance(value, Intrinsics):
+        k = value
+    elif isinstance(value, Mapping):
+        try:
+            k = Intrinsics(*(float(value[n]) for n in ("fx", "fy", "cx", "cy")))
+        except KeyError as exc:
+            raise InputError(f"{field}.{exc.args[0]}", "missing") from None
+    elif isinstance(value, (Sequence, np.ndarray)):
+        if len(value) != 4:
+            raise InputError(field, f"expected 4 values fx, fy, cx, cy, got {len(value)}")
+        k = Intrinsics(*(float(v) for v in value))
+    elif all(hasattr(value, n) for n in ("fx", "fy", "cx", "cy")):
+        k = Intrinsics(float(value.fx), float(value.fy), float(value.cx), float(value.cy))
+    else:
+        raise InputError(field, f"expected fx, fy, cx, cy, got {type(value).__name__}")
+    for name in ("fx", "fy", "cx", "cy"):
+        v = getattr(k, name)
+        if not math.isfinite(v):
+            raise InputError(f"{field}.{name}", f"must be finite, got {v}")
+        if name in ("fx", "fy") and v <= 0:
+            raise InputError(f"{field}.{name}", f"focal length must be positive, got {v}")
+    return k
+
+
+def _mask(value: Any, field: str) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.ndim != 2 or arr.size == 0:
+        raise InputError(field, f"expected a non-empty 2-D mask, got shape {arr.shape}")
+    if arr.dtype == bool:
+        return arr
+    if not np.issubdtype(arr.dtype, np.number):
+        raise InputError(field, f"expected a boolean or numeric mask, got dtype {arr.dtype}")
+    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+        raise InputError(field, "contains NaN or infinity")
+    return arr > 0.5 if np.issubdtype(arr.dtype, np.floating) else arr > 0
+
+
+def _side(objects: Any, side: str, shape: list[tuple[int, int]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    if objects is None:
+        objects = {}
+    if not isinstance(objects, Mapping):
+        raise InputError(f"{side}.objects", f"expected a mapping word -> representation, got {type(objects).__name__}")
+    out = {}
+    for word, rep in objects.items():
+        base = f"{side}.objects.{word}"
+        if not isinstance(word, str) or not word.strip():
+            raise InputError(f"{side}.objects", f"object words must be non-empty strings, got {word!r}")
+        if not isinstance(rep, Mapping) or rep.get("region") is None:
+            raise InputError(f"{base}.region", "missing")
+        masks = []
+        for key in ("region", "core"):
+            if rep.get(key) is None:
+                masks.append(None)
+                continue
+            m = _mask(rep[key], f"{base}.{key}")
+            if not shape:
+                shape.append(m.shape)
+            elif m.shape != shape[0]:
+                raise InputError(f"{base}.{key}", f"shape {m.shape} differs from the other masks' {shape[0]}")
+            masks.append(m)
+        region, core = masks
+        out[word] = (region, np.zeros_like(region) if core is None else core)
+    return out
+
+
+def _depth(value: Any, field: str, shape: tuple[int, int], metric: bool) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        raise InputError(field, f"shape {arr.shape} differs from the masks' {shape}")
+    if not np.isfinite(arr).all():
+        raise InputError(field, "contains NaN or infinity (use 0 for a missing reading)")
+    if metric and (arr < 0).any():
+        raise InputError(field, "negative depth")
+    if metric and not (arr > 0).any():
+        raise InputError(field, "all zero: no depth reading at all")
+    if not metric and float(np.ptp(arr)) == 0.0:
+        raise InputError(field, "constant: carries no relative depth")
+    return arr
+
+
+class _Geometry:
+    """What the metric parts share: intrinsics, real depth, table plane."""
+
+    def __init__(self, k: Intrinsics, real_depth: np.ndarray, table_mask: np.ndarray, cfg: MatchConfig):
+        self.k = k
+        self.depth = real_depth
+        pts = lift_mask(table_mask, real_depth, k)
+        try:
+            self.plane = fit_table_plane(pts, cfg.plane_threshold, seed=cfg.seed)
+        except ValueError as exc:
+            raise InputError("real.depth", f"cannot find the table plane: {exc}") from None
+
+    def height_plane(self, inst: Instance, points: np.ndarray) -> TablePlane:
+        """The plane through the instance's visible top: the table plane raised by its median height."""
+        h = float(np.median(points @ self.plane.normal + self.plane.offset)) if len(points) else 0.0
+        return TablePlane(self.plane.normal, self.plane.offset - h, 0)
+
+
+def _planar_to_metric(fit: PlanarFit, inst: Instance, geo: _Geometry, points: np.ndarray) -> np.ndarray:
+    """Camera-frame 4x4 of a pixel fit: real pixels and their images, lifted to the instance's height plane.
+
+    The object slides on the table, so its visible top stays at one height above it; lifting both
+    pixel sets to that plane turns the image transform into a turn about the normal plus a shift.
+    """
+    hp = geo.height_plane(inst, points)
+    px = inst.pixels
+    if len(px) > 3000:
+        px = px[np.linspace(0, len(px) - 1, 3000).astype(int)]
+    src = ray_plane(px[:, 0], px[:, 1], geo.k, hp.normal, hp.offset)
+    dst_px = fit.apply(px)
+    dst = ray_plane(dst_px[:, 0], dst_px[:, 1], geo.k, hp.normal, hp.offset)
+    rot = geo.plane.table_from_camera_rotation()
+    r2, t2 = rigid_fit_2d((src @ rot.T)[:, :2], (dst @ rot.T)[:, :2])
+    t_tab = np.eye(4)
+    t_tab[:2, :2], t_tab[:2, 3] = r2, t2
+    out = np.eye(4)
+    out[:3, :3] = rot.T @ t_tab[:3, :3] @ rot
+    out[:3, 3] = rot.T @ t_tab[:3, 3]
+    return out
+
+
+def _delta(
+    transform: np.ndarray, pick: np.ndarray, place: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None
+) -> dict[str, float]:
+    theta = angle_about(transform[:3, :3], normal)
+    d = place - pick
+    if rot_table is not None:
+        d = rot_table @ d
+    return {"x": float(d[0]), "y": float(d[1]), "z": float(d[2]), "theta": float(theta)}
+
+
+def match(
+    goal: Mapping[str, Mapping[str, np.ndarray]],
+    real: Mapping[str, Mapping[str, np.ndarray]],
+    *,
+    mode: str = "3dof",
+    real_depth: np.ndarray | None = None,
+    goal_depth: np.ndarray | None = None,
+    intrinsics: Any = None,
+    goal_depth_kind: str = "relative",
+    config: MatchConfig | None = None,
+) -> MatchResult:
+    """Pair each word's goal and real instances and return pick/place poses for the robot.
+
+    `goal` and `real` map a word to its representation {"region": HxW bool, "core": HxW bool}
+    (R(w) = Step(M(T/2), 0.3) + Step(M(1), 0.9)). 3-DoF fits a planar transform in the image, in
+    metres on the table when `real_depth` and `intrinsics` are given. 6-DoF needs both depths and the
+    intrinsics: the goal depth (relative, e.g. Marigold; or metric) is aligned to the real one on the
+    table, both instances are lifted to point clouds and registered by ICP under a turn about the
+    table normal. Bad input raises paca.errors.InputError naming the field.
+    """
+    cfg = config or MatchConfig()
+    if mode not in MODES:
+        raise InputError("mode", f"expected one of {', '.join(MODES)}, got {mode!r}")
+    if goal_depth_kind not in ("relative", "metric"):
+        raise InputError("goal.depth_kind", f"expected 'relative' or 'metric', got {goal_depth_kind!r}")
+    shape: list[tuple[int, int]] = []
+    reps_r = _side(real, "real", shape)
+    reps_g = _side(goal, "goal", shape)
+    if not reps_r and not reps_g:
+        raise InputError("real.objects", "no object representations on either side")
+    hw = shape[0]
+
+    k = None if intrinsics is None else parse_intrinsics(intrinsics)
+    depth_r = None if real_depth is None else _depth(real_depth, "real.depth", hw, metric=True)
+    depth_g = None
+    if mode == "6dof":
+        if depth_r is None:
+            raise InputError("real.depth", "required in 6dof mode")
+        if goal_depth is None:
+            raise InputError("goal.depth", "required in 6dof mode")
+        if k is None:
+            raise InputError("intrinsics", "required in 6dof mode")
+        depth_g = _depth(goal_depth, "goal.depth", hw, metric=goal_depth_kind == "metric")
+    elif depth_r is not None and k is None:
+        raise InputError("intrinsics", "required to turn real.depth into metres")
+
+    result = MatchResult(mode=mode)
+    inst_r = {w: split_instances(w, r, c, cfg.min_area) for w, (r, c) in reps_r.items()}
+    inst_g = {w: split_instances(w, r, c, cfg.min_area) for w, (r, c) in reps_g.items()}
+
+    # Table pixels: outside every region of either side, with a safety margin for soft mask edges.
+    union = np.zeros(hw, dtype=np.uint8)
+    for region, _ in list(reps_r.values()) + list(reps_g.values()):
+        union |= region.astype(np.uint8)
+    if cfg.table_margin_px > 0:
+        size = 2 * cfg.table_margin_px + 1
+        union = cv2.dilate(union, np.ones((size, size), np.uint8))
+    table = union == 0
+
+    geo = None
+    if depth_r is not None and k is not None:
+        geo = _Geometry(k, depth_r, table, cfg)
+        result.table_plane = (geo.plane.normal.copy(), geo.plane.offset)
+    aligned_goal = None
+    if mode == "6dof":
+        assert depth_g is not None and depth_r is not None
+        try:
+            alignment: DepthAlignment = align_depth(
+                depth_g,
+                depth_r,
+                table,
+                threshold=cfg.depth_threshold,
+                fit_scale=goal_depth_kind == "relative",
+                seed=cfg.seed,
+            )
+        except ValueError as exc:
+            raise InputError("goal.depth", f"cannot align to real.depth: {exc}") from None
+        result.depth_alignment = alignment
+        aligned_goal = alignment.scale * depth_g + alignment.shift
+
+    for word in list(dict.fromkeys(list(reps_r) + list(reps_g))):
+        if word not in reps_g:
+            result.unmatched += [
+                Unmatched(word, "real", i.index, WORD_NOT_IN_GOAL, "no goal representation") for i in inst_r[word]
+            ]
+            continue
+        if word not in reps_r:
+            result.unmatched += [
+                Unmatched(word, "goal", i.index, WORD_NOT_IN_REAL, "no real representation") for i in inst_g[word]
+            ]
+            continue
+        rs, gs = inst_r[word], inst_g[word]
+        for side, insts in (("real", rs), ("goal", gs)):
+            if not insts:
+                result.unmatched.append(
+                    Unmatched(
+                        word, side, None, EMPTY_REPRESENTATION, f"no region component of at least {cfg.min_area} px"
+                    )
+                )
+        pairs, lone_r, lone_g = assign(rs, gs, hw, cfg.travel_weight)
+        result.unmatched += [
+            Unmatched(word, "real", i, NO_GOAL_INSTANCE, "more real than goal instances") for i in lone_r
+        ]
+        result.unmatched += [
+            Unmatched(word, "goal", j, NO_REAL_INSTANCE, "more goal than real instances") for j in lone_g
+        ]
+        for i, j, cost in pairs:
+            if mode == "3dof":
+                m = _match_3dof(rs[i], gs[j], cost, geo, cfg)
+            else:
+                assert geo is not None and aligned_goal is not None
+                m = _match_6dof(rs[i], gs[j], cost, geo, aligned_goal, cfg)
+            if isinstance(m, Unmatched):
+                result.unmatched.append(m)
+            else:
+                result.objects.append(m)
+    return result
+
+
+def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cfg: MatchConfig) -> ObjectMatch:
+    fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points)
+    axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
+    if geo is None:
+        # Pixel mode: the table is taken as parallel to the image (top-down), normal = -camera z.
+        t = np.eye(4)
+        t[:2, :2], t[:2, 3] = fit.rotation, fit.translation
+        pick = np.array([r.centroid[0], r.centroid[1], 0.0])
+        place = t[:3, :3] @ pick + t[:3, 3]
+        normal = np.array([0.0, 0.0, -1.0])
+        frame = grasp_frame(normal, np.array([axis_img[0], axis_img[1], 0.0]))
+        delta = _delta(t, pick, place, normal, None)
+        units = "px"
+    else:
+        pts = lift_mask(r.region, geo.depth, geo.k)
+        if len(pts) < 3:
+            pts = ray_plane(r.pixels[:, 0], r.pixels[:, 1], geo.k, geo.plane.normal, geo.plane.offset)
+        t = _planar_to_metric(fit, r, geo, pts)
+        pick = pts.mean(axis=0)
+        place = t[:3, :3] @ pick + t[:3, 3]
+        normal = geo.plane.normal
+        a = ray_plane(
+            np.array([r.centroid[0], r.centroid[0] + axis_img[0]]),
+            np.array([r.centroid[1], r.centroid[1] + axis_img[1]]),
+            geo.k,
+            normal,
+            geo.plane.offset,
+        )
+        frame = grasp_frame(normal, a[1] - a[0])
+        delta = _delta(t, pick, place, normal, geo.plane.table_from_camera_rotation())
+        units = "m"
+    return ObjectMatch(
+        word=r.word,
+        instance=r.index,
+        goal_instance=g.index,
+        pick=Pose(pick, quaternion_from_matrix(frame)),
+        place=Pose(place, quaternion_from_matrix(t[:3, :3] @ frame)),
+        transform=t,
+        delta=delta,
+        fitness=fit.fitness,
+        rmse=fit.rmse,
+        cost=cost,
+        units=units,
+        pick_pixel=(float(r.centroid[0]), float(r.centroid[1])),
+        place_pixel=(float(g.centroid[0]), float(g.centroid[1])),
+    )
+
+
+def _match_6dof(
+    r: Instance, g: Instance, cost: float, geo: _Geometry, goal_depth: np.ndarray, cfg: MatchConfig
+) -> ObjectMatch | Unmatched:
+    src = lift_mask(r.region, geo.depth, geo.k)
+    if len(src) < cfg.min_depth_points:
+        return Unmatched(
+            r.word,
+            "real",
+            r.index,
+            DEPTH_MISSING,
+            f"{len(src)} region pixels with real depth, need {cfg.min_depth_points}",
+        )
+    dst = lift_mask(g.region, goal_depth, geo.k)
+    if len(dst) < cfg.min_depth_points:
+        return Unmatched(
+            r.word,
+            "real",
+            r.index,
+            DEPTH_MISSING,
+            f"goal instance {g.index} has {len(dst)} pixels with positive aligned depth",
+        )
+    extent = float(np.linalg.norm(np.ptp(src, axis=0)))
+    cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
+    fit = register(
+        src,
+        dst,
+        geo.plane,
+        voxel=cfg.voxel,
+        cell=cell,
+        real_core=lift_mask_dense(r.core, geo.depth, geo.k, cell),
+        goal_core=lift_mask_dense(g.core, goal_depth, geo.k, cell),
+        real_footprint=lift_mask_dense(r.region, geo.depth, geo.k, cell),
+        goal_footprint=lift_mask_dense(g.region, goal_depth, geo.k, cell),
+    )
+    t = fit.transform
+    pick = src.mean(axis=0)
+    place = t[:3, :3] @ pick + t[:3, 3]
+    normal = geo.plane.normal
+    e1, e2 = geo.plane.basis()
+    q = np.stack([src @ e1, src @ e2], axis=1)
+    q -= q.mean(axis=0)
+    cov = q.T @ q
+    ang = 0.5 * math.atan2(2 * cov[0, 1], cov[0, 0] - cov[1, 1])
+    frame = grasp_frame(normal, math.cos(ang) * e1 + math.sin(ang) * e2)
+    return ObjectMatch(
+        word=r.word,
+        instance=r.index,
+        goal_instance=g.index,
+        pick=Pose(pick, quaternion_from_matrix(frame)),
+        place=Pose(place, quaternion_from_matrix(t[:3, :3] @ frame)),
+        transform=t,
+        delta=_delta(t, pick, place, normal, geo.plane.table_from_camera_rotation()),
+        fitness=fit.fitness,
+        rmse=fit.rmse,
+        cost=cost,
+        units="m",
+        pick_pixel=(float(r.centroid[0]), float(r.centroid[1])),
+        place_pixel=(float(g.centroid[0]), float(g.centroid[1])),
+    )

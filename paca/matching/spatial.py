@@ -1,0 +1,343 @@
+"""6-DoF: depth alignment, lifting masks to point clouds, the table plane, and table-constrained ICP."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from paca.matching.instances import describe
+from paca.matching.planar import fit_planar, rigid_fit_2d
+from paca.matching.types import DepthAlignment, Intrinsics
+
+
+def backproject(u: np.ndarray, v: np.ndarray, z: np.ndarray, k: Intrinsics) -> np.ndarray:
+    """Pinhole lift of pixels (u, v) at camera depth z to (N, 3) camera-frame points."""
+    return np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z], axis=1)
+
+
+def lift_mask(mask: np.ndarray, depth: np.ndarray, k: Intrinsics) -> np.ndarray:
+    """Points of the mask pixels that have a depth reading (> 0 and finite)."""
+    sel = mask & np.isfinite(depth) & (depth > 0)
+    vv, uu = np.nonzero(sel)
+    return backproject(uu.astype(np.float64), vv.astype(np.float64), depth[vv, uu].astype(np.float64), k)
+
+
+def lift_mask_dense(
+    mask: np.ndarray, depth: np.ndarray, k: Intrinsics, spacing: float, max_jump: float = 0.05, max_steps: int = 12
+) -> np.ndarray:
+    """Mask points plus points interpolated between image neighbours, at most `spacing` apart.
+
+    Seen obliquely, neighbouring pixels land centimetres apart on the table; filling between
+    neighbours on the same surface (depth jump below max_jump) makes a hole-free footprint.
+    """
+    sel = mask & np.isfinite(depth) & (depth > 0)
+    h, w = sel.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    z = np.where(sel, depth, 0.0).astype(np.float64)
+    xyz = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=-1)
+    out = [xyz[sel]]
+    for dv, du in ((1, 0), (0, 1), (1, 1)):
+        a = sel[: h - dv, : w - du] & sel[dv:, du:]
+        pa, pb = xyz[: h - dv, : w - du][a], xyz[dv:, du:][a]
+        near = np.abs(pa[:, 2] - pb[:, 2]) < max_jump
+        pa, pb = pa[near], pb[near]
+        if not len(pa):
+            continue
+        steps = int(np.clip(np.ceil(np.linalg.norm(pb - pa, axis=1).max() / spacing), 1, max_steps))
+        for i in range(1, steps):
+            out.append(pa + (pb - pa) * (i / steps))
+    return np.concatenate(out)
+
+
+def ray_plane(u: np.ndarray, v: np.ndarray, k: Intrinsics, normal: np.ndarray, offset: float) -> np.ndarray:
+    """Where the rays through pixels meet the plane n . p + offset = 0."""
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=np.float64)], axis=1)
+    denom = rays @ normal
+    z = -offset / np.where(np.abs(denom) < 1e-12, 1e-12, denom)
+    return rays * z[:, None]
+
+
+def align_depth(
+    goal: np.ndarray,
+    real: np.ndarray,
+    mask: np.ndarray,
+    *,
+    threshold: float = 0.005,
+    fit_scale: bool = True,
+    iterations: int = 256,
+    max_samples: int = 20000,
+    seed: int = 0,
+) -> DepthAlignment:
+    """Fit real ~= scale * goal + shift on `mask` pixels (the table) by RANSAC, then LSQ on inliers.
+
+    Goal depth from a monocular estimator (Marigold) is affine-invariant, so only the table, which is
+    the same surface in both images, can pin down scale and shift; objects (moved) are excluded by the
+    caller's mask, and RANSAC with a residual threshold in metres rejects what the mask misses
+    (shadows, hallucinated clutter in the goal). With fit_scale False (metric goal depth) only the
+    shift is fitted.
+    """
+    sel = mask & np.isfinite(goal) & np.isfinite(real) & (real > 0)
+    g = goal[sel].astype(np.float64)
+    r = real[sel].astype(np.float64)
+    total = len(g)
+    if total < 10:
+        raise ValueError("fewer than 10 table pixels with depth on both sides")
+    rng = np.random.default_rng(seed)
+    if total > max_samples:
+        pick = rng.choice(total, max_samples, replace=False)
+        g, r = g[pick], r[pick]
+    if fit_scale and float(np.ptp(g)) < 1e-6:
+        raise ValueError("goal table depth is constant, so scale is not observable")
+
+    def solve(gs: np.ndarray, rs: np.ndarray) -> tuple[float, float]:
+        if not fit_scale:
+            return 1.0, float(np.median(rs - gs))
+        a = np.stack([gs, np.ones_like(gs)], axis=1)
+        sol, *_ = np.linalg.lstsq(a, rs, rcond=None)
+        return float(sol[0]), float(sol[1])
+
+    if fit_scale:
+        i = rng.integers(0, len(g), size=(iterations, 2))
+        dg = g[i[:, 0]] - g[i[:, 1]]
+        ok = np.abs(dg) > 1e-9
+        scales = np.where(ok, (r[i[:, 0]] - r[i[:, 1]]) / np.where(ok, dg, 1.0), 0.0)
+        shifts = r[i[:, 0]] - scales * g[i[:, 0]]
+        sub = g[:: max(1, len(g) // 4000)], r[:: max(1, len(g) // 4000)]
+        counts = np.abs(sub[0][None, :] * scales[:, None] + shifts[:, None] - sub[1][None, :]) < threshold
+        counts = np.where(ok, counts.sum(axis=1), -1)
+        best = int(np.argmax(counts))
+        scale, shift = float(scales[best]), float(shifts[best])
+    else:
+        scale, shift = solve(g, r)
+    inl = np.abs(scale * g + shift - r) < threshold
+    for _ in range(3):
+        if inl.sum() < 2:
+            break
+        scale, shift = solve(g[inl], r[inl])
+        inl = np.abs(scale * g + shift - r) < threshold
+    res = scale * g + shift - r
+    rmse = float(np.sqrt(np.mean(res[inl] ** 2))) if inl.any() else float("inf")
+    ratio = total / len(g)
+    return DepthAlignment(scale, shift, round(float(inl.sum()) * ratio), total, rmse)
+
+
+@dataclass
+class TablePlane:
+    """n . p + offset = 0 in the camera frame, n pointing towards the camera (offset > 0)."""
+
+    normal: np.ndarray
+    offset: float
+    inliers: int
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """In-plane axes: e1 = camera x projected on the table, e2 = n x e1 (right-handed, z = n)."""
+        n = self.normal
+        e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+        if np.linalg.norm(e1) < 1e-6:
+            e1 = np.array([0.0, 1.0, 0.0]) - n[1] * n
+        e1 /= np.linalg.norm(e1)
+        return e1, np.cross(n, e1)
+
+    def table_from_camera_rotation(self) -> np.ndarray:
+        """Rows e1, e2, n: camera vectors to table-frame components."""
+        e1, e2 = self.basis()
+        return np.stack([e1, e2, self.normal])
+
+
+def fit_table_plane(
+    points: np.ndarray, distance_threshold: float = 0.004, max_points: int = 30000, seed: int = 0
+) -> TablePlane:
+    """Dominant plane of table points by Open3D RANSAC, refined by least squares on its inliers."""
+    if len(points) < 3:
+        raise ValueError("fewer than 3 table points with depth")
+    if len(points) > max_points:
+        points = points[np.linspace(0, len(points) - 1, max_points).astype(int)]
+    o3d.utility.random.seed(seed)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    _, idx = pcd.segment_plane(distance_threshold=distance_threshold, ransac_n=3, num_iterations=300)
+    inl = points[np.asarray(idx)]
+    centre = inl.mean(axis=0)
+    _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)
+    n = vt[2]
+    offset = -float(n @ centre)
+    if offset < 0:
+        n, offset = -n, -offset
+    return TablePlane(n, offset, len(inl))
+
+
+def rotation_about(axis: np.ndarray, theta: float) -> np.ndarray:
+    """Rodrigues rotation by theta about a unit axis."""
+    a = axis / np.linalg.norm(axis)
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
+
+
+def angle_about(rotation: np.ndarray, axis: np.ndarray) -> float:
+    """Turn about `axis` of the rotation about it closest to `rotation` (maximises trace agreement).
+
+    For R = Rot(n, t): vee(R - R^T) . n = 2 sin t and trace R - n^T R n = 2 cos t; for any other R the
+    same formula gives the angle of the nearest rotation about n in the Frobenius sense.
+    """
+    r = rotation
+    vee = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return math.atan2(float(vee @ axis), float(np.trace(r) - axis @ r @ axis))
+
+
+@dataclass
+class SpatialFit:
+    """4x4 camera-frame transform real -> goal, constrained to a turn about the table normal."""
+
+    transform: np.ndarray
+    theta: float
+    fitness: float
+    rmse: float
+    score: float
+    start: np.ndarray | None = None
+
+
+def _constrained_refine(
+    src: np.ndarray, dst: np.ndarray, t: np.ndarray, plane: TablePlane, max_corr: float, iterations: int = 20
+) -> np.ndarray:
+    """ICP whose motion is a turn about the normal plus an in-plane shift, solved in table coordinates."""
+    rot = plane.table_from_camera_rotation()
+    s_tab, d_tab = src @ rot.T, dst @ rot.T
+    t_tab = np.eye(4)
+    t_tab[:3, :3] = rot @ t[:3, :3] @ rot.T
+    t_tab[:3, 3] = rot @ t[:3, 3]
+    tree = cKDTree(d_tab)
+    for _ in range(iterations):
+        moved = s_tab @ t_tab[:3, :3].T + t_tab[:3, 3]
+        dist, idx = tree.query(moved)
+        keep = dist < max_corr
+        if keep.sum() < 6:
+            break
+        r2, t2 = rigid_fit_2d(s_tab[keep, :2], d_tab[idx[keep], :2])
+        tz = t_tab[2, 3]  # the normal offset stays that of the tops: sides differ between views
+        new = np.eye(4)
+        new[:2, :2], new[:2, 3], new[2, 3] = r2, t2, tz
+        change = np.abs(new - t_tab).max()
+        t_tab = new
+        if change < 1e-7:
+            break
+    out = np.eye(4)
+    out[:3, :3] = rot.T @ t_tab[:3, :3] @ rot
+    out[:3, 3] = rot.T @ t_tab[:3, 3]
+    return out
+
+
+def _cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return pcd.voxel_down_sample(voxel) if voxel > 0 else pcd
+
+
+def _footprints(clouds: list[np.ndarray], plane: TablePlane, cell: float) -> tuple[list[np.ndarray], np.ndarray]:
+    """Rasterise clouds seen from above (projected on the table plane) onto one shared grid.
+
+    Seen from above, an upright object's top face and sides fall on its footprint whatever the
+    camera's view, so footprints compare across views where raw visible surfaces do not.
+    """
+    e1, e2 = plane.basis()
+    flat = [np.stack([c @ e1, c @ e2], axis=1) for c in clouds]
+    every = np.concatenate([f for f in flat if len(f)])
+    pad = 4 * cell + 0.02
+    lo = every.min(axis=0) - pad
+    size = np.ceil((every.max(axis=0) + pad - lo) / cell).astype(int) + 1
+    masks = []
+    kernel = np.ones((3, 3), np.uint8)
+    for f in flat:
+        m = np.zeros((size[1], size[0]), np.uint8)
+        if len(f):
+            idx = np.rint((f - lo) / cell).astype(int)
+            m[idx[:, 1], idx[:, 0]] = 1
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kernel)
+        masks.append(m.astype(bool))
+    return masks, lo
+
+
+def _footprint_score(src2: np.ndarray, dst2: np.ndarray, t2: tuple[np.ndarray, np.ndarray], cap: float) -> float:
+    moved = src2 @ t2[0].T + t2[1]
+    d1, _ = cKDTree(dst2).query(moved)
+    d2, _ = cKDTree(moved).query(dst2)
+    return 0.5 * float(np.minimum(d1, cap).mean() + np.minimum(d2, cap).mean())
+
+
+def register(
+    real: np.ndarray,
+    goal: np.ndarray,
+    plane: TablePlane,
+    *,
+    real_core: np.ndarray | None = None,
+    goal_core: np.ndarray | None = None,
+    real_footprint: np.ndarray | None = None,
+    goal_footprint: np.ndarray | None = None,
+    voxel: float = 0.002,
+    max_corr: float | None = None,
+    iterations: int = 60,
+    cell: float | None = None,
+) -> SpatialFit:
+    """Real -> goal cloud transform, a turn about the table normal plus a translation.
+
+    1. Start: both clouds (cores, and the densified `*_footprint` clouds if given) are seen from
+       above as footprints on the table plane; the planar fit (centroid + principal axis, its
+       180-degree twin, outline ICP, best residual) gives the turn and shift, the tops' heights the
+       offset along the normal.
+    2. Open3D point-to-point ICP refines that start in 3-D; its rotation is projected onto a turn
+       about the normal (objects stay upright) and refined under that constraint.
+    3. The refinement is kept only if it does not worsen the footprint agreement: visible surfaces
+       differ between views (other sides show), so 3-D residuals alone can prefer a wrong pose.
+    """
+    src_pcd, dst_pcd = _cloud(real, voxel), _cloud(goal, voxel)
+    src, dst = np.asarray(src_pcd.points), np.asarray(dst_pcd.points)
+    rot = plane.table_from_camera_rotation()
+    n = plane.normal
+    extent = float(np.linalg.norm(np.ptp(real, axis=0)))
+    corr = max_corr if max_corr is not None else float(np.clip(0.2 * extent, 0.008, 0.03))
+    if cell is None:
+        cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
+    cores = [
+        real_core if real_core is not None else np.empty((0, 3)),
+        goal_core if goal_core is not None else np.empty((0, 3)),
+    ]
+    fr = real if real_footprint is None else real_footprint
+    fg = goal if goal_footprint is None else goal_footprint
+    (m_r, m_g, c_r, c_g), lo = _footprints([fr, fg, *cores], plane, cell)
+    fit2 = fit_planar(describe("real", 0, m_r, c_r), describe("goal", 0, m_g, c_g))
+    r2 = fit2.rotation
+    t2 = lo + fit2.translation * cell - r2 @ lo
+    heights_r, heights_g = real @ n, goal @ n
+    init_tab = np.eye(4)
+    init_tab[:2, :2], init_tab[:2, 3] = r2, t2
+    # Tops are visible from any view, unlike sides: their heights give the offset along the normal.
+    init_tab[2, 3] = float(np.quantile(heights_g, 0.95) - np.quantile(heights_r, 0.95))
+    init = np.eye(4)
+    init[:3, :3] = rot.T @ init_tab[:3, :3] @ rot
+    init[:3, 3] = rot.T @ init_tab[:3, 3]
+
+    method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
+    criteria = o3d.pipelines.registration.ICPConvergenceCriteria(1e-7, 1e-7, iterations)
+    res = o3d.pipelines.registration.registration_icp(src_pcd, dst_pcd, corr, init, method, criteria)
+    t = np.asarray(res.transformation).copy()
+    cs = src.mean(axis=0)
+    r_c = rotation_about(n, angle_about(t[:3, :3], n))
+    t[:3, 3] = t[:3, :3] @ cs + t[:3, 3] - r_c @ cs
+    t[:3, :3] = r_c
+    t = _constrained_refine(src, dst, t, plane, corr)
+
+    e1, e2 = plane.basis()
+    src2, dst2 = np.stack([src @ e1, src @ e2], 1), np.stack([dst @ e1, dst @ e2], 1)
+
+    def planar_part(tr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tt = rot @ tr[:3, :3] @ rot.T
+        return tt[:2, :2], (rot @ tr[:3, 3])[:2]
+
+    s_init = _footprint_score(src2, dst2, planar_part(init), corr)
+    s_icp = _footprint_score(src2, dst2, planar_part(t), corr)
+    best = t if s_icp <= s_init + 0.1 * cell else init
+    score = min(s_icp, s_init) if best is t else s_init
+    ev = o3d.pipelines.registration.evaluate_registration(src_pcd, dst_pcd, corr, best)
+    return SpatialFit(best, angle_about(best[:3, :3], n), float(ev.fitness), float(ev.inlier_rmse), score, init)

@@ -1,0 +1,162 @@
+"""Result types of the matcher, with plain-JSON views for the HTTP adapter."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+NO_GOAL_INSTANCE = "no_goal_instance"
+NO_REAL_INSTANCE = "no_real_instance"
+EMPTY_REPRESENTATION = "empty_representation"
+DEPTH_MISSING = "depth_missing"
+WORD_NOT_IN_GOAL = "word_not_in_goal"
+WORD_NOT_IN_REAL = "word_not_in_real"
+REASONS: tuple[str, ...] = (
+    NO_GOAL_INSTANCE,
+    NO_REAL_INSTANCE,
+    EMPTY_REPRESENTATION,
+    DEPTH_MISSING,
+    WORD_NOT_IN_GOAL,
+    WORD_NOT_IN_REAL,
+)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels (OpenCV convention: pixel centres at integer coordinates)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+@dataclass
+class Pose:
+    """Position (camera frame, metres; or [u, v, 0] pixels) and orientation quaternion [qx, qy, qz, qw]."""
+
+    position: np.ndarray
+    orientation: np.ndarray
+
+    def to_dict(self) -> dict:
+        """JSON-ready lists."""
+        return {"position": [float(v) for v in self.position], "orientation": [float(v) for v in self.orientation]}
+
+
+@dataclass
+class ObjectMatch:
+    """One real instance paired with a goal instance, and how the robot moves it.
+
+    `transform` maps real points to goal points (camera frame, metres; in 3-DoF pixel mode it acts on
+    [u, v, 0, 1]). `delta` is the pick point's displacement in the table frame (x along the camera's x
+    projected on the table, z along the table normal towards the camera) and `theta` the turn about
+    that normal, counter-clockwise seen from the camera side. `rmse` is in the fit's space: pixels for
+    3-DoF, metres for 6-DoF; `fitness` is the share of real points with a goal point within tolerance.
+    `pick_pixel` and `place_pixel` are the real and goal instance centroids [u, v], for drawing.
+    """
+
+    word: str
+    instance: int
+    goal_instance: int
+    pick: Pose
+    place: Pose
+    transform: np.ndarray
+    delta: dict[str, float]
+    fitness: float
+    rmse: float
+    cost: float
+    units: str
+    pick_pixel: tuple[float, float] = (0.0, 0.0)
+    place_pixel: tuple[float, float] = (0.0, 0.0)
+
+    def to_dict(self) -> dict:
+        """JSON-ready view."""
+        return {
+            "word": self.word,
+            "instance": self.instance,
+            "goal_instance": self.goal_instance,
+            "pick": self.pick.to_dict(),
+            "place": self.place.to_dict(),
+            "transform": [[float(v) for v in row] for row in self.transform],
+            "delta": {k: float(v) for k, v in self.delta.items()},
+            "fitness": float(self.fitness),
+            "rmse": float(self.rmse),
+            "cost": float(self.cost),
+            "units": self.units,
+            "pick_pixel": [float(v) for v in self.pick_pixel],
+            "place_pixel": [float(v) for v in self.place_pixel],
+        }
+
+
+@dataclass
+class Unmatched:
+    """An instance (or a whole side's word, instance None) that gets no move, and why (one of REASONS)."""
+
+    word: str
+    side: str
+    instance: int | None
+    reason: str
+    detail: str = ""
+
+    def to_dict(self) -> dict:
+        """JSON-ready view."""
+        return {
+            "word": self.word,
+            "side": self.side,
+            "instance": self.instance,
+            "reason": self.reason,
+            "detail": self.detail,
+        }
+
+
+@dataclass
+class DepthAlignment:
+    """Robust least-squares map real ~= scale * goal + shift, fitted on table pixels."""
+
+    scale: float
+    shift: float
+    inliers: int
+    total: int
+    rmse: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready view."""
+        return {
+            "scale": self.scale,
+            "shift": self.shift,
+            "inliers": self.inliers,
+            "total": self.total,
+            "rmse": self.rmse,
+        }
+
+
+@dataclass
+class MatchResult:
+    """Everything the matcher found: matched objects, unmatched instances, and (6-DoF) the depth fit."""
+
+    mode: str
+    objects: list[ObjectMatch] = field(default_factory=list)
+    unmatched: list[Unmatched] = field(default_factory=list)
+    depth_alignment: DepthAlignment | None = None
+    table_plane: tuple[np.ndarray, float] | None = None
+
+    def get(self, word: str, instance: int) -> ObjectMatch | None:
+        """The match of real instance `instance` of `word`, if any."""
+        for m in self.objects:
+            if m.word == word and m.instance == instance:
+                return m
+        return None
+
+    def to_dict(self) -> dict:
+        """JSON-ready view."""
+        plane = None
+        if self.table_plane is not None:
+            plane = {"normal": [float(v) for v in self.table_plane[0]], "offset": float(self.table_plane[1])}
+        return {
+            "mode": self.mode,
+            "objects": [m.to_dict() for m in self.objects],
+            "unmatched": [u.to_dict() for u in self.unmatched],
+            "depth_alignment": None if self.depth_alignment is None else self.depth_alignment.to_dict(),
+            "table_plane": plane,
+        }

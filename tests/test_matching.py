@@ -1,0 +1,457 @@
+"""Matching: oracle representations of synthetic scenes, known transforms recovered, bad input named."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+
+from paca.errors import InputError
+from paca.matching import (
+    DEPTH_MISSING,
+    EMPTY_REPRESENTATION,
+    NO_GOAL_INSTANCE,
+    NO_REAL_INSTANCE,
+    WORD_NOT_IN_GOAL,
+    WORD_NOT_IN_REAL,
+    MatchResult,
+    ObjectMatch,
+    TablePlane,
+    align_depth,
+    angle_about,
+    fit_table_plane,
+    match,
+    matrix_from_quaternion,
+    quaternion_from_matrix,
+    register,
+    rigid_fit_2d,
+    rotation_about,
+    split_instances,
+)
+from paca.scenes import PlanarMove, Scene, make_goal_pair, oblique_camera, top_down_camera
+
+
+def oracle(scene: Scene, erode: int = 3, drop: dict[str, list[int]] | None = None) -> dict[str, dict]:
+    """R(w) from ground truth: region = the union of the word's masks, core = those masks eroded."""
+    out = {}
+    kernel = np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)
+    for word, masks in scene.masks.items():
+        region = np.zeros(masks[0].shape, dtype=bool)
+        core = np.zeros_like(region)
+        for i, m in enumerate(masks):
+            if drop and i in drop.get(word, []):
+                continue
+            region |= m
+            core |= cv2.erode(m.astype(np.uint8), kernel).astype(bool)
+        out[word] = {"region": region, "core": core}
+    return out
+
+
+def scene_instance(scene: Scene, word: str, pixel: tuple[float, float]) -> int:
+    """Which of the scene's instances of `word` a matcher instance is (its centroid lies on the mask)."""
+    u, v = (round(c) for c in pixel)
+    hits = [i for i, m in enumerate(scene.masks[word]) if m[v, u]]
+    assert len(hits) == 1, (word, pixel, hits)
+    return hits[0]
+
+
+def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
+    r = a[:3, :3].T @ b[:3, :3]
+    return math.degrees(math.acos(float(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def relative_depth(depth: np.ndarray, scale: float = 1.0, shift: float = 0.0) -> np.ndarray:
+    """Affine-invariant depth like Marigold's: (d - dmin) / range, then any affine map; far for no reading."""
+    valid = depth > 0
+    d = depth.astype(np.float64)
+    rel = (d - d[valid].min()) / np.ptp(d[valid])
+    return np.where(valid, scale * rel + shift, scale + shift)
+
+
+def expected_goal_pixels(real: Scene, word: str, inst: int, camera_transform: np.ndarray) -> tuple:
+    """Real mask pixels and where the true move sends them, through the clean real depth."""
+    cam = real.camera
+    vv, uu = np.nonzero(real.masks[word][inst])
+    z = real.depth_clean[vv, uu].astype(np.float64)
+    pts = np.stack([(uu - cam.cx) / cam.fx * z, (vv - cam.cy) / cam.fy * z, z], axis=1)
+    moved = pts @ camera_transform[:3, :3].T + camera_transform[:3, 3]
+    proj = np.stack([cam.fx * moved[:, 0] / moved[:, 2] + cam.cx, cam.fy * moved[:, 1] / moved[:, 2] + cam.cy], 1)
+    return np.stack([uu, vv], axis=1).astype(np.float64), proj
+
+
+# --- 3-DoF -------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def dining_pair():
+    cam = top_down_camera(256)
+    return make_goal_pair(["plate", "fork", "knife", "spoon"], camera=cam, seed=3, min_visible=0.98)
+
+
+def test_3dof_pixels_recovers_known_moves(dining_pair) -> None:
+    real, goal, truth = dining_pair
+    res = match(oracle(goal), oracle(real), mode="3dof")
+    assert isinstance(res, MatchResult) and not res.unmatched
+    assert len(res.objects) == 4
+    for m in res.objects:
+        assert m.units == "px"
+        inst = scene_instance(real, m.word, m.pick_pixel)
+        gt = truth[real.find(m.word, inst)]
+        src, expected = expected_goal_pixels(real, m.word, inst, gt.camera_transform)
+        got = src @ m.transform[:2, :2].T + m.transform[:2, 3]
+        if m.word == "plate":  # round: only where its centre goes is defined
+            got, expected = got.mean(0, keepdims=True), expected.mean(0, keepdims=True)
+        err = float(np.linalg.norm(got - expected, axis=1).mean())
+        assert err < 1.5, (m.word, err)
+        if m.word != "plate":  # a plate is round: any turn fits it
+            assert abs(math.degrees(wrap(m.delta["theta"] - gt.move.dtheta))) < 2.0, m.word
+        assert m.fitness > 0.9
+        np.testing.assert_allclose(m.place.position, m.transform[:3, :3] @ m.pick.position + m.transform[:3, 3])
+
+
+def test_3dof_metric_with_depth(dining_pair) -> None:
+    real, goal, truth = dining_pair
+    res = match(oracle(goal), oracle(real), mode="3dof", real_depth=real.depth, intrinsics=real.intrinsics)
+    n, d = res.table_plane
+    np.testing.assert_allclose(n, real.table_plane[0], atol=1e-4)
+    assert d == pytest.approx(real.table_plane[1], abs=1e-4)
+    for m in res.objects:
+        assert m.units == "m"
+        gt = truth[real.find(m.word, scene_instance(real, m.word, m.pick_pixel))]
+        # The pick point (top surface centre) goes where the true move sends it, within 5 mm.
+        np.testing.assert_allclose(
+            m.place.position, (gt.camera_transform @ np.append(m.pick.position, 1))[:3], atol=5e-3
+        )
+        if m.word != "plate":
+            assert abs(math.degrees(wrap(m.delta["theta"] - gt.move.dtheta))) < 2.0
+        assert abs(m.delta["z"]) < 1e-9
+        # The quaternions are the grasp frame before and after the turn about the normal.
+        r_pick, r_place = matrix_from_quaternion(m.pick.orientation), matrix_from_quaternion(m.place.orientation)
+        np.testing.assert_allclose(r_place, m.transform[:3, :3] @ r_pick, atol=1e-9)
+        np.testing.assert_allclose(r_pick[:, 2], -n, atol=1e-9)
+
+
+def test_3dof_180_degree_ambiguity() -> None:
+    cam = top_down_camera(256)
+    moves = [PlanarMove(0.12, 0.02, math.radians(172.0)), PlanarMove(-0.05, 0.1, math.radians(178.0))]
+    real, goal, truth = make_goal_pair(
+        ["spoon", "keyboard"], camera=cam, seed=1, poses=[(-0.2, 0.15, 0.3), (0.05, -0.15, 0.0)], moves=moves
+    )
+    res = match(oracle(goal), oracle(real))
+    spoon, keyboard = res.get("spoon", 0), res.get("keyboard", 0)
+    # The spoon is asymmetric: the turn must not come out flipped by pi.
+    assert abs(math.degrees(wrap(spoon.delta["theta"] - moves[0].dtheta))) < 2.0
+    # The keyboard is a symmetric box: theta or theta - pi are both right, and the outline must overlay.
+    err = min(abs(wrap(keyboard.delta["theta"] - moves[1].dtheta)), abs(wrap(keyboard.delta["theta"])))
+    assert math.degrees(err) < 2.0
+    vv, uu = np.nonzero(real.masks["keyboard"][0])
+    moved = np.stack([uu, vv], 1) @ keyboard.transform[:2, :2].T + keyboard.transform[:2, 3]
+    mi = np.clip(np.rint(moved).astype(int), 0, 255)
+    assert goal.masks["keyboard"][0][mi[:, 1], mi[:, 0]].mean() > 0.97
+    assert truth[1].move.dtheta == pytest.approx(moves[1].dtheta)
+
+
+def test_two_apples_assigned_by_shape_not_travel() -> None:
+    cam = top_down_camera(256)
+    # Apples swap places (plus a shift): pairing by travel distance would cross them over.
+    real, goal, truth = make_goal_pair(
+        ["apple", "apple"],
+        camera=cam,
+        seed=0,
+        size_jitter=0.15,
+        poses=[(-0.12, 0.0, 0.0), (0.12, 0.0, 0.0)],
+        moves=[PlanarMove(0.21, 0.06, 0.5), PlanarMove(-0.21, -0.06, -0.3)],
+    )
+    scales = [o.extra["scale"] for o in real.objects]
+    assert abs(scales[0] - scales[1]) > 0.08
+    res = match(oracle(goal), oracle(real))
+    assert len(res.objects) == 2 and not res.unmatched
+    for m in res.objects:
+        inst = scene_instance(real, "apple", m.pick_pixel)
+        goal_inst = scene_instance(goal, "apple", m.place_pixel)
+        assert inst == goal_inst
+        gt = truth[inst]
+        src, expected = expected_goal_pixels(real, "apple", inst, gt.camera_transform)
+        got = src @ m.transform[:2, :2].T + m.transform[:2, 3]
+        # 6 cm tall apples show more or less side wall depending on where they stand: a pixel-space
+        # rigid model is off by up to a few pixels for tall objects (flat ones: see above, < 1.5 px).
+        assert np.linalg.norm(got.mean(0) - expected.mean(0)) < 3.0
+
+
+def test_three_real_apples_two_goal() -> None:
+    cam = top_down_camera(256)
+    real, goal, _ = make_goal_pair(["apple", "apple", "apple", "plate"], camera=cam, seed=4, size_jitter=0.15)
+    res = match(oracle(goal, drop={"apple": [1]}), oracle(real))
+    apples = [m for m in res.objects if m.word == "apple"]
+    assert len(apples) == 2
+    lone = [u for u in res.unmatched if u.word == "apple"]
+    assert len(lone) == 1 and lone[0].reason == NO_GOAL_INSTANCE and lone[0].side == "real"
+    # The real apple left over is the one whose goal was removed (sizes differ by seed).
+    assert all(
+        scene_instance(real, "apple", m.pick_pixel) == scene_instance(goal, "apple", m.place_pixel) for m in apples
+    )
+    # And the other way round: two real, three goal.
+    res = match(oracle(goal), oracle(real, drop={"apple": [0]}))
+    assert [u.reason for u in res.unmatched] == [NO_REAL_INSTANCE]
+
+
+def test_unmatched_reasons_for_missing_and_empty_words() -> None:
+    cam = top_down_camera(128)
+    real, goal, _ = make_goal_pair(["apple", "orange", "plate"], camera=cam, seed=2)
+    g, r = oracle(goal), oracle(real)
+    del g["orange"]
+    r["banana"] = {"region": np.zeros((128, 128), bool), "core": np.zeros((128, 128), bool)}
+    g["banana"] = dict(r["banana"])
+    g["banana"]["region"] = g["banana"]["region"].copy()
+    g["banana"]["region"][60:70, 60:70] = True
+    g["cup"] = {"region": np.zeros((128, 128), bool), "core": None}
+    g["cup"]["region"][5:7, 5:7] = True  # a 4 px speck: below min_area
+    res = match(g, r)
+    reasons = {(u.word, u.side, u.reason) for u in res.unmatched}
+    assert ("orange", "real", WORD_NOT_IN_GOAL) in reasons
+    assert ("banana", "real", EMPTY_REPRESENTATION) in reasons
+    assert ("banana", "goal", NO_REAL_INSTANCE) in reasons
+    assert not any(u.word == "cup" for u in res.unmatched)  # specks are not instances
+    assert {m.word for m in res.objects} == {"apple", "plate"}
+    g2 = {"pear": {"region": g["banana"]["region"], "core": None}}
+    res = match(g2, {})
+    assert [(u.word, u.reason) for u in res.unmatched] == [("pear", WORD_NOT_IN_REAL)]
+    assert res.to_dict()["unmatched"][0]["reason"] == WORD_NOT_IN_REAL
+
+
+def test_split_instances_drops_specks() -> None:
+    region = np.zeros((64, 64), bool)
+    region[5:15, 5:15] = True
+    region[40:50, 30:45] = True
+    region[60, 60] = True
+    core = np.zeros_like(region)
+    core[8:12, 8:12] = True
+    insts = split_instances("apple", region, core, min_area=20)
+    assert [i.area for i in insts] == [100, 150]
+    assert insts[0].core.sum() == 16 and insts[1].core.sum() == 0
+    np.testing.assert_allclose(insts[1].centroid, [37.0, 44.5])
+    assert math.degrees(abs(insts[1].angle)) < 1e-6
+
+
+# --- 6-DoF -------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def oblique_pair():
+    # Within the D405's working range (0.07-0.5 m ideal), no object hiding another.
+    cam = oblique_camera(256, tilt_deg=40, distance=0.45)
+    return make_goal_pair(["fork", "spoon", "book", "mug", "apple"], camera=cam, seed=8, noise=True, min_visible=0.98)
+
+
+def test_6dof_recovers_3d_transforms(oblique_pair) -> None:
+    real, goal, truth = oblique_pair
+    goal_rel = relative_depth(goal.depth_clean, scale=1.0, shift=0.0)
+    res = match(
+        oracle(goal), oracle(real), mode="6dof", real_depth=real.depth, goal_depth=goal_rel, intrinsics=real.intrinsics
+    )
+    al = res.depth_alignment
+    valid = goal.depth_clean > 0
+    true_scale = float(np.ptp(goal.depth_clean[valid]))
+    assert al.scale == pytest.approx(true_scale, rel=0.01)
+    assert al.shift == pytest.approx(float(goal.depth_clean[valid].min()), abs=2e-3)
+    assert al.inliers > 0.8 * al.total
+    assert not res.unmatched and len(res.objects) == 5
+    for m in res.objects:
+        inst = scene_instance(real, m.word, m.pick_pixel)
+        obj = real.objects[real.find(m.word, inst)]
+        gt = truth[real.find(m.word, inst)]
+        centre = real.poses[m.word][inst].camera_from_object @ np.array([0.0, 0.0, obj.top / 2, 1.0])
+        err = np.linalg.norm((m.transform @ centre)[:3] - (gt.camera_transform @ centre)[:3])
+        assert err < 0.01, (m.word, err)
+        rot_err = rotation_error_deg(m.transform, gt.camera_transform)
+        if m.word == "book":  # a box: its spine is 1 mm proud, so a half turn fits as well
+            rot_err = min(rot_err, 180.0 - rot_err)
+        if m.word not in ("apple", "mug"):  # round; a mug's handle may face away from the camera
+            assert rot_err < 3.0, (m.word, rot_err)
+        # Only a turn about the table normal: the normal is its axis.
+        n = res.table_plane[0]
+        np.testing.assert_allclose(m.transform[:3, :3] @ n, n, atol=1e-9)
+        assert m.fitness > 0.5 and m.rmse < 0.008
+
+
+def test_6dof_depth_missing_and_affine_goal(oblique_pair) -> None:
+    real, goal, _ = oblique_pair
+    depth = real.depth.copy()
+    depth[real.masks["mug"][0]] = 0.0
+    goal_rel = relative_depth(goal.depth_clean, scale=2.5, shift=-0.7)
+    reps_g, reps_r = oracle(goal), oracle(real)
+    reps_g = {w: reps_g[w] for w in ("mug", "book")}
+    reps_r = {w: reps_r[w] for w in ("mug", "book")}
+    res = match(reps_g, reps_r, mode="6dof", real_depth=depth, goal_depth=goal_rel, intrinsics=real.intrinsics)
+    assert [(u.word, u.reason) for u in res.unmatched] == [("mug", DEPTH_MISSING)]
+    assert [m.word for m in res.objects] == ["book"]
+    valid = goal.depth_clean > 0
+    assert res.depth_alignment.scale == pytest.approx(float(np.ptp(goal.depth_clean[valid])) / 2.5, rel=0.01)
+
+
+# --- bad input ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small():
+    real, goal, _ = make_goal_pair(["apple", "plate"], camera=oblique_camera(96, tilt_deg=40), seed=0)
+    return real, goal
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda g, r, kw: g["apple"].update(region=np.zeros((50, 50), bool)), "goal.objects.apple.region"),
+        (lambda g, r, kw: r["apple"].update(core=np.zeros((96, 97), bool)), "real.objects.apple.core"),
+        (lambda g, r, kw: r["plate"].pop("region"), "real.objects.plate.region"),
+        (lambda g, r, kw: kw.update(real_depth=np.full((96, 96), np.nan)), "real.depth"),
+        (lambda g, r, kw: kw.update(real_depth=np.zeros((96, 96))), "real.depth"),
+        (lambda g, r, kw: kw.update(real_depth=np.ones((96, 95))), "real.depth"),
+        (lambda g, r, kw: kw.update(goal_depth=None), "goal.depth"),
+        (lambda g, r, kw: kw.update(goal_depth=np.full((96, 96), 0.3)), "goal.depth"),
+        (lambda g, r, kw: kw.update(intrinsics=(0.0, 80.0, 48.0, 48.0)), "intrinsics.fx"),
+        (lambda g, r, kw: kw.update(intrinsics={"fx": 80.0, "fy": -1.0, "cx": 48.0, "cy": 48.0}), "intrinsics.fy"),
+        (lambda g, r, kw: kw.update(intrinsics=None), "intrinsics"),
+        (lambda g, r, kw: kw.update(mode="4dof"), "mode"),
+        (lambda g, r, kw: (g.clear(), r.clear()), "real.objects"),
+    ],
+)
+def test_bad_input_names_the_field(small, mutate, field) -> None:
+    real, goal = small
+    g, r = oracle(goal), oracle(real)
+    g = {w: dict(v) for w, v in g.items()}
+    r = {w: dict(v) for w, v in r.items()}
+    kw = {
+        "mode": "6dof",
+        "real_depth": real.depth,
+        "goal_depth": relative_depth(goal.depth_clean),
+        "intrinsics": real.intrinsics,
+    }
+    mutate(g, r, kw)
+    with pytest.raises(InputError) as exc:
+        match(g, r, **kw)
+    assert exc.value.field == field
+
+
+def test_good_small_input_runs(small) -> None:
+    real, goal = small
+    res = match(
+        oracle(goal),
+        oracle(real),
+        mode="6dof",
+        real_depth=real.depth,
+        goal_depth=relative_depth(goal.depth_clean),
+        intrinsics=real.intrinsics,
+    )
+    assert {m.word for m in res.objects} == {"apple", "plate"}
+    assert all(isinstance(m, ObjectMatch) for m in res.objects)
+    d = res.to_dict()
+    assert set(d["objects"][0]["delta"]) == {"x", "y", "z", "theta"}
+    assert len(d["objects"][0]["pick"]["orientation"]) == 4
+
+
+# --- small geometry units, Open3D-test style ---------------------------------------------------------------
+
+
+def _tiny_cloud() -> np.ndarray:
+    # An L-shaped, non-symmetric patch of points 2 mm apart on a plane z = 0.5, plus a raised ridge.
+    xs, ys = np.meshgrid(np.arange(0.0, 0.06, 0.002), np.arange(0.0, 0.02, 0.002))
+    base = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 0.5)], 1)
+    arm = base[:, [1, 0, 2]] + [0.0, 0.02, 0.0]
+    ridge = base[base[:, 1] < 0.004] + [0.0, 0.0, -0.01]
+    return np.concatenate([base, arm, ridge])
+
+
+def test_register_tiny_cloud_known_transform() -> None:
+    src = _tiny_cloud()
+    n = np.array([0.0, 0.0, -1.0])  # table normal towards a camera at the origin, table at z = 0.52
+    t = np.eye(4)
+    t[:3, :3] = rotation_about(n, 0.35)
+    t[:3, 3] = [0.01, -0.008, 0.0]
+    dst = src @ t[:3, :3].T + t[:3, 3]
+    fit = register(src, dst, TablePlane(n, 0.52, 0), voxel=0.0)
+    np.testing.assert_allclose(fit.transform, t, atol=1e-6)
+    assert fit.theta == pytest.approx(0.35, abs=1e-6)
+    assert fit.fitness == pytest.approx(1.0) and fit.rmse < 1e-6
+
+
+def test_open3d_icp_agrees_on_tiny_cloud() -> None:
+    src = np.random.default_rng(3).uniform([-0.03, -0.02, 0.48], [0.05, 0.02, 0.5], size=(300, 3))
+    t = np.eye(4)
+    t[:3, :3] = rotation_about(np.array([0.0, 0.0, 1.0]), 0.05)
+    t[:3, 3] = [0.002, 0.001, 0.0]
+    a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
+    b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src @ t[:3, :3].T + t[:3, 3]))
+    res = o3d.pipelines.registration.registration_icp(
+        a,
+        b,
+        0.01,
+        np.eye(4),
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(1e-9, 1e-9, 200),
+    )
+    np.testing.assert_allclose(np.asarray(res.transformation), t, atol=1e-6)
+
+
+def test_angle_about_projects_rotation_on_axis() -> None:
+    n = np.array([0.0, -0.6, 0.8])
+    r = rotation_about(n, 0.7)
+    assert angle_about(r, n) == pytest.approx(0.7)
+    tilt = rotation_about(np.array([1.0, 0.0, 0.0]), 0.02)
+    assert angle_about(tilt @ r, n) == pytest.approx(0.7, abs=0.02)
+
+
+def test_quaternion_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        r = rotation_about(axis / np.linalg.norm(axis), float(rng.uniform(-np.pi, np.pi)))
+        q = quaternion_from_matrix(r)
+        assert q[3] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
+        np.testing.assert_allclose(matrix_from_quaternion(q), r, atol=1e-12)
+    np.testing.assert_allclose(quaternion_from_matrix(np.eye(3)), [0, 0, 0, 1])
+
+
+def test_rigid_fit_2d_exact() -> None:
+    src = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 3.0]])
+    c, s = math.cos(1.0), math.sin(1.0)
+    r_true = np.array([[c, -s], [s, c]])
+    r, t = rigid_fit_2d(src, src @ r_true.T + [3.0, -1.0])
+    np.testing.assert_allclose(r, r_true, atol=1e-12)
+    np.testing.assert_allclose(t, [3.0, -1.0], atol=1e-12)
+
+
+def test_align_depth_rejects_outliers() -> None:
+    rng = np.random.default_rng(1)
+    goal = rng.uniform(0.0, 1.0, size=(60, 60))
+    real = 0.3 * goal + 0.45 + rng.normal(0, 0.0005, size=goal.shape)
+    real[:10] = 0.9  # clutter the mask missed
+    real[10:12] = 0.0  # holes
+    al = align_depth(goal, real, np.ones_like(goal, bool), threshold=0.003)
+    assert al.scale == pytest.approx(0.3, abs=2e-3) and al.shift == pytest.approx(0.45, abs=1e-3)
+    assert al.inliers == pytest.approx(48 * 60, rel=0.02) and al.total == 58 * 60
+
+
+def test_fit_table_plane_tiny() -> None:
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-0.2, 0.2, size=(500, 2))
+    n = np.array([0.0, -math.sin(0.6), -math.cos(0.6)])
+    d = 0.55
+    # Points on n . p + d = 0: p = xy in-plane coordinates along e1, e2 plus the foot -d n.
+    e1 = np.array([1.0, 0.0, 0.0])
+    e2 = np.cross(n, e1)
+    pts = -d * n + xy[:, :1] * e1 + xy[:, 1:] * e2
+    pts = np.concatenate([pts, pts[:50] + 0.05 * n])  # an object on top
+    plane = fit_table_plane(pts, 0.002)
+    np.testing.assert_allclose(plane.normal, n, atol=1e-9)
+    assert plane.offset == pytest.approx(d, abs=1e-9) and plane.inliers == 500
+    b1, b2 = plane.basis()
+    np.testing.assert_allclose(b1, e1, atol=1e-9)
+    np.testing.assert_allclose(b2, e2, atol=1e-9)
