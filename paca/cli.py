@@ -7,7 +7,7 @@ import asyncio
 import logging
 import sys
 
-SERVICES = ("generator", "attention")
+SERVICES = ("generator", "attention", "matcher")
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -15,7 +15,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     names = list(dict.fromkeys(args.names))
     if args.port is not None and len(names) > 1:
-        print("--port applies to a single service; set PACA_GENERATOR_PORT and PACA_ATTENTION_PORT instead",
+        print("--port applies to a single service; set PACA_GENERATOR_PORT, PACA_ATTENTION_PORT, PACA_MATCHER_PORT",
               file=sys.stderr)
         return 2
     apps = []
@@ -23,6 +23,9 @@ def _serve(args: argparse.Namespace) -> int:
         if name == "generator":
             from services.generator.app import create_app
             from services.generator.settings import GeneratorSettings as Settings
+        elif name == "matcher":
+            from services.matcher.app import create_app
+            from services.matcher.settings import MatcherSettings as Settings
         else:
             from services.attention.app import create_app
             from services.attention.settings import AttentionSettings as Settings
@@ -31,7 +34,7 @@ def _serve(args: argparse.Namespace) -> int:
         port = args.port if args.port is not None else settings.port
         # Services in one process with the same weights share one engine (one model, one queue).
         apps.append((create_app(settings), host, port))
-        print(f"paca {name}: http://{host}:{port}  (model {settings.model})", flush=True)
+        print(f"paca {name}: http://{host}:{port}  ({getattr(settings, 'model', 'cpu')})", flush=True)
     asyncio.run(serve(apps, log_level=args.log_level))
     return 0
 
@@ -47,7 +50,7 @@ def _demo(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="paca", description="PACA: tidy a table from a sentence")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("serve", help="run services: generator, attention (several names share one model)")
+    p = sub.add_parser("serve", help="run services (several names: one process, one shared model)")
     p.add_argument("names", nargs="+", choices=SERVICES)
     p.add_argument("--host", default=None)
     p.add_argument("--port", type=int, default=None)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, Field
 
 from paca import codec
@@ -88,3 +89,101 @@ def representations_out(reps: dict[str, Representation], maps: bool) -> dict[str
 
 def finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
+
+
+# -- matcher ---------------------------------------------------------------------------------------
+class RepresentationIn(BaseModel):
+    region: str = Field(description="8-bit PNG mask, 255 inside (as generator and attention return it)")
+    core: str | None = Field(None, description="8-bit PNG mask, 255 inside; optional")
+
+
+class Intrinsics(BaseModel):
+    fx: float = Field(gt=0, description="focal length in pixels")
+    fy: float = Field(gt=0, description="focal length in pixels")
+    cx: float
+    cy: float
+
+
+class RealSide(BaseModel):
+    objects: dict[str, RepresentationIn]
+    depth: str | None = Field(None, description="16-bit PNG in millimetres, 0 = no reading")
+
+
+class GoalSide(BaseModel):
+    objects: dict[str, RepresentationIn]
+    depth: str | None = Field(None, description="16-bit PNG: relative [0, 1] as value / 65535, or millimetres")
+    depth_kind: Literal["relative", "metric"] = "relative"
+
+
+class MatchRequest(BaseModel):
+    mode: Mode = "3dof"
+    intrinsics: Intrinsics | None = Field(None, description="required for 6dof and for metres in 3dof")
+    real: RealSide
+    goal: GoalSide
+
+
+class PoseOut(BaseModel):
+    position: list[float] = Field(description="[x, y, z]: metres in the camera frame (pixels [u, v, 0] in 3dof "
+                                              "without depth)")
+    orientation: list[float] = Field(description="quaternion [qx, qy, qz, qw] in the camera frame")
+
+
+class ObjectMatchOut(BaseModel):
+    word: str
+    instance: int
+    goal_instance: int
+    pick: PoseOut
+    place: PoseOut
+    transform: list[list[float]] = Field(description="4x4, maps real points to goal points")
+    delta: dict[str, float] = Field(description="x, y, z in the table frame and theta about its normal (rad)")
+    fitness: float
+    rmse: float
+    units: str
+    pick_pixel: list[float]
+    place_pixel: list[float]
+
+
+class UnmatchedOut(BaseModel):
+    word: str
+    side: str
+    instance: int | None
+    reason: str
+    detail: str = ""
+
+
+class DepthAlignmentOut(BaseModel):
+    scale: float
+    shift: float
+    inliers: int
+
+
+class MatchResponse(BaseModel):
+    mode: Mode
+    objects: list[ObjectMatchOut]
+    unmatched: list[UnmatchedOut]
+    depth_alignment: DepthAlignmentOut | None = None
+    timings: dict[str, float] = {}
+
+
+def decode_side(objects: dict[str, RepresentationIn], side: str) -> dict[str, dict[str, np.ndarray | None]]:
+    out: dict[str, dict[str, np.ndarray | None]] = {}
+    for word, rep in objects.items():
+        base = f"{side}.objects.{word}"
+        out[word] = {"region": codec.decode_mask(rep.region, f"{base}.region"),
+                     "core": codec.decode_mask(rep.core, f"{base}.core") if rep.core else None}
+    return out
+
+
+def decode_goal_depth(data: str, kind: str) -> np.ndarray:
+    return codec.decode_map(data, "goal.depth") if kind == "relative" else codec.decode_depth_mm(data, "goal.depth")
+
+
+def match_response(result, timings: dict[str, float]) -> MatchResponse:
+    d = result.depth_alignment
+    return MatchResponse(
+        mode=result.mode,
+        objects=[ObjectMatchOut(**{k: v for k, v in m.to_dict().items() if k != "cost"}) for m in result.objects],
+        unmatched=[UnmatchedOut(**u.to_dict()) for u in result.unmatched],
+        depth_alignment=DepthAlignmentOut(scale=d.scale, shift=d.shift, inliers=d.inliers) if d else None,
+        timings=timings,
+    )

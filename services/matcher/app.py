@@ -1,0 +1,65 @@
+"""Matcher service: POST /v1/match (steps 4 and 5 of the method). CPU only, stateless."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, FastAPI, Request
+from starlette.concurrency import run_in_threadpool
+
+from paca import codec
+from paca.matching import match
+from proto.http import MatchRequest, MatchResponse, decode_goal_depth, decode_side, match_response
+from services.common.app import Metrics, install
+from services.common.engine import DeadlineExceeded
+from services.matcher.settings import MatcherSettings
+
+router = APIRouter(prefix="/v1", tags=["matcher"])
+
+
+def get_settings(request: Request) -> MatcherSettings:
+    return request.app.state.settings
+
+
+def get_slots(request: Request) -> asyncio.Semaphore:
+    return request.app.state.slots
+
+
+SettingsDep = Annotated[MatcherSettings, Depends(get_settings)]
+SlotsDep = Annotated[asyncio.Semaphore, Depends(get_slots)]
+
+
+def _match(req: MatchRequest) -> MatchResponse:
+    t0 = time.perf_counter()
+    real = decode_side(req.real.objects, "real")
+    goal = decode_side(req.goal.objects, "goal")
+    real_depth = codec.decode_depth_mm(req.real.depth, "real.depth") if req.real.depth else None
+    goal_depth = decode_goal_depth(req.goal.depth, req.goal.depth_kind) if req.goal.depth else None
+    t1 = time.perf_counter()
+    k = req.intrinsics
+    result = match(goal, real, mode=req.mode, real_depth=real_depth, goal_depth=goal_depth,
+                   intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind)
+    return match_response(result, {"decode": t1 - t0, "match": time.perf_counter() - t1})
+
+
+@router.post("/match")
+async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep) -> MatchResponse:
+    """Pair goal and real instances per word; pick and place poses for each pair."""
+    try:
+        async with asyncio.timeout(settings.request_timeout_s):
+            async with slots:
+                return await run_in_threadpool(_match, req)
+    except TimeoutError as exc:
+        raise DeadlineExceeded(f"no result within the {settings.request_timeout_s:g} s deadline") from exc
+
+
+def create_app(settings: MatcherSettings | None = None) -> FastAPI:
+    settings = settings or MatcherSettings()
+    app = FastAPI(title="PACA matcher", version="0.1.0")
+    app.state.settings = settings
+    app.state.slots = asyncio.Semaphore(settings.max_concurrency)
+    install(app, Metrics("matcher"), lambda: (True, "stateless; no model to load"))
+    app.include_router(router)
+    return app

@@ -1,0 +1,13 @@
+from __future__ import annotations
+
+from pydantic import AliasChoices, Field
+
+from services.common.settings import ServiceSettings
+
+
+class MatcherSettings(ServiceSettings):
+    """Step 4 on the CPU: instances, assignment, ICP, poses (`PACA_*` variables)."""
+
+    port: int = Field(8003, validation_alias=AliasChoices("PACA_MATCHER_PORT", "PACA_PORT"))
+    max_concurrency: int = Field(2, ge=1, description="matches computed at once; more wait")
+    request_timeout_s: float = Field(60.0, gt=0)
