@@ -15,7 +15,7 @@ from PIL import Image
 
 from paca.attention.representation import Representation
 from paca.goal import generate_goal
-from paca.models import ModelSpec, Models, load_models
+from paca.models import Models, ModelSpec, load_models
 from paca.real import invert_real
 from paca.scenes import make_scene, oblique_camera, top_down_camera
 

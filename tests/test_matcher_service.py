@@ -15,7 +15,8 @@ from tests.test_matching import oracle, relative_depth
 
 
 def wire(reps: dict) -> dict:
-    return {w: {"region": codec.encode_mask(r["region"]), "core": codec.encode_mask(r["core"])} for w, r in reps.items()}
+    return {w: {"region": codec.encode_mask(r["region"]), "core": codec.encode_mask(r["core"])}
+            for w, r in reps.items()}
 
 
 def intrinsics(scene) -> dict:

@@ -51,8 +51,8 @@ def _unet_kwargs(name: str) -> dict:
             cross_attention_dim=64,
             attention_head_dim=4,
         )
-    # UNet2DConditionModel's defaults are SD 1.5's UNet.
-    return dict(sample_size=64)
+    # UNet2DConditionModel's defaults are SD 1.5's UNet, but for the text width (CLIP ViT-L/14: 768).
+    return dict(sample_size=64, cross_attention_dim=768)
 
 
 def _vae_kwargs(name: str) -> dict:
