@@ -14,7 +14,9 @@ import numpy as np
 from PIL import Image
 
 from paca.attention.representation import Representation
+from paca.errors import InputError
 from paca.goal import generate_goal
+from paca.matching import match
 from paca.models import Models, ModelSpec, load_models
 from paca.real import invert_real
 from paca.scenes import make_scene, oblique_camera, top_down_camera
@@ -39,6 +41,29 @@ def overlay(rgb: np.ndarray, rep: Representation) -> np.ndarray:
     return out
 
 
+def arrows(rgb: np.ndarray, result) -> np.ndarray:
+    """Pick (circle) to place (arrow head) for every matched instance."""
+    out = np.ascontiguousarray(rgb.copy())
+    for m in result.objects:
+        p = tuple(int(round(v)) for v in m.pick_pixel)
+        q = tuple(int(round(v)) for v in m.place_pixel)
+        cv2.circle(out, p, 3, (255, 255, 0), -1)
+        cv2.arrowedLine(out, p, q, (255, 255, 0), 1, tipLength=0.2)
+        cv2.putText(out, m.word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
+    return out
+
+
+def plan(goal, real, scene, mode: str):
+    """Step 4 and 5 on the two representations; None with the reason when matching refuses them."""
+    reps = {side: {w: {"region": r.region, "core": r.core} for w, r in res.objects.items()}
+            for side, res in (("goal", goal), ("real", real))}
+    try:
+        return match(reps["goal"], reps["real"], mode=mode, real_depth=scene.depth,
+                     goal_depth=goal.depth if mode == "6dof" else None, intrinsics=scene.intrinsics), None
+    except InputError as exc:
+        return None, str(exc)
+
+
 def _save(path: Path, rgb: np.ndarray) -> None:
     Image.fromarray(rgb).save(path)
 
@@ -50,8 +75,15 @@ def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: 
     goal = generate_goal(models, prompt, OBJECTS, seed=seed, mode=mode, image=scene.rgb, steps=steps,
                          height=size, width=size, depth=mode == "6dof")
     real = invert_real(models, scene.rgb, prompt, OBJECTS, mode=mode, steps=steps)
+    t0 = time.perf_counter()
+    result, refused = plan(goal, real, scene, mode)
+    match_s = time.perf_counter() - t0
     d = out / mode
     d.mkdir(parents=True, exist_ok=True)
+    plan_json = result.to_dict() if result is not None else {"error": refused}
+    (d / "plan.json").write_text(json.dumps(plan_json, indent=2))
+    if result is not None:
+        _save(d / "pick_place.png", arrows(scene.rgb, result))
     _save(d / "real.png", scene.rgb)
     _save(d / "goal.png", goal.image)
     _save(d / "reconstruction.png", real.reconstruction)
@@ -66,7 +98,10 @@ def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: 
         "prompt": prompt,
         "psnr": real.psnr,
         "line_segments": goal.line_map.count if goal.line_map is not None else None,
-        "timings": {"goal": goal.timings, "real": real.timings},
+        "timings": {"goal": goal.timings, "real": real.timings, "match": match_s},
+        "matched": len(result.objects) if result is not None else 0,
+        "unmatched": [u.reason for u in result.unmatched] if result is not None else [],
+        "match_error": refused,
         "warnings": goal.warnings + real.warnings,
         "region_fraction": {
             side: {w: float(r.objects[w].region.mean()) for w in OBJECTS} for side, r in (("goal", goal),
@@ -86,7 +121,10 @@ def run_demo(out_dir: str | Path, spec: ModelSpec | None = None, size: int = 256
                "load_s": time.perf_counter() - t0, "modes": {}}
     for mode in ("3dof", "6dof"):
         summary["modes"][mode] = run_mode(models, mode, out, size, steps, seed)
-        print(f"{mode}: reconstruction PSNR {summary['modes'][mode]['psnr']:.1f} dB", flush=True)
+        m = summary["modes"][mode]
+        print(f"{mode}: reconstruction PSNR {m['psnr']:.1f} dB, {m['matched']} instances matched, "
+              f"{len(m['unmatched'])} unmatched{' (' + m['match_error'] + ')' if m['match_error'] else ''}",
+              flush=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"pictures and summary.json written to {out.resolve()}")
     if spec.model in ("tiny", "sd15-random"):
