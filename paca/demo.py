@@ -45,8 +45,8 @@ def arrows(rgb: np.ndarray, result) -> np.ndarray:
     """Pick (circle) to place (arrow head) for every matched instance."""
     out = np.ascontiguousarray(rgb.copy())
     for m in result.objects:
-        p = tuple(int(round(v)) for v in m.pick_pixel)
-        q = tuple(int(round(v)) for v in m.place_pixel)
+        p = tuple(round(float(v)) for v in m.pick_pixel)
+        q = tuple(round(float(v)) for v in m.place_pixel)
         cv2.circle(out, p, 3, (255, 255, 0), -1)
         cv2.arrowedLine(out, p, q, (255, 255, 0), 1, tipLength=0.2)
         cv2.putText(out, m.word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
