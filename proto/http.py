@@ -187,3 +187,60 @@ def match_response(result, timings: dict[str, float]) -> MatchResponse:
         depth_alignment=DepthAlignmentOut(scale=d.scale, shift=d.shift, inliers=d.inliers) if d else None,
         timings=timings,
     )
+
+
+# -- orchestrator ------------------------------------------------------------------------------------
+class Frame(BaseModel):
+    """One RGBD frame: the real scene the plan is for."""
+
+    color: str = Field(description="base64 PNG or JPEG RGB; sides multiples of 8")
+    depth: str | None = Field(None, description="16-bit PNG in millimetres, 0 = no reading; required for 6dof")
+    intrinsics: Intrinsics | None = Field(None, description="required for 6dof and for metres in 3dof")
+
+
+class Tolerance(BaseModel):
+    """When a re-observed object counts as at its goal."""
+
+    translation_m: float = Field(0.02, gt=0, description="metres, with depth")
+    translation_px: float = Field(6.0, gt=0, description="pixels, 3dof without depth")
+    rotation_deg: float = Field(10.0, gt=0)
+
+
+class Goal(BaseModel):
+    """What a re-observation needs of the goal, returned by the first call and sent back unchanged."""
+
+    prompt: str
+    objects: list[str]
+    mode: Mode
+    seed: int
+    image: str = Field(description="the generated goal, base64 PNG")
+    representations: dict[str, RepresentationIn]
+    depth: str | None = Field(None, description="relative goal depth, 16-bit PNG (value / 65535)")
+    line_map: str | None = None
+
+
+class RearrangeRequest(BaseModel):
+    prompt: str = Field(min_length=1, examples=["apple, orange, plate"])
+    objects: list[str] | None = None
+    mode: Mode = "3dof"
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS)
+    frame: Frame
+    goal: Goal | None = Field(None, description="re-observe against this kept goal instead of generating one")
+    tolerance: Tolerance = Tolerance()
+
+
+class ObjectPlanOut(ObjectMatchOut):
+    within_tolerance: bool
+
+
+class RearrangeResponse(BaseModel):
+    objects: list[ObjectPlanOut]
+    unmatched: list[UnmatchedOut]
+    done: bool = Field(description="every object was found and is within tolerance of its goal")
+    goal: Goal
+    reconstruction: str | None = None
+    psnr: float | None = None
+    depth_alignment: DepthAlignmentOut | None = None
+    timings: dict[str, float] = Field(description="seconds per stage: generate, invert, match, total")
+    warnings: list[str] = []

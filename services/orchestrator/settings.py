@@ -1,0 +1,19 @@
+from __future__ import annotations
+
+from pydantic import AliasChoices, Field
+
+from services.common.settings import ServiceSettings
+
+
+class OrchestratorSettings(ServiceSettings):
+    """The plan of one rearrangement: calls generator, attention and matcher (`PACA_*` variables)."""
+
+    port: int = Field(8000, validation_alias=AliasChoices("PACA_ORCHESTRATOR_PORT", "PACA_PORT"))
+    generator_url: str = "http://127.0.0.1:8001"
+    attention_url: str = "http://127.0.0.1:8002"
+    matcher_url: str = "http://127.0.0.1:8003"
+    connect_timeout_s: float = Field(5.0, gt=0)
+    inference_timeout_s: float = Field(600.0, gt=0, description="generator and attention requests")
+    match_timeout_s: float = Field(60.0, gt=0)
+    retries: int = Field(2, ge=0, description="retries of a request that never reached its service")
+    api_key: str | None = Field(None, description="when set, requests need `Authorization: Bearer <key>`")
