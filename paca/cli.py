@@ -7,7 +7,25 @@ import asyncio
 import logging
 import sys
 
-SERVICES = ("generator", "attention", "matcher")
+SERVICES = ("generator", "attention", "matcher", "orchestrator")
+
+
+# name -> (app factory module, settings class name)
+APPS = {
+    "generator": ("services.generator.app", "services.generator.settings", "GeneratorSettings"),
+    "attention": ("services.attention.app", "services.attention.settings", "AttentionSettings"),
+    "matcher": ("services.matcher.app", "services.matcher.settings", "MatcherSettings"),
+    "orchestrator": ("services.orchestrator.app", "services.orchestrator.settings", "OrchestratorSettings"),
+}
+
+
+def _app(name: str):
+    """The service's settings (from the environment) and its app."""
+    import importlib
+
+    app_mod, settings_mod, settings_cls = APPS[name]
+    settings = getattr(importlib.import_module(settings_mod), settings_cls)()
+    return settings, importlib.import_module(app_mod).create_app(settings)
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -15,25 +33,15 @@ def _serve(args: argparse.Namespace) -> int:
 
     names = list(dict.fromkeys(args.names))
     if args.port is not None and len(names) > 1:
-        print("--port applies to a single service; set PACA_GENERATOR_PORT, PACA_ATTENTION_PORT, PACA_MATCHER_PORT",
-              file=sys.stderr)
+        print("--port applies to a single service; set PACA_<SERVICE>_PORT for each instead", file=sys.stderr)
         return 2
     apps = []
     for name in names:
-        if name == "generator":
-            from services.generator.app import create_app
-            from services.generator.settings import GeneratorSettings as Settings
-        elif name == "matcher":
-            from services.matcher.app import create_app
-            from services.matcher.settings import MatcherSettings as Settings
-        else:
-            from services.attention.app import create_app
-            from services.attention.settings import AttentionSettings as Settings
-        settings = Settings()
+        # Services in one process with the same weights share one engine (one model, one queue).
+        settings, app = _app(name)
         host = args.host or settings.host
         port = args.port if args.port is not None else settings.port
-        # Services in one process with the same weights share one engine (one model, one queue).
-        apps.append((create_app(settings), host, port))
+        apps.append((app, host, port))
         print(f"paca {name}: http://{host}:{port}  ({getattr(settings, 'model', 'cpu')})", flush=True)
     asyncio.run(serve(apps, log_level=args.log_level))
     return 0

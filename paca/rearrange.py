@@ -1,0 +1,75 @@
+"""The whole method in-process: goal, real scene, matching, and whether the table is done.
+
+The orchestrator service runs the same steps through the generator, attention and matcher
+services; `within_tolerance` is shared so both decide "done" the same way.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from paca.attention.tokens import split_objects
+from paca.goal import GoalResult, generate_goal
+from paca.matching import MatchResult, match
+from paca.models import Models
+from paca.real import RealResult, invert_real
+
+TRANSLATION_M = 0.02
+TRANSLATION_PX = 6.0
+ROTATION_DEG = 10.0
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    translation_m: float = TRANSLATION_M
+    translation_px: float = TRANSLATION_PX
+    rotation_deg: float = ROTATION_DEG
+
+
+def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance) -> bool:
+    """An object is at its goal when its remaining move is below both tolerances."""
+    limit = tol.translation_m if units == "m" else tol.translation_px
+    moved = math.hypot(delta.get("x", 0.0), delta.get("y", 0.0), delta.get("z", 0.0))
+    return moved <= limit and abs(math.degrees(delta.get("theta", 0.0))) <= tol.rotation_deg
+
+
+def is_done(flags: list[bool], unmatched: int) -> bool:
+    return bool(flags) and all(flags) and unmatched == 0
+
+
+@dataclass
+class Rearrangement:
+    goal: GoalResult
+    real: RealResult
+    match: MatchResult
+    within: list[bool]
+    done: bool
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str] | None = None,
+              depth: np.ndarray | None = None, intrinsics: tuple[float, float, float, float] | None = None,
+              mode: str = "3dof", seed: int = 0, steps: int = 50, goal: GoalResult | None = None,
+              tolerance: Tolerance = Tolerance()) -> Rearrangement:
+    """One plan for one frame; pass the previous `goal` to re-observe without regenerating."""
+    objects = objects or split_objects(prompt)
+    t0 = time.perf_counter()
+    if goal is None:
+        goal = generate_goal(models, prompt, objects, seed=seed, mode=mode, image=rgb, steps=steps,
+                             height=rgb.shape[0], width=rgb.shape[1], depth=mode == "6dof")
+    t1 = time.perf_counter()
+    real = invert_real(models, rgb, prompt, objects, mode=mode, steps=steps)
+    t2 = time.perf_counter()
+    side = {"goal": goal.objects, "real": real.objects}
+    reps = {s: {w: {"region": r.region, "core": r.core} for w, r in v.items()} for s, v in side.items()}
+    result = match(reps["goal"], reps["real"], mode=mode, real_depth=depth, goal_depth=goal.depth,
+                   intrinsics=intrinsics)
+    t3 = time.perf_counter()
+    within = [within_tolerance(m.delta, m.units, tolerance) for m in result.objects]
+    return Rearrangement(goal=goal, real=real, match=result, within=within,
+                         done=is_done(within, len(result.unmatched)),
+                         timings={"generate": t1 - t0, "invert": t2 - t1, "match": t3 - t2, "total": t3 - t0})

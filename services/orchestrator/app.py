@@ -1,0 +1,226 @@
+"""Orchestrator service: POST /v1/rearrange, one plan per frame, stateless.
+
+The first call generates the goal (generator) while the real frame is inverted (attention), then
+matches them (matcher). The response carries the goal handle; a call that sends it back with a new
+frame only inverts and matches, and says per object whether it is within tolerance of its goal.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Annotated
+
+import httpx
+import numpy as np
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+
+from paca import codec
+from paca.attention.tokens import split_objects
+from paca.errors import InputError
+from paca.limits import check_side
+from paca.rearrange import Tolerance, is_done, within_tolerance
+from proto.http import (
+    GenerateRequest,
+    GoalSide,
+    InvertRequest,
+    MatchRequest,
+    ObjectPlanOut,
+    RealSide,
+    RearrangeRequest,
+    RearrangeResponse,
+    RepresentationIn,
+    UnmatchedOut,
+)
+from proto.http import Goal as GoalHandle
+from services.common.app import Metrics, field_errors, install
+from services.orchestrator.clients import (
+    AttentionClient,
+    DependencyError,
+    DependencyRejected,
+    DependencyTimeout,
+    GeneratorClient,
+    MatcherClient,
+)
+from services.orchestrator.settings import OrchestratorSettings
+
+router = APIRouter(prefix="/v1", tags=["orchestrator"])
+
+# Where a field of a service's request came from in the client's request.
+_FIELD_FROM = {"image": "frame.color", "height": "frame.color.height", "width": "frame.color.width"}
+
+
+class Clients:
+    def __init__(self, settings: OrchestratorSettings, http: httpx.AsyncClient) -> None:
+        common = dict(http=http, connect_timeout_s=settings.connect_timeout_s, retries=settings.retries)
+        self.generator = GeneratorClient("generator", settings.generator_url, timeout_s=settings.inference_timeout_s,
+                                         **common)
+        self.attention = AttentionClient("attention", settings.attention_url, timeout_s=settings.inference_timeout_s,
+                                         **common)
+        self.matcher = MatcherClient("matcher", settings.matcher_url, timeout_s=settings.match_timeout_s, **common)
+
+    def all(self):
+        return (self.generator, self.attention, self.matcher)
+
+
+def get_clients(request: Request) -> Clients:
+    return request.app.state.clients
+
+
+def check_api_key(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+    key = request.app.state.settings.api_key
+    if key and authorization != f"Bearer {key}":
+        raise HTTPException(status_code=401, detail="missing or wrong API key (Authorization: Bearer <key>)")
+
+
+ClientsDep = Annotated[Clients, Depends(get_clients)]
+
+
+def _validate_frame(req: RearrangeRequest) -> tuple[int, int]:
+    """Everything about the client's frame the services would otherwise reject later, checked first."""
+    rgb = codec.decode_rgb(req.frame.color, "frame.color")
+    h, w = rgb.shape[:2]
+    check_side(h, "frame.color.height", max_side=10**6)
+    check_side(w, "frame.color.width", max_side=10**6)
+    if req.frame.depth is not None:
+        depth = codec.decode_depth_mm(req.frame.depth, "frame.depth")
+        if depth.shape != (h, w):
+            raise InputError("frame.depth", f"is {depth.shape[1]}x{depth.shape[0]}, the color image {w}x{h}")
+        if not np.any(depth > 0):
+            raise InputError("frame.depth", "is all zero: no depth reading at all")
+    if req.mode == "6dof":
+        if req.frame.depth is None:
+            raise InputError("frame.depth", "is required for mode '6dof'")
+        if req.frame.intrinsics is None:
+            raise InputError("frame.intrinsics", "is required for mode '6dof'")
+    if req.frame.depth is not None and req.frame.intrinsics is None:
+        raise InputError("frame.intrinsics", "is required to use frame.depth")
+    return h, w
+
+
+def _rejected(exc: DependencyRejected) -> JSONResponse:
+    errors = []
+    for e in exc.errors:
+        loc = [str(p) for p in e.get("loc", [])[1:]]
+        head = _FIELD_FROM.get(loc[0], loc[0]) if loc else ""
+        field = ".".join([head, *loc[1:]]) if head else "body"
+        errors += field_errors(field, f"{exc.service}: {e.get('msg')}")
+    return JSONResponse({"detail": errors}, status_code=422)
+
+
+def _reps(objects) -> dict[str, RepresentationIn]:
+    return {w: RepresentationIn(region=r.region, core=r.core) for w, r in objects.items()}
+
+
+@router.post("/rearrange", dependencies=[Depends(check_api_key)])
+async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep) -> RearrangeResponse:
+    """A plan for this frame: per object, pick and place poses; `done` once all are at their goal."""
+    rid = request.state.request_id
+    t0 = time.perf_counter()
+    h, w = await run_in_threadpool(_validate_frame, req)
+    timings: dict[str, float] = {}
+    warnings: list[str] = []
+    goal = req.goal
+    if goal is not None and (goal.mode != req.mode or goal.prompt != req.prompt):
+        warnings.append("re-observation uses the kept goal's prompt and mode")
+    prompt = goal.prompt if goal else req.prompt
+    objects = goal.objects if goal else (req.objects or split_objects(req.prompt))
+    mode = goal.mode if goal else req.mode
+    inv_req = InvertRequest(image=req.frame.color, prompt=prompt, objects=objects, mode=mode, steps=req.steps)
+
+    async def timed(name: str, coro):
+        s = time.perf_counter()
+        out = await coro
+        timings[name] = time.perf_counter() - s
+        return out
+
+    if goal is None:
+        gen_req = GenerateRequest(prompt=prompt, objects=objects, seed=req.seed, mode=mode, steps=req.steps,
+                                  image=req.frame.color if mode == "6dof" else None, height=h, width=w,
+                                  return_depth=mode == "6dof")
+        # Generator and attention need only the request: run them at once, cancel both if one fails.
+        try:
+            async with asyncio.TaskGroup() as tg:
+                gen_task = tg.create_task(timed("generate", clients.generator.generate(gen_req, rid)))
+                inv_task = tg.create_task(timed("invert", clients.attention.invert(inv_req, rid)))
+        except* DependencyError as group:
+            raise group.exceptions[0] from None
+        gen, inv = gen_task.result(), inv_task.result()
+        goal = GoalHandle(prompt=prompt, objects=objects, mode=mode, seed=gen.seed, image=gen.image,
+                          representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map)
+        warnings += gen.warnings
+    else:
+        inv = await timed("invert", clients.attention.invert(inv_req, rid))
+    warnings += inv.warnings
+    match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics,
+                             real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
+                             goal=GoalSide(objects=goal.representations, depth=goal.depth, depth_kind="relative"))
+    tol = Tolerance(**req.tolerance.model_dump())
+    try:
+        m = await timed("match", clients.matcher.match(match_req, rid))
+    except DependencyRejected as exc:
+        # The client's frame was checked above, so the matcher refused the representations themselves.
+        timings["total"] = time.perf_counter() - t0
+        unmatched = [UnmatchedOut(word=o, side="real", instance=None, reason="match_refused", detail=exc.detail)
+                     for o in objects]
+        return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal,
+                                 reconstruction=inv.reconstruction, psnr=inv.psnr, timings=timings,
+                                 warnings=[*warnings, f"matcher refused the representations: {exc.detail}"])
+    plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol))
+             for o in m.objects]
+    timings["total"] = time.perf_counter() - t0
+    return RearrangeResponse(objects=plans, unmatched=m.unmatched,
+                             done=is_done([p.within_tolerance for p in plans], len(m.unmatched)), goal=goal,
+                             reconstruction=inv.reconstruction, psnr=inv.psnr, depth_alignment=m.depth_alignment,
+                             timings=timings, warnings=warnings)
+
+
+def create_app(settings: OrchestratorSettings | None = None) -> FastAPI:
+    settings = settings or OrchestratorSettings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        async with httpx.AsyncClient() as http:
+            app.state.clients = Clients(settings, http)
+            yield
+
+    app = FastAPI(title="PACA orchestrator", version="0.1.0", lifespan=lifespan)
+    app.state.settings = settings
+    metrics = Metrics("orchestrator")
+    state = {"ready": (False, "starting")}
+
+    async def refresh() -> None:
+        checks = await asyncio.gather(*(c.ready() for c in app.state.clients.all()))
+        state["ready"] = (all(ok for ok, _ in checks), "; ".join(d for _, d in checks))
+
+    @app.middleware("http")
+    async def readiness(request: Request, call_next):
+        if request.url.path == "/readyz":
+            await refresh()
+        return await call_next(request)
+
+    install(app, metrics, lambda: state["ready"])
+
+    @app.exception_handler(DependencyRejected)
+    async def on_rejected(request: Request, exc: DependencyRejected) -> JSONResponse:
+        metrics.failures.labels("orchestrator", "invalid_input").inc()
+        return _rejected(exc)
+
+    @app.exception_handler(DependencyTimeout)
+    async def on_timeout(request: Request, exc: DependencyTimeout) -> JSONResponse:
+        metrics.failures.labels("orchestrator", f"{exc.service}_timeout").inc()
+        return JSONResponse({"detail": f"{exc.service} timed out: {exc.detail}", "service": exc.service},
+                            status_code=504)
+
+    @app.exception_handler(DependencyError)
+    async def on_unavailable(request: Request, exc: DependencyError) -> JSONResponse:
+        metrics.failures.labels("orchestrator", f"{exc.service}_unavailable").inc()
+        return JSONResponse({"detail": f"{exc.service} unavailable: {exc.detail}", "service": exc.service},
+                            status_code=503)
+
+    app.include_router(router)
+    return app

@@ -1,0 +1,130 @@
+"""The orchestrator in front of real generator, attention and matcher servers on loopback."""
+
+import logging
+
+import httpx
+import numpy as np
+import pytest
+
+from paca import codec
+from paca.models import ModelSpec
+from paca.scenes import make_scene, oblique_camera, top_down_camera
+from services.attention.app import create_app as attention_app
+from services.attention.settings import AttentionSettings
+from services.common.engine import Engine
+from services.generator.app import create_app as generator_app
+from services.generator.settings import GeneratorSettings
+from services.matcher.app import create_app as matcher_app
+from services.orchestrator.app import create_app as orchestrator_app
+from services.orchestrator.settings import OrchestratorSettings
+from tests.conftest import free_port, live_server
+
+PROMPT = "apple, orange, plate"
+
+
+@pytest.fixture(scope="module")
+def services():
+    engine = Engine(ModelSpec(model="tiny", device="cpu"), queue_size=4)
+    with (live_server(generator_app(GeneratorSettings(device="cpu"), engine)) as g,
+          live_server(attention_app(AttentionSettings(device="cpu"), engine)) as a,
+          live_server(matcher_app()) as m):
+        yield g, a, m
+
+
+@pytest.fixture(scope="module")
+def orch(services):
+    g, a, m = services
+    with live_server(orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a, matcher_url=m))) as o:
+        yield o
+
+
+def frame(mode: str = "3dof", size: int = 64) -> dict:
+    cam = top_down_camera(size) if mode == "3dof" else oblique_camera(size, tilt_deg=45)
+    scene = make_scene(["apple", "orange", "plate"], camera=cam, seed=1)
+    fx, fy, cx, cy = scene.intrinsics
+    return dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_plan_then_reobserve_against_the_kept_goal(orch, mode, caplog):
+    caplog.set_level(logging.INFO, logger="paca.http")
+    body = dict(prompt=PROMPT, mode=mode, steps=4, frame=frame(mode))
+    r = httpx.post(orch + "/v1/rearrange", json=body, headers={"X-Request-ID": f"task-{mode}"}, timeout=120)
+    assert r.status_code == 200, r.text
+    plan = r.json()
+    assert set(plan["timings"]) >= {"generate", "invert", "match", "total"}
+    goal = plan["goal"]
+    assert codec.decode_rgb(goal["image"]).shape == (64, 64, 3)
+    assert set(goal["representations"]) == {"apple", "orange", "plate"}
+    assert (goal["depth"] is not None) == (mode == "6dof")
+    # every object is accounted for: a move, or a reason why not
+    found = {o["word"] for o in plan["objects"]} | {u["word"] for u in plan["unmatched"]}
+    assert found == {"apple", "orange", "plate"}
+    assert plan["done"] is False or all(o["within_tolerance"] for o in plan["objects"])
+    # the request id reached every service
+    for service in ("generator", "attention", "matcher"):
+        assert any(service in m and f"request_id=task-{mode}" in m for m in caplog.messages), service
+
+    again = httpx.post(orch + "/v1/rearrange", json=body | dict(goal=goal), timeout=120)
+    assert again.status_code == 200, again.text
+    assert "generate" not in again.json()["timings"] and "invert" in again.json()["timings"]
+    assert again.json()["goal"] == goal  # kept, not regenerated
+
+
+@pytest.mark.parametrize(
+    ("patch", "loc"),
+    [
+        (lambda b: b.update(mode="6dof") or b["frame"].pop("depth"), ["frame", "depth"]),
+        (lambda b: b.update(mode="6dof") or b["frame"].pop("intrinsics"), ["frame", "intrinsics"]),
+        (lambda b: b["frame"].update(color="@@@"), ["frame", "color"]),
+        (lambda b: b["frame"].update(color=codec.encode_rgb(np.zeros((60, 64, 3), np.uint8))),
+         ["frame", "color", "height"]),
+        (lambda b: b["frame"].update(depth=codec.encode_depth_mm(np.ones((32, 32)))), ["frame", "depth"]),
+        (lambda b: b["frame"].update(depth=codec.encode_depth_mm(np.zeros((64, 64)))), ["frame", "depth"]),
+        (lambda b: b["frame"]["intrinsics"].update(fx=0), ["frame", "intrinsics", "fx"]),
+        (lambda b: b.update(objects=["banana"]), ["objects", 0]),
+        (lambda b: b.update(mode="4dof"), ["mode"]),
+        (lambda b: b.update(steps=1), ["steps"]),
+    ],
+)
+def test_bad_input_is_422_naming_the_field(orch, patch, loc):
+    body = dict(prompt=PROMPT, steps=4, frame=frame())
+    patch(body)
+    r = httpx.post(orch + "/v1/rearrange", json=body, timeout=60)
+    assert r.status_code == 422, r.text
+    assert any(d["loc"][1:] == loc for d in r.json()["detail"]), r.json()
+
+
+def test_a_service_down_is_503_naming_it_and_readyz_says_so(services):
+    g, a, m = services
+    dead = f"http://127.0.0.1:{free_port()}"
+    app = orchestrator_app(OrchestratorSettings(generator_url=dead, attention_url=a, matcher_url=m, retries=1))
+    with live_server(app, ready_path=None) as o:
+        r = httpx.post(o + "/v1/rearrange", json=dict(prompt=PROMPT, steps=4, frame=frame()), timeout=60)
+        assert r.status_code == 503 and r.json()["service"] == "generator", r.text
+        ready = httpx.get(o + "/readyz")
+        assert ready.status_code == 503 and "generator unreachable" in ready.json()["detail"]
+    with live_server(orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a, matcher_url=m))) as o:
+        assert httpx.get(o + "/readyz").status_code == 200
+
+
+def test_a_slow_service_is_504_naming_it(services, orch):
+    g, a, m = services
+    body = dict(prompt=PROMPT, steps=4, frame=frame())
+    goal = httpx.post(orch + "/v1/rearrange", json=body, timeout=120).json()["goal"]
+    app = orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a, matcher_url=m,
+                                                inference_timeout_s=0.001))
+    with live_server(app) as o:
+        r = httpx.post(o + "/v1/rearrange", json=body | dict(goal=goal), timeout=60)
+        assert r.status_code == 504 and r.json()["service"] == "attention", r.text
+
+
+def test_api_key(services):
+    g, a, m = services
+    app = orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a, matcher_url=m, api_key="s3cret"))
+    with live_server(app) as o:
+        body = dict(prompt=PROMPT, steps=4, frame=frame())
+        assert httpx.post(o + "/v1/rearrange", json=body, timeout=60).status_code == 401
+        r = httpx.post(o + "/v1/rearrange", json=body, headers={"Authorization": "Bearer s3cret"}, timeout=120)
+        assert r.status_code == 200, r.text
