@@ -13,14 +13,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from paca.attention.tokens import split_objects
+from paca.errors import InputError
 from paca.goal import GoalResult, generate_goal
-from paca.matching import MatchResult, match
+from paca.matching import MatchResult, Unmatched, match
 from paca.models import Models
 from paca.real import RealResult, invert_real
 
 TRANSLATION_M = 0.02
 TRANSLATION_PX = 6.0
 ROTATION_DEG = 10.0
+MATCH_REFUSED = "match_refused"  # the matcher could not use the representations (e.g. no table left)
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,22 @@ def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance) -> boo
 
 def is_done(flags: list[bool], unmatched: int) -> bool:
     return bool(flags) and all(flags) and unmatched == 0
+
+
+def refused(objects: list[str], mode: str, detail: str) -> MatchResult:
+    return MatchResult(mode=mode, unmatched=[Unmatched(w, "real", None, MATCH_REFUSED, detail) for w in objects])
+
+
+def match_or_refuse(goal: dict, real: dict, objects: list[str], **kwargs) -> MatchResult:
+    """Matching that reports representations it cannot use as unmatched objects, not as an error.
+
+    Call it after the caller's own inputs (depth, intrinsics) are checked: what is left to refuse
+    is the representations, which are the method's output, not the client's fault.
+    """
+    try:
+        return match(goal, real, **kwargs)
+    except InputError as exc:
+        return refused(objects, kwargs.get("mode", "3dof"), str(exc))
 
 
 @dataclass
@@ -66,8 +84,8 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
     t2 = time.perf_counter()
     side = {"goal": goal.objects, "real": real.objects}
     reps = {s: {w: {"region": r.region, "core": r.core} for w, r in v.items()} for s, v in side.items()}
-    result = match(reps["goal"], reps["real"], mode=mode, real_depth=depth, goal_depth=goal.depth,
-                   intrinsics=intrinsics)
+    result = match_or_refuse(reps["goal"], reps["real"], objects, mode=mode, real_depth=depth,
+                             goal_depth=goal.depth, intrinsics=intrinsics)
     t3 = time.perf_counter()
     within = [within_tolerance(m.delta, m.units, tolerance) for m in result.objects]
     return Rearrangement(goal=goal, real=real, match=result, within=within,

@@ -23,7 +23,7 @@ from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.limits import check_side
-from paca.rearrange import Tolerance, is_done, within_tolerance
+from paca.rearrange import Tolerance, is_done, refused, within_tolerance
 from proto.http import (
     GenerateRequest,
     GoalSide,
@@ -160,13 +160,14 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
                              real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
                              goal=GoalSide(objects=goal.representations, depth=goal.depth, depth_kind="relative"))
     tol = Tolerance(**req.tolerance.model_dump())
+    t_match = time.perf_counter()
     try:
         m = await timed("match", clients.matcher.match(match_req, rid))
     except DependencyRejected as exc:
         # The client's frame was checked above, so the matcher refused the representations themselves.
+        timings["match"] = time.perf_counter() - t_match
         timings["total"] = time.perf_counter() - t0
-        unmatched = [UnmatchedOut(word=o, side="real", instance=None, reason="match_refused", detail=exc.detail)
-                     for o in objects]
+        unmatched = [UnmatchedOut(**u.to_dict()) for u in refused(objects, mode, exc.detail).unmatched]
         return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal,
                                  reconstruction=inv.reconstruction, psnr=inv.psnr, timings=timings,
                                  warnings=[*warnings, f"matcher refused the representations: {exc.detail}"])

@@ -1,0 +1,121 @@
+"""One rearrangement through the HTTP services against the same method in-process, side by side.
+
+Prints time per stage and the ratio (target <= 1.05: what the services add), then, with
+`--robots`, plans per minute through the zenoh bridge with 1, 2 and 4 simulated robots.
+
+    python bench/e2e.py                    # tiny preset, 128 px, 50 steps, 3 repeats
+    python bench/e2e.py --robots 1,2,4     # also plans per minute through the bridge
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import threading
+import time
+from contextlib import ExitStack
+
+import httpx
+import uvicorn
+
+from paca import codec
+from paca.models import ModelSpec
+from paca.rearrange import rearrange
+from paca.scenes import make_scene, oblique_camera, top_down_camera
+from services.attention.app import create_app as attention_app
+from services.attention.settings import AttentionSettings
+from services.common.engine import Engine
+from services.generator.app import create_app as generator_app
+from services.generator.settings import GeneratorSettings
+from services.matcher.app import create_app as matcher_app
+from services.orchestrator.app import create_app as orchestrator_app
+from services.orchestrator.settings import OrchestratorSettings
+
+PROMPT = "apple, orange, plate"
+
+
+class Server:
+    """A uvicorn server on a loopback port, in a thread."""
+
+    def __init__(self, app, port: int) -> None:
+        self.url = f"http://127.0.0.1:{port}"
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self) -> Server:
+        self.thread.start()
+        while not self.server.started:
+            time.sleep(0.05)
+        while httpx.get(self.url + "/readyz").status_code != 200:
+            time.sleep(0.1)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="tiny")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--mode", default="6dof", choices=["3dof", "6dof"])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--base-port", type=int, default=18000)
+    args = ap.parse_args()
+
+    spec = ModelSpec(model=args.model, device=args.device)
+    engine = Engine(spec, queue_size=4)
+    cam = top_down_camera(args.size) if args.mode == "3dof" else oblique_camera(args.size, tilt_deg=45)
+    scene = make_scene(["apple", "orange", "plate"], camera=cam, seed=0)
+    fx, fy, cx, cy = scene.intrinsics
+    body = dict(prompt=PROMPT, mode=args.mode, steps=args.steps, seed=0,
+                frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                           intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy)))
+    p = args.base_port
+    with ExitStack() as stack:
+        model = dict(model=args.model, device=args.device)
+        g = stack.enter_context(Server(generator_app(GeneratorSettings(**model), engine), p + 1))
+        a = stack.enter_context(Server(attention_app(AttentionSettings(**model), engine), p + 2))
+        m = stack.enter_context(Server(matcher_app(), p + 3))
+        o = stack.enter_context(Server(orchestrator_app(OrchestratorSettings(
+            generator_url=g.url, attention_url=a.url, matcher_url=m.url)), p))
+        models = engine.models
+        depth = codec.decode_depth_mm(body["frame"]["depth"], "depth")
+
+        def in_process() -> dict:
+            # the same work the services do, decoding included
+            rgb = codec.decode_rgb(body["frame"]["color"])
+            out = rearrange(models, PROMPT, rgb, depth=depth, intrinsics=scene.intrinsics, mode=args.mode,
+                            steps=args.steps)
+            return out.timings
+
+        def over_http() -> dict:
+            r = httpx.post(o.url + "/v1/rearrange", json=body, timeout=600)
+            r.raise_for_status()
+            return r.json()["timings"]
+
+        in_process()  # warm-up
+        over_http()
+        runs: dict[str, list[tuple[float, dict]]] = {"in-process": [], "HTTP services": []}
+        for _ in range(args.repeats):
+            for name, fn in (("in-process", in_process), ("HTTP services", over_http)):
+                t0 = time.perf_counter()
+                stages = fn()
+                runs[name].append((time.perf_counter() - t0, stages))
+    print(f"model={args.model} device={models.info['device']} mode={args.mode} size={args.size} "
+          f"steps={args.steps} repeats={args.repeats}")
+    print("(in-process runs generation then inversion; the orchestrator runs them concurrently on one "
+          "shared model, which serialises them on its single inference worker)")
+    med = {}
+    for name, rs in runs.items():
+        med[name] = statistics.median(t for t, _ in rs)
+        stages = {k: statistics.median(s[k] for _, s in rs if k in s) for k in ("generate", "invert", "match")}
+        print(f"{name:14s}: {med[name]:7.3f} s   " + "  ".join(f"{k} {v:.3f}" for k, v in stages.items()))
+    print(f"ratio HTTP / in-process: {med['HTTP services'] / med['in-process']:.3f}  (target <= 1.05)")
+
+
+if __name__ == "__main__":
+    main()
