@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import logging
 import sys
+from pathlib import Path
 
 SERVICES = ("generator", "attention", "matcher", "orchestrator")
 
@@ -55,6 +56,34 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rearrange(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+    from PIL import Image
+
+    from paca.models import load_models
+    from paca.rearrange import rearrange
+    from services.common.settings import ModelServiceSettings
+
+    rgb = np.asarray(Image.open(args.rgb).convert("RGB"))
+    depth = np.asarray(Image.open(args.depth), dtype=np.float32) / 1000.0 if args.depth else None
+    k = tuple(float(v) for v in args.intrinsics.split(",")) if args.intrinsics else None
+    if k is not None and len(k) != 4:
+        print("--intrinsics takes fx,fy,cx,cy", file=sys.stderr)
+        return 2
+    models = load_models(ModelServiceSettings().model_spec(), depth=args.mode == "6dof")
+    out = rearrange(models, args.prompt, rgb, depth=depth, intrinsics=k, mode=args.mode, seed=args.seed,
+                    steps=args.steps)
+    plan = out.match.to_dict() | {"done": out.done, "timings": out.timings}
+    text = json.dumps(plan, indent=2)
+    if args.out:
+        Path(args.out).write_text(text)
+        Image.fromarray(out.goal.image).save(Path(args.out).with_suffix(".goal.png"))
+    print(text)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="paca", description="PACA: tidy a table from a sentence")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -70,6 +99,16 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
+    r = sub.add_parser("rearrange", help="plan one frame in-process: pick and place poses as JSON")
+    r.add_argument("--rgb", required=True, help="PNG or JPEG; sides multiples of 8")
+    r.add_argument("--depth", help="16-bit PNG in millimetres")
+    r.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels")
+    r.add_argument("--prompt", required=True)
+    r.add_argument("--mode", default="3dof", choices=["3dof", "6dof"])
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--steps", type=int, default=50)
+    r.add_argument("--out", help="write the plan here (and the goal next to it)")
+    r.set_defaults(func=_rearrange)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return args.func(args)

@@ -48,3 +48,24 @@ def test_serve_generator_and_attention_in_one_process():
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
+    import json
+
+    from PIL import Image
+
+    from paca.cli import main
+    from paca.scenes import make_scene, top_down_camera
+
+    scene = make_scene(["apple", "plate"], camera=top_down_camera(64), seed=0)
+    Image.fromarray(scene.rgb).save(tmp_path / "rgb.png")
+    Image.fromarray((scene.depth * 1000).astype(np.uint16)).save(tmp_path / "depth.png")
+    monkeypatch.setenv("PACA_DEVICE", "cpu")
+    k = ",".join(map(str, scene.intrinsics))
+    assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth.png"),
+                 "--intrinsics", k, "--prompt", "apple, plate", "--steps", "4", "--out", str(tmp_path / "plan.json")]) == 0
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    assert {o["word"] for o in plan["objects"]} | {u["word"] for u in plan["unmatched"]} == {"apple", "plate"}
+    assert (tmp_path / "plan.goal.png").exists()
+    assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--prompt", "apple", "--intrinsics", "1,2"]) == 2
