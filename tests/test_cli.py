@@ -64,7 +64,8 @@ def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PACA_DEVICE", "cpu")
     k = ",".join(map(str, scene.intrinsics))
     assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth.png"),
-                 "--intrinsics", k, "--prompt", "apple, plate", "--steps", "4", "--out", str(tmp_path / "plan.json")]) == 0
+                 "--intrinsics", k, "--prompt", "apple, plate", "--steps", "4",
+                 "--out", str(tmp_path / "plan.json")]) == 0
     plan = json.loads((tmp_path / "plan.json").read_text())
     assert {o["word"] for o in plan["objects"]} | {u["word"] for u in plan["unmatched"]} == {"apple", "plate"}
     assert (tmp_path / "plan.goal.png").exists()
