@@ -26,6 +26,7 @@ demo: setup
 
 bench: setup
 	$(BIN)/python bench/capture.py
+	$(BIN)/python bench/matching.py --markdown
 
 clean:
 	rm -rf out .pytest_cache
