@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-SERVICES = ("generator", "attention", "matcher", "orchestrator")
+SERVICES = ("generator", "attention", "matcher", "orchestrator", "robot-bridge")
 
 
 # name -> (app factory module, settings class name)
@@ -17,6 +17,7 @@ APPS = {
     "attention": ("services.attention.app", "services.attention.settings", "AttentionSettings"),
     "matcher": ("services.matcher.app", "services.matcher.settings", "MatcherSettings"),
     "orchestrator": ("services.orchestrator.app", "services.orchestrator.settings", "OrchestratorSettings"),
+    "robot-bridge": ("services.robot_bridge.app", "services.robot_bridge.settings", "BridgeSettings"),
 }
 
 
@@ -99,6 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
+    from paca.sim.cli import add_arguments, run_sim_robot
+
+    sim = sub.add_parser("sim-robot", help="a simulated robot: synthetic frames and a task over zenoh, executes plans")
+    add_arguments(sim)
+    sim.set_defaults(func=run_sim_robot)
     r = sub.add_parser("rearrange", help="plan one frame in-process: pick and place poses as JSON")
     r.add_argument("--rgb", required=True, help="PNG or JPEG; sides multiples of 8")
     r.add_argument("--depth", help="16-bit PNG in millimetres")

@@ -1,0 +1,368 @@
+"""compose.yaml, its two overrides and the Dockerfile against the code they run.
+
+- docker compose accepts every variant (`docker-compose config -q`, and `docker compose config -q` where the
+  v2 plugin is installed; `make setup` installs Debian's docker-compose, see scripts/system-packages.sh);
+- every service runs a real `paca serve` name, listens on the port its settings class resolves from the
+  compose environment, and its healthcheck asks that port for /readyz;
+- every PACA_* variable compose sets is a field (or validation alias) of that service's settings class, and
+  the settings class accepts the values;
+- the dependency graph, the GPU reservations (default) and their absence (CPU variant), the zenoh version.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from pydantic import AliasChoices, AliasPath, ValidationError
+from pydantic_settings import BaseSettings, SettingsError
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE, GPU, CPU = "compose.yaml", "compose.override.yaml", "compose.cpu.yaml"
+# `docker compose up` reads compose.yaml + compose.override.yaml; naming files with -f leaves the override out.
+VARIANTS = {"default": [BASE, GPU], "cpu": [BASE, CPU], "base-only": [BASE]}
+# compose service -> the module holding its settings class (the one BaseSettings subclass defined there)
+SETTINGS_MODULES = {
+    "generator": "services.generator.settings",
+    "attention": "services.attention.settings",
+    "matcher": "services.matcher.settings",
+    "orchestrator": "services.orchestrator.settings",
+    "robot-bridge": "services.robot_bridge.settings",
+}
+MODEL_SERVICES = ("generator", "attention")
+SD15 = "stable-diffusion-v1-5/stable-diffusion-v1-5"
+INSTALL_HINT = ("no docker compose binary: run `bash scripts/system-packages.sh` (installs Debian's docker-compose: "
+                "apt-get install docker-compose) or install the Docker Compose v2 plugin (docker-compose-plugin)")
+
+
+# ---------------------------------------------------------------------------------------------- compose files
+
+
+def _interpolate(value: Any, env: dict[str, str]) -> Any:
+    """Compose's variable substitution for the forms these files use: ${VAR}, ${VAR:-default}, ${VAR-default}, $$."""
+    if isinstance(value, dict):
+        return {k: _interpolate(v, env) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_interpolate(v, env) for v in value]
+    if not isinstance(value, str):
+        return value
+
+    def sub(m: re.Match) -> str:
+        if m.group(0) == "$$":
+            return "$"
+        name, op, default = m.group(1) or m.group(4), m.group(2), m.group(3) or ""
+        if op is None:
+            return env.get(name, "")
+        if op == ":-":
+            return env.get(name) or default
+        return env.get(name, default)
+
+    rest = re.sub(r"\$\$|\$\{(\w+)(?:(:?-)([^}]*))?\}|\$(\w+)", sub, value)
+    assert "${" not in rest, f"unsupported substitution in {value!r}"
+    return rest
+
+
+def _merge(base: Any, override: Any) -> Any:
+    if isinstance(base, dict) and isinstance(override, dict):
+        out = dict(base)
+        for k, v in override.items():
+            out[k] = _merge(base[k], v) if k in base else v
+        return out
+    return override
+
+
+def _load(name: str) -> dict:
+    with open(ROOT / name) as f:
+        return yaml.safe_load(f)
+
+
+def _environment(service: dict) -> dict[str, str | None]:
+    env = service.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) if "=" in item else (item, None) for item in env)
+    return {k: None if v is None else str(v).lower() if isinstance(v, bool) else str(v) for k, v in env.items()}
+
+
+def merged(variant: str, shell: dict[str, str] | None = None) -> dict[str, dict]:
+    """The services of a variant as compose sees them from a shell with these variables (default: none)."""
+    doc: dict = {}
+    for name in VARIANTS[variant]:
+        doc = _merge(doc, _load(name))
+    services = _interpolate(doc["services"], shell or {})
+    for svc in services.values():
+        svc["environment"] = _environment(svc)
+    return services
+
+
+def paca_services(services: dict[str, dict]) -> dict[str, dict]:
+    return {name: svc for name, svc in services.items() if "build" in svc}
+
+
+# -------------------------------------------------------------------------------------------- docker compose
+
+
+def _compose_binaries() -> list[list[str]]:
+    found = []
+    if shutil.which("docker-compose"):
+        found.append(["docker-compose"])
+    if shutil.which("docker"):
+        probe = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True, timeout=60)
+        if probe.returncode == 0:
+            found.append(["docker", "compose"])
+    return found
+
+
+@pytest.fixture(scope="module")
+def compose_binaries() -> list[list[str]]:
+    found = _compose_binaries()
+    if not found:
+        print(INSTALL_HINT)
+        pytest.skip(INSTALL_HINT)
+    return found
+
+
+def _run_compose(binary: list[str], files: list[str] | None, *args: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PACA_", "COMPOSE_"))}
+    with tempfile.TemporaryDirectory() as tmp:
+        empty = Path(tmp) / "empty.env"  # a developer's .env must not change what is checked
+        empty.touch()
+        cmd = [*binary, "--env-file", str(empty)]
+        for f in files or []:
+            cmd += ["-f", f]
+        return subprocess.run([*cmd, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+
+
+def _version(binary: list[str]) -> str:
+    out = subprocess.run([*binary, "version"], capture_output=True, text=True, timeout=60).stdout
+    return out.splitlines()[0] if out else "?"
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_compose_accepts_the_files(variant: str, compose_binaries: list[list[str]]) -> None:
+    failures = []
+    for binary in compose_binaries:
+        res = _run_compose(binary, VARIANTS[variant], "config", "-q")
+        if res.returncode != 0:
+            failures.append(f"`{' '.join(binary)} {' '.join('-f ' + f for f in VARIANTS[variant])} config -q` "
+                            f"({_version(binary)}) exited {res.returncode}:\n{res.stdout}{res.stderr}")
+    assert not failures, "\n".join(failures)
+
+
+def test_compose_merges_as_this_test_reads_it(compose_binaries: list[list[str]]) -> None:
+    """docker compose's own merge and substitution give the environment and reservations the other tests check."""
+    runs = [("default", None), *VARIANTS.items()]  # None: no -f, as a plain `docker compose up` reads them
+    for binary in compose_binaries:
+        for variant, files in runs:
+            res = _run_compose(binary, files, "config")
+            assert res.returncode == 0, res.stdout + res.stderr
+            theirs = yaml.safe_load(res.stdout)["services"]
+            ours = merged(variant)
+            assert set(theirs) == set(ours), (binary, variant)
+            for name, svc in ours.items():
+                env = _environment(theirs[name])
+                for key, value in svc["environment"].items():
+                    if value is None:  # passed through from the shell; unset here
+                        assert env.get(key) is None, (binary, variant, name, key, env.get(key))
+                    else:
+                        assert env.get(key) == value, (binary, variant, name, key, env.get(key), value)
+                assert _gpu_devices(theirs[name]) == _gpu_devices(svc), (binary, variant, name)
+
+
+# ------------------------------------------------------------------------------------------- settings classes
+
+
+def settings_class(service: str) -> type[BaseSettings]:
+    module_name = SETTINGS_MODULES[service]
+    path = ROOT / (module_name.replace(".", "/") + ".py")
+    if not path.exists():
+        pytest.skip(f"{path.relative_to(ROOT)} does not exist yet: the {service} environment is not checked "
+                    f"against its settings class until it does")
+    module = importlib.import_module(module_name)
+    defined = [c for _, c in inspect.getmembers(module, inspect.isclass)
+               if issubclass(c, BaseSettings) and c.__module__ == module.__name__]
+    leaves = [c for c in defined if not any(o is not c and issubclass(o, c) for o in defined)]
+    assert len(leaves) == 1, f"{module_name}: expected one settings class, found {[c.__name__ for c in leaves]}"
+    return leaves[0]
+
+
+def env_names(cls: type[BaseSettings]) -> dict[str, str]:
+    """Environment variable (upper case unless case_sensitive) -> field, as pydantic-settings reads them."""
+    config = cls.model_config
+    prefix = config.get("env_prefix", "")
+    prefix_aliases = config.get("env_prefix_target", "variable") in ("alias", "all")
+    names: dict[str, str] = {}
+    for field, info in cls.model_fields.items():
+        alias = info.validation_alias
+        choices = alias.choices if isinstance(alias, AliasChoices) else [] if alias is None else [alias]
+        aliases = [c.path[0] if isinstance(c, AliasPath) else c for c in choices]
+        for env in [prefix + a if prefix_aliases else a for a in aliases if isinstance(a, str)] or [prefix + field]:
+            names[env if config.get("case_sensitive", False) else env.upper()] = field
+    return names
+
+
+def load_settings(service: str, env: dict[str, str | None], monkeypatch: pytest.MonkeyPatch) -> BaseSettings:
+    """The settings object the service builds from this compose environment (nothing else from the shell)."""
+    cls = settings_class(service)
+    with monkeypatch.context() as m:
+        for key in list(os.environ):
+            if key.upper().startswith("PACA_"):
+                m.delenv(key)
+        for key, value in env.items():
+            if value is not None:
+                m.setenv(key, value)
+        try:
+            return cls()
+        except (ValidationError, SettingsError) as exc:  # SettingsError: e.g. a list field given a non-JSON value
+            pytest.fail(f"{service}: {cls.__name__} rejects the compose environment {env}:\n{exc!r}")
+
+
+def container_ports(svc: dict) -> set[int]:
+    ports = {int(str(p).split("/")[0]) for p in svc.get("expose", [])}
+    for p in svc.get("ports", []):
+        ports.add(int(p["target"]) if isinstance(p, dict) else int(str(p).split("/")[0].rsplit(":", 1)[-1]))
+    return ports
+
+
+def healthcheck_port(name: str, svc: dict) -> int:
+    test = svc.get("healthcheck", {}).get("test")
+    assert isinstance(test, list) and test[:1] == ["CMD"], f"{name}: healthcheck test should be a CMD list: {test}"
+    command = " ".join(test[1:])
+    assert "urllib" in command, f"{name}: the slim image has no curl; use python -c with urllib: {command}"
+    m = re.search(r"https?://(?:127\.0\.0\.1|localhost):(\d+)/readyz\b", command)
+    assert m, f"{name}: the healthcheck should GET /readyz on the service's port: {command}"
+    return int(m.group(1))
+
+
+def _gpu_devices(svc: dict) -> list:
+    devices = (svc.get("deploy") or {}).get("resources", {}).get("reservations", {}).get("devices", [])
+    return [(d.get("driver"), int(d.get("count", 0)), sorted(d.get("capabilities", []))) for d in devices]
+
+
+def test_every_command_is_a_paca_serve_name() -> None:
+    from paca.cli import SERVICES
+
+    services = paca_services(merged("default"))
+    assert set(services) == set(SETTINGS_MODULES), sorted(services)
+    unknown = {}
+    for name, svc in services.items():
+        command = svc.get("command")
+        assert command == ["paca", "serve", name], f"{name}: command should be paca serve {name}, got {command}"
+        if name not in SERVICES:
+            unknown[name] = command
+    assert not unknown, (f"compose runs `paca serve` names that paca/cli.py does not know: {sorted(unknown)}; "
+                         f"paca.cli.SERVICES is {SERVICES}")
+    missing = set(SERVICES) - set(services) - {"all"}
+    assert not missing, f"`paca serve` names without a compose service: {sorted(missing)}"
+
+
+@pytest.mark.parametrize("service", list(SETTINGS_MODULES))
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_service_matches_its_settings(variant: str, service: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    svc = merged(variant)[service]
+    env = svc["environment"]
+    cls = settings_class(service)
+    known = env_names(cls)
+    case_sensitive = cls.model_config.get("case_sensitive", False)
+    unknown = [k for k in env if k.upper().startswith("PACA_") and (k if case_sensitive else k.upper()) not in known]
+    assert not unknown, (f"{service}: compose sets {unknown}, which {cls.__name__} does not read; "
+                         f"it reads {sorted(known)}")
+
+    settings = load_settings(service, env, monkeypatch)
+    assert settings.host == "0.0.0.0", f"{service}: in a container it must listen on 0.0.0.0 (PACA_HOST)"
+    port = settings.port
+    assert port in container_ports(svc), f"{service}: listens on {port}, compose exposes {container_ports(svc)}"
+    assert healthcheck_port(service, svc) == port, f"{service}: the healthcheck asks another port than {port}"
+
+    if service in MODEL_SERVICES:
+        assert {"models:/models", "models:/models:rw"} & set(svc.get("volumes", [])), \
+            f"{service}: mount the model cache volume at /models (HF_HOME)"
+        expected = {"default": (SD15, "cuda"), "cpu": ("tiny", "cpu"), "base-only": (SD15, "auto")}[variant]
+        assert (settings.model, settings.device) == expected, service
+    if service == "orchestrator":
+        services = merged(variant)
+        for dep in ("generator", "attention", "matcher"):
+            dep_port = load_settings(dep, services[dep]["environment"], monkeypatch).port
+            url = getattr(settings, f"{dep}_url")
+            assert url == f"http://{dep}:{dep_port}", f"orchestrator reaches {dep} at {url}, not http://{dep}:{dep_port}"
+    if service == "robot-bridge":
+        services = merged(variant)
+        orch_port = load_settings("orchestrator", services["orchestrator"]["environment"], monkeypatch).port
+        if "orchestrator_url" in cls.model_fields:
+            assert settings.orchestrator_url == f"http://orchestrator:{orch_port}"
+        if "zenoh_connect" in cls.model_fields:
+            assert "tcp/zenoh:7447" in str(settings.zenoh_connect), settings.zenoh_connect
+        if "orchestrator_api_key" in cls.model_fields:  # one exported PACA_API_KEY reaches both ends
+            keyed = merged(variant, {"PACA_API_KEY": "k"})
+            orch = load_settings("orchestrator", keyed["orchestrator"]["environment"], monkeypatch)
+            bridge = load_settings(service, keyed[service]["environment"], monkeypatch)
+            assert not settings.orchestrator_api_key
+            assert orch.api_key == bridge.orchestrator_api_key == "k", (orch.api_key, bridge.orchestrator_api_key)
+
+
+# ---------------------------------------------------------------------------------------- the rest of the file
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_dependencies_wait_for_readiness(variant: str) -> None:
+    services = merged(variant)
+
+    def deps(name: str) -> dict[str, str]:
+        d = services[name].get("depends_on") or {}
+        return {k: "service_started" for k in d} if isinstance(d, list) else {k: v["condition"] for k, v in d.items()}
+
+    assert deps("orchestrator") == dict.fromkeys(("generator", "attention", "matcher"), "service_healthy")
+    zenoh_condition = "service_healthy" if "healthcheck" in services["zenoh"] else "service_started"
+    assert deps("robot-bridge") == {"orchestrator": "service_healthy", "zenoh": zenoh_condition}
+    for name in services:
+        for dep, condition in deps(name).items():
+            if condition == "service_healthy":
+                assert "healthcheck" in services[dep], f"{name} waits for {dep} to be healthy; it has no healthcheck"
+
+
+def test_gpu_reservations() -> None:
+    nvidia = [("nvidia", 1, ["gpu"])]
+    for variant in VARIANTS:
+        for name, svc in merged(variant).items():
+            want = nvidia if variant == "default" and name in MODEL_SERVICES else []
+            assert _gpu_devices(svc) == want, f"{variant}: {name} reserves {_gpu_devices(svc)}"
+
+
+def test_zenoh_router_matches_the_python_package() -> None:
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        deps = tomllib.load(f)["project"]["dependencies"]
+    version = next(d.split("==", 1)[1] for d in deps if d.startswith("eclipse-zenoh=="))
+    zenoh = merged("default")["zenoh"]
+    assert zenoh["image"] == f"eclipse/zenoh:{version}"
+    assert "tcp/0.0.0.0:7447" in zenoh.get("command", []), zenoh.get("command")
+    assert 7447 in container_ports(zenoh)
+
+
+def test_dockerfile() -> None:
+    text = (ROOT / "Dockerfile").read_text()
+    lines = [ln.strip() for ln in re.sub(r"\\\n", " ", text).splitlines() if ln.strip() and not ln.startswith("#")]
+    assert lines[0] == "FROM python:3.11-slim", lines[0]
+    users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0"), "the image should run as a non-root user"
+    assert any(re.match(r"ENV .*\bHF_HOME=/models\b", ln) for ln in lines), "HF_HOME=/models"
+    assert 'CMD ["paca", "serve", "orchestrator"]' in lines
+    for pkg in ("libegl1", "libgl1", "libgomp1", "libusb-1.0-0"):
+        assert re.search(rf"apt-get install .*\s{re.escape(pkg)}(\s|$)", text), f"the image should install {pkg}"
+    copied = {ln.split()[1].rstrip("/") for ln in lines if ln.startswith("COPY ")}
+    for src in ("pyproject.toml", "README.md", "paca", "services", "proto", "scripts"):
+        assert src in copied or any(src in ln.split()[1:-1] for ln in lines if ln.startswith("COPY ")), src
+    exposed = {int(p) for ln in lines if ln.startswith("EXPOSE ") for p in ln.split()[1:]}
+    ports = {p for svc in paca_services(merged("default")).values() for p in container_ports(svc)}
+    assert ports <= exposed, f"EXPOSE {sorted(exposed)} lacks {sorted(ports - exposed)}"
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    for path in (".venv", "out", ".git"):
+        assert path in ignored, f".dockerignore should list {path}"
