@@ -30,10 +30,44 @@ def _app(name: str):
     return settings, importlib.import_module(app_mod).create_app(settings)
 
 
+def _serve_all(args: argparse.Namespace) -> int:
+    """Every service on loopback, one shared model, and an embedded zenoh router."""
+    from services.common.serve import serve
+    from services.common.zenoh_router import RouterSettings, open_router
+
+    host = args.host or "127.0.0.1"
+    settings = {name: _app(name)[0] for name in APPS}
+    urls = {n: f"http://{host}:{settings[n].port}" for n in ("generator", "attention", "matcher", "orchestrator")}
+    router = RouterSettings()
+    settings["orchestrator"] = settings["orchestrator"].model_copy(update={
+        "generator_url": urls["generator"], "attention_url": urls["attention"], "matcher_url": urls["matcher"]})
+    settings["robot-bridge"] = settings["robot-bridge"].model_copy(update={
+        "orchestrator_url": urls["orchestrator"], "zenoh_connect": router.router_listen})
+    import importlib
+
+    apps = []
+    for name, (app_mod, _, _) in APPS.items():
+        s = settings[name]
+        apps.append((importlib.import_module(app_mod).create_app(s), host, s.port))
+        print(f"paca {name}: http://{host}:{s.port}", flush=True)
+    session = open_router(router.endpoints())
+    print(f"paca zenoh router: {router.router_listen}", flush=True)
+    try:
+        asyncio.run(serve(apps, log_level=args.log_level))
+    finally:
+        session.close()
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     from services.common.serve import serve
 
     names = list(dict.fromkeys(args.names))
+    if "all" in names:
+        if len(names) > 1 or args.port is not None:
+            print("'all' runs every service on its own port: give it alone, without --port", file=sys.stderr)
+            return 2
+        return _serve_all(args)
     if args.port is not None and len(names) > 1:
         print("--port applies to a single service; set PACA_<SERVICE>_PORT for each instead", file=sys.stderr)
         return 2
@@ -50,11 +84,15 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from paca.demo import run_demo
-    from services.common.settings import ModelServiceSettings
+    if args.in_process:
+        from paca.demo import run_demo
+        from services.common.settings import ModelServiceSettings
 
-    run_demo(args.out, ModelServiceSettings().model_spec(), size=args.size, steps=args.steps, seed=args.seed)
-    return 0
+        run_demo(args.out, ModelServiceSettings().model_spec(), size=args.size, steps=args.steps, seed=args.seed)
+        return 0
+    from paca.sim.demo import run_stack_demo
+
+    return run_stack_demo(args.out, mode=args.mode, size=args.size, steps=args.steps, seed=args.seed)
 
 
 def _rearrange(args: argparse.Namespace) -> int:
@@ -89,14 +127,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="paca", description="PACA: tidy a table from a sentence")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("serve", help="run services (several names: one process, one shared model)")
-    p.add_argument("names", nargs="+", choices=SERVICES)
+    p.add_argument("names", nargs="+", choices=(*SERVICES, "all"))
     p.add_argument("--host", default=None)
     p.add_argument("--port", type=int, default=None)
     p.add_argument("--log-level", default="info")
     p.set_defaults(func=_serve)
-    d = sub.add_parser("demo", help="the method in-process on a synthetic scene; writes pictures")
+    d = sub.add_parser("demo", help="the whole stack and a simulated robot over zenoh; writes plan and pictures")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--size", type=int, default=256)
+    d.add_argument("--in-process", action="store_true", help="the method without services, both modes")
+    d.add_argument("--mode", default="6dof", choices=["3dof", "6dof"])
+    d.add_argument("--size", type=int, default=128)
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
@@ -117,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     r.set_defaults(func=_rearrange)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     return args.func(args)
 
 

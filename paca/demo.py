@@ -31,25 +31,39 @@ PRESET_NOTE = (
 )
 
 
-def overlay(rgb: np.ndarray, rep: Representation) -> np.ndarray:
-    """The T/2 map as a heat map over the image, region outlined in white, core in green."""
-    heat = cv2.cvtColor(cv2.applyColorMap((rep.mid * 255).astype(np.uint8), cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
-    out = np.ascontiguousarray((0.5 * rgb + 0.5 * heat).astype(np.uint8))
-    for mask, colour in ((rep.region, (255, 255, 255)), (rep.core, (0, 255, 0))):
+def outline(image: np.ndarray, region: np.ndarray, core: np.ndarray | None) -> np.ndarray:
+    """Region outlined in white, core in green, on a copy of `image`."""
+    out = np.ascontiguousarray(image.copy())
+    for mask, colour in ((region, (255, 255, 255)), (core, (0, 255, 0))):
+        if mask is None:
+            continue
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(out, contours, -1, colour, 1)
     return out
 
 
-def arrows(rgb: np.ndarray, result) -> np.ndarray:
-    """Pick (circle) to place (arrow head) for every matched instance."""
+def overlay(rgb: np.ndarray, rep: Representation) -> np.ndarray:
+    """The T/2 map as a heat map over the image, region outlined in white, core in green."""
+    heat = cv2.cvtColor(cv2.applyColorMap((rep.mid * 255).astype(np.uint8), cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
+    return outline((0.5 * rgb + 0.5 * heat).astype(np.uint8), rep.region, rep.core)
+
+
+def overlay_masks(rgb: np.ndarray, region: np.ndarray, core: np.ndarray | None) -> np.ndarray:
+    """What a client sees of a representation (masks only): region tinted red over the image."""
+    tint = rgb.astype(np.float32)
+    tint[region] = 0.5 * tint[region] + 0.5 * np.array([255, 0, 0])
+    return outline(tint.astype(np.uint8), region, core)
+
+
+def arrows(rgb: np.ndarray, moves: list[tuple[str, tuple[float, float], tuple[float, float]]]) -> np.ndarray:
+    """Pick (dot) to place (arrow head) for every (word, pick pixel, place pixel)."""
     out = np.ascontiguousarray(rgb.copy())
-    for m in result.objects:
-        p = tuple(round(float(v)) for v in m.pick_pixel)
-        q = tuple(round(float(v)) for v in m.place_pixel)
+    for word, pick, place in moves:
+        p = tuple(round(float(v)) for v in pick)
+        q = tuple(round(float(v)) for v in place)
         cv2.circle(out, p, 3, (255, 255, 0), -1)
         cv2.arrowedLine(out, p, q, (255, 255, 0), 1, tipLength=0.2)
-        cv2.putText(out, m.word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
+        cv2.putText(out, word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
     return out
 
 
@@ -83,7 +97,7 @@ def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: 
     plan_json = result.to_dict() if result is not None else {"error": refused}
     (d / "plan.json").write_text(json.dumps(plan_json, indent=2))
     if result is not None:
-        _save(d / "pick_place.png", arrows(scene.rgb, result))
+        _save(d / "pick_place.png", arrows(scene.rgb, [(m.word, m.pick_pixel, m.place_pixel) for m in result.objects]))
     _save(d / "real.png", scene.rgb)
     _save(d / "goal.png", goal.image)
     _save(d / "reconstruction.png", real.reconstruction)

@@ -1,0 +1,37 @@
+"""`paca sim-robot`: one simulated robot against a running stack (router, bridge, orchestrator, services)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--id", required=True, help="robot id: its keys are paca/robots/{id}/...")
+    parser.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh router endpoint(s), comma-separated")
+    parser.add_argument("--prompt", default=None, help="object words, comma-separated (default: the fruit set)")
+    parser.add_argument("--mode", choices=("3dof", "6dof"), default="3dof")
+    parser.add_argument("--seed", type=int, default=0, help="scene layout and goal seed")
+    parser.add_argument("--size", type=int, default=128, help="camera image side in pixels (multiple of 8)")
+    parser.add_argument("--rate", type=float, default=2.0, help="frames per second")
+    parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the task to end")
+
+
+def run_sim_robot(args: argparse.Namespace) -> int:
+    """Run one robot's task to its end, printing what happens; 0 when it finished (DONE or INCOMPLETE)."""
+    from paca.sim.robot import SimRobot  # zenoh and the HTTP models: only when a robot runs, not for `paca --help`
+
+    if args.size <= 0 or args.size % 8:
+        print(f"--size must be a positive multiple of 8, got {args.size}")
+        return 2
+    robot = SimRobot(args.id, connect=args.connect, prompt=args.prompt, mode=args.mode, seed=args.seed,
+                     rate_hz=args.rate, size=args.size, on_event=lambda line: print(line, flush=True))
+    print(f"{args.id}: {robot.task.prompt!r} ({args.mode}, seed {args.seed}) via {args.connect}", flush=True)
+    try:
+        result = robot.run(args.timeout)
+    except ConnectionError as exc:
+        print(f"{args.id}: {exc}", flush=True)
+        return 1
+    state = result.final_state or f"no final state within {args.timeout:g} s"
+    print(f"{args.id}: {state}; {len(result.plans)} plans, {result.moves} moves, {result.frames} frames, "
+          f"{result.elapsed_s:.1f} s{' (every object at its goal)' if result.done else ''}", flush=True)
+    return 0 if result.finished else 1

@@ -1,0 +1,117 @@
+"""`make demo`: the whole stack on this machine, one simulated robot through one task over zenoh.
+
+Starts `paca serve all` (every service, one shared model, an embedded zenoh router), runs a
+SimRobot until its task ends, asks the orchestrator once over HTTP for the pictures of the same
+task (same prompt, seed and first frame), writes them with plan.json, and stops the stack.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+from google.protobuf.json_format import MessageToDict
+from PIL import Image
+
+from paca import codec
+from paca.demo import PRESET_NOTE, arrows, overlay_masks
+from paca.sim.robot import SimRobot
+
+PROMPT = "apple, orange, plate"
+
+
+def _wait_ready(url: str, proc: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"paca serve all exited with {proc.returncode}")
+        try:
+            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{url} not ready after {timeout_s:g} s")
+        time.sleep(0.3)
+
+
+def _save(path: Path, rgb: np.ndarray) -> None:
+    Image.fromarray(rgb).save(path)
+
+
+def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: int) -> dict:
+    """The goal, line map, reconstruction, attention overlays and arrows of the robot's task."""
+    task = robot.task
+    body = dict(prompt=task.prompt, objects=list(task.objects) or None, seed=task.seed, steps=steps,
+                mode="6dof" if task.mode == 2 else "3dof", frame=frame)
+    r = httpx.post(orchestrator + "/v1/rearrange", json=body, timeout=600)
+    r.raise_for_status()
+    plan = r.json()
+    real = codec.decode_rgb(frame["color"], "frame.color")
+    goal = codec.decode_rgb(plan["goal"]["image"], "goal.image")
+    _save(out / "real.png", real)
+    _save(out / "goal.png", goal)
+    if plan["goal"]["line_map"]:
+        _save(out / "line_map.png", codec.decode_rgb(plan["goal"]["line_map"], "line_map"))
+    if plan["reconstruction"]:
+        _save(out / "reconstruction.png", codec.decode_rgb(plan["reconstruction"], "reconstruction"))
+    for word, rep in plan["goal"]["representations"].items():
+        core = codec.decode_mask(rep["core"], "core") if rep.get("core") else None
+        _save(out / f"attention_goal_{word}.png", overlay_masks(goal, codec.decode_mask(rep["region"], "r"), core))
+    moves = [(o["word"], o["pick_pixel"], o["place_pixel"]) for o in plan["objects"]]
+    _save(out / "pick_place.png", arrows(real, moves))
+    return plan
+
+
+def run_stack_demo(out_dir: str | Path, mode: str = "6dof", size: int = 128, steps: int = 50, seed: int = 0,
+                   iterations: int = 3, timeout_s: float = 150.0) -> int:
+    from services.common.zenoh_router import RouterSettings
+    from services.orchestrator.settings import OrchestratorSettings
+    from services.robot_bridge.settings import BridgeSettings
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    env = os.environ | {"PACA_STEPS": str(steps), "PACA_MAX_ITERATIONS": str(iterations)}
+    orchestrator = f"http://127.0.0.1:{OrchestratorSettings().port}"
+    bridge = f"http://127.0.0.1:{BridgeSettings().port}"
+    router = RouterSettings().router_listen
+    print("starting the stack: paca serve all", flush=True)
+    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "all", "--log-level", "warning"], env=env)
+    try:
+        _wait_ready(orchestrator, proc, 180)
+        _wait_ready(bridge, proc, 60)
+        robot = SimRobot("demo", connect=router, prompt=PROMPT, mode=mode, seed=seed, size=size, rate_hz=2.0,
+                         on_event=lambda line: print(f"  robot: {line}", flush=True))
+        scene = robot.scene
+        fx, fy, cx, cy = scene.intrinsics
+        frame = dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                     intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))
+        print(f"robot 'demo' asks for {PROMPT!r} ({mode}) over zenoh at {router}", flush=True)
+        result = robot.run(timeout_s)
+        print(f"task ended: {result.final_state or 'timeout'} after {len(result.plans)} plans, "
+              f"{result.moves} moves, {result.elapsed_s:.1f} s", flush=True)
+        first = pictures(out, orchestrator, robot, frame, steps)
+        record = {"robot": "demo", "task": MessageToDict(robot.task), "final_state": result.final_state,
+                  "done": result.done, "moves": result.moves, "frames": result.frames,
+                  "plans": [MessageToDict(p, always_print_fields_with_no_presence=True) for p in result.plans],
+                  "statuses": [MessageToDict(s) for s in result.statuses], "first_plan_http": {
+                      k: first[k] for k in ("objects", "unmatched", "done", "timings", "warnings")}}
+        for p in record["plans"]:
+            p.get("goalImage", {}).pop("data", None)  # the picture is goal.png
+        (out / "plan.json").write_text(json.dumps(record, indent=2))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    print(f"plan.json and pictures written to {out.resolve()}")
+    print(PRESET_NOTE.format(model=os.environ.get("PACA_MODEL", "tiny")))
+    return 0 if result.finished else 1

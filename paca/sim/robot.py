@@ -1,0 +1,256 @@
+"""A simulated robot: what a real one does on the wire, with `paca.scenes` as its camera and its arm.
+
+It holds its liveliness token, streams RGBDFrames of its table at `rate_hz`, sends one Task (again if no
+status answers it, since zenoh keeps nothing for late subscribers), and executes each Plan it receives:
+every object not yet within tolerance is moved by the plan's 4x4 camera-frame transform and the table is
+re-rendered, so the next frames show the result. The only part of `paca` that speaks zenoh: it is a
+client tool, not the library.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+from paca.scenes import Scene, apply_camera_transform, make_scene, oblique_camera, top_down_camera
+from proto import convert
+from proto import paca_pb2 as pb
+
+log = logging.getLogger("paca.sim")
+
+
+@dataclass
+class SimResult:
+    robot_id: str
+    task_id: str
+    final_state: str | None  # DONE, INCOMPLETE, ERROR, CANCELLED; None when the timeout came first
+    done: bool  # a plan said every object is at its goal
+    plans: list[pb.Plan] = field(default_factory=list)
+    statuses: list[pb.Status] = field(default_factory=list)
+    moves: int = 0  # object moves executed
+    frames: int = 0  # frames sent
+    elapsed_s: float = 0.0
+
+    @property
+    def finished(self) -> bool:
+        """The task ran to its end: every object in place, or the bridge's re-observation limit."""
+        return self.final_state in ("DONE", "INCOMPLETE")
+
+    @property
+    def states(self) -> list[str]:
+        return [convert.state_name(s.state) for s in self.statuses]
+
+
+def sim_config(connect: str, retry_ms: int = 250) -> zenoh.Config:
+    """A client of one router: explicit endpoint, no multicast scouting, quick reconnection."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("client"))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([e.strip() for e in connect.split(",") if e.strip()]))
+    retry = {"period_init_ms": retry_ms, "period_max_ms": 4 * retry_ms, "period_increase_factor": 2}
+    config.insert_json5("connect/retry", json.dumps(retry))
+    return config
+
+
+def default_scene(prompt: str | None, mode: str, seed: int, size: int) -> Scene:
+    camera = oblique_camera(size) if mode == "6dof" else top_down_camera(size)
+    return make_scene(prompt or "fruit", camera=camera, seed=seed)
+
+
+class SimRobot:
+    def __init__(self, robot_id: str, scene: Scene | None = None, connect: str = "tcp/127.0.0.1:7447",
+                 prompt: str | None = None, mode: str = "3dof", seed: int = 0, rate_hz: float = 2.0, *,
+                 objects: list[str] | None = None, size: int = 128, task_id: str | None = None,
+                 depth_encoding: str = "png", task_resend_s: float = 2.0,
+                 on_event: Callable[[str], None] | None = None) -> None:
+        convert.check_robot_id(robot_id)
+        if rate_hz < 0:
+            raise ValueError(f"rate_hz must be >= 0 (0: send no frames), got {rate_hz!r}")
+        self.robot_id = robot_id
+        self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size)
+        self.connect = connect
+        self.task = convert.make_task(prompt or self.scene.prompt, objects=objects, mode=mode, seed=seed,
+                                      task_id=task_id or f"{robot_id}-task")
+        self.rate_hz = rate_hz
+        self.depth_encoding = depth_encoding
+        self.task_resend_s = task_resend_s
+        self.on_event = on_event or (lambda line: log.info("%s", line))
+        self.result = SimResult(robot_id, self.task.task_id, None, False)
+        self.session: zenoh.Session | None = None
+        self._token = None
+        self._subs: list = []
+        self._plans: queue.Queue[pb.Plan] = queue.Queue()
+        self._ended = threading.Event()
+        self._stop = threading.Event()
+        self._answered = threading.Event()  # some status of our task arrived
+        self._lock = threading.Lock()  # the result
+        self._arm = threading.Lock()  # plans in and frames out, so no frame predates a plan it has received
+        self._thread: threading.Thread | None = None
+        self._sequence = 0
+        self._t0 = 0.0
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+    def start(self, open_timeout_s: float = 30.0) -> SimRobot:
+        """Open the session (waiting for the router up to `open_timeout_s`), declare the token, start sending."""
+        self._t0 = time.monotonic()
+        deadline = time.monotonic() + open_timeout_s
+        while True:
+            try:
+                self.session = zenoh.open(sim_config(self.connect))
+                break
+            except zenoh.ZError as exc:
+                if time.monotonic() > deadline:
+                    raise ConnectionError(f"no zenoh router at {self.connect}: {exc}") from exc
+                time.sleep(0.25)
+        s = self.session
+        self._subs = [s.declare_subscriber(convert.robot_key(self.robot_id, "plan"), self._on_plan),
+                      s.declare_subscriber(convert.robot_key(self.robot_id, "status"), self._on_status)]
+        self._token = s.liveliness().declare_token(convert.robot_key(self.robot_id, "alive"))
+        self._thread = threading.Thread(target=self._loop, name=f"sim-robot-{self.robot_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def wait(self, timeout_s: float) -> SimResult:
+        self._ended.wait(timeout_s)
+        with self._lock:
+            self.result.elapsed_s = time.monotonic() - self._t0
+            return self.result
+
+    def run(self, timeout_s: float = 120.0) -> SimResult:
+        """Start, wait for the task's end (or the timeout), stop; the result says what happened."""
+        self.start()
+        try:
+            return self.wait(timeout_s)
+        finally:
+            self.stop()
+
+    def leave(self) -> None:
+        """Withdraw the liveliness token (the robot is gone as far as the bridge knows); keep listening."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        self.leave()
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def __enter__(self) -> SimRobot:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- zenoh callbacks -------------------------------------------------------------------------------
+    def _on_plan(self, sample: zenoh.Sample) -> None:
+        try:
+            plan = pb.Plan.FromString(sample.payload.to_bytes())
+        except Exception as exc:
+            self.on_event(f"{self.robot_id}: unreadable plan ({exc})")
+            return
+        with self._lock:
+            self.result.plans.append(plan)
+        moves = sum(1 for o in plan.objects if not o.within_tolerance)
+        self.on_event(f"{self.robot_id}: plan {plan.iteration} for frame {plan.frame_sequence}: "
+                      f"{len(plan.objects)} objects ({moves} to move), {len(plan.unmatched)} unmatched"
+                      f"{', done' if plan.done else ''}")
+        if plan.task_id == self.task.task_id:
+            with self._arm:  # a frame sent after this line shows the plan executed
+                self._plans.put(plan)
+            if plan.done:
+                with self._lock:
+                    self.result.done = True
+                    self.result.final_state = "DONE"
+                self._ended.set()
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            status = pb.Status.FromString(sample.payload.to_bytes())
+        except Exception as exc:
+            self.on_event(f"{self.robot_id}: unreadable status ({exc})")
+            return
+        with self._lock:
+            self.result.statuses.append(status)
+        self.on_event(f"{self.robot_id}: {convert.state_name(status.state)} {status.message}")
+        if status.task_id != self.task.task_id:
+            return
+        self._answered.set()
+        if convert.is_final(status):
+            with self._lock:
+                if self.result.final_state is None:
+                    self.result.final_state = convert.state_name(status.state)
+                self.result.done = self.result.done or status.state == pb.STATE_DONE
+            self._ended.set()
+
+    # -- the robot's own thread: camera, task, arm -----------------------------------------------------
+    def _loop(self) -> None:
+        period = 1.0 / self.rate_hz if self.rate_hz > 0 else None
+        next_frame = time.monotonic()
+        task_sent_at: float | None = None
+        while not self._stop.is_set():
+            with self._arm:
+                while True:
+                    try:
+                        self._execute(self._plans.get_nowait())
+                    except queue.Empty:
+                        break
+                now = time.monotonic()
+                if period is not None and now >= next_frame:
+                    self._send_frame()
+                    next_frame = max(next_frame + period, now)
+            first_frame_out = period is None or self._sequence > 0
+            resend = task_sent_at is not None and not self._answered.is_set() and \
+                now - task_sent_at > self.task_resend_s
+            if first_frame_out and (task_sent_at is None or resend) and not self._ended.is_set():
+                self._put("task", self.task.SerializeToString())
+                self.on_event(f"{self.robot_id}: task {self.task.task_id} sent: {self.task.prompt!r}")
+                task_sent_at = now
+            self._stop.wait(min(period or 0.05, 0.05))
+
+    def _put(self, channel: str, data: bytes) -> None:
+        session = self.session
+        if session is not None:
+            try:
+                session.put(convert.robot_key(self.robot_id, channel), data)
+            except zenoh.ZError as exc:
+                self.on_event(f"{self.robot_id}: {channel} not sent ({exc})")
+
+    def _send_frame(self) -> None:
+        self._sequence += 1
+        frame = convert.frame_from_scene(self.scene, self.robot_id, self._sequence,
+                                         depth_encoding=self.depth_encoding)
+        self._put("rgbd", frame.SerializeToString())
+        with self._lock:
+            self.result.frames += 1
+
+    def _execute(self, plan: pb.Plan) -> None:
+        """Move each object the plan says is not in place; pixel-unit plans are not executable."""
+        for obj in plan.objects:
+            if obj.within_tolerance:
+                continue
+            if obj.units != "m":
+                self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: plan in {obj.units!r}, not executed")
+                continue
+            try:
+                self.scene = apply_camera_transform(self.scene, obj.word, obj.instance, convert.transform_matrix(obj))
+            except (KeyError, ValueError) as exc:
+                self.on_event(f"{self.robot_id}: cannot move {obj.word} {obj.instance}: {exc}")
+                continue
+            with self._lock:
+                self.result.moves += 1
+            self.on_event(f"{self.robot_id}: moved {obj.word} {obj.instance} by dx={obj.dx:+.3f} dy={obj.dy:+.3f} "
+                          f"theta={obj.theta:+.2f}")

@@ -1,0 +1,357 @@
+"""The one place the zenoh wire (`paca.proto`) meets the HTTP models (`proto.http`) and numpy.
+
+Robots speak protobuf (Foxglove-style images and calibration); the orchestrator speaks JSON with base64
+PNGs. Every conversion between the two lives here, so the bridge and the simulated robot agree on units:
+depth leaves this module as a 16-bit PNG in millimetres whatever the robot sent, intrinsics as fx, fy,
+cx, cy taken from the row-major K, poses as position plus [qx, qy, qz, qw].
+
+Problems raise `paca.errors.InputError` naming the field (`rgbd.depth.raw.step`, `task.prompt`, ...)
+so a robot's status message can say exactly what was wrong.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import time
+import uuid
+
+import numpy as np
+from google.protobuf.message import DecodeError
+from google.protobuf.timestamp_pb2 import Timestamp
+from PIL import Image
+
+from paca import codec
+from paca.attention.tokens import split_objects
+from paca.errors import InputError
+from paca.matching.poses import quaternion_from_matrix
+from proto import paca_pb2 as pb
+from proto.http import Frame, Goal, Intrinsics, ObjectPlanOut, RearrangeRequest, RearrangeResponse, Tolerance
+
+# -- keys --------------------------------------------------------------------------------------------
+PREFIX = "paca/robots"
+CHANNELS = ("rgbd", "task", "plan", "status", "alive")
+FORBIDDEN_IN_ID = set("/*$?#")
+DEPTH_MM = 0.001  # DepthImage.scale for millimetres
+MAX_SEED = 2**63 - 1
+FINAL_STATES = (pb.STATE_DONE, pb.STATE_INCOMPLETE, pb.STATE_CANCELLED)
+# A STATE_ERROR whose message ends with one of these is transient: the task carries on.
+TRANSIENT_SUFFIXES = ("retrying", "waiting for the next frame")
+
+
+def check_robot_id(robot_id: str) -> str:
+    if not robot_id or FORBIDDEN_IN_ID & set(robot_id):
+        raise InputError("robot_id", f"must be a non-empty key chunk without any of '/*$?#', got {robot_id!r}")
+    return robot_id
+
+
+def robot_key(robot_id: str, channel: str) -> str:
+    """`paca/robots/{id}/{channel}`, the documented key of one robot's stream."""
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
+    return f"{PREFIX}/{check_robot_id(robot_id)}/{channel}"
+
+
+def all_robots_key(channel: str) -> str:
+    """`paca/robots/*/{channel}`: what the bridge subscribes to."""
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
+    return f"{PREFIX}/*/{channel}"
+
+
+def split_key(key: str) -> tuple[str, str]:
+    """(robot id, channel) of `paca/robots/{id}/{channel}`."""
+    parts = str(key).split("/")
+    if len(parts) != 4 or "/".join(parts[:2]) != PREFIX or parts[3] not in CHANNELS or not parts[2]:
+        raise InputError("key", f"is not paca/robots/{{id}}/{{channel}}: {key!r}")
+    return parts[2], parts[3]
+
+
+# -- time, modes, status -------------------------------------------------------------------------------
+def timestamp(seconds: float | None = None) -> Timestamp:
+    ts = Timestamp()
+    ts.FromNanoseconds(int((time.time() if seconds is None else seconds) * 1e9))
+    return ts
+
+
+def mode_name(mode: int) -> str:
+    """The HTTP spelling of a wire Mode: unspecified means 3-DoF."""
+    if mode == pb.MODE_6DOF:
+        return "6dof"
+    if mode in (pb.MODE_UNSPECIFIED, pb.MODE_3DOF):
+        return "3dof"
+    raise InputError("task.mode", f"must be MODE_3DOF or MODE_6DOF, got {mode}")
+
+
+def mode_enum(mode: str) -> int:
+    if mode not in ("3dof", "6dof"):
+        raise InputError("mode", f"must be '3dof' or '6dof', got {mode!r}")
+    return pb.MODE_6DOF if mode == "6dof" else pb.MODE_3DOF
+
+
+def make_status(robot_id: str, task_id: str, state: int, message: str = "", progress: float = 0.0) -> pb.Status:
+    return pb.Status(task_id=task_id, robot_id=robot_id, timestamp=timestamp(), state=state, message=message,
+                     progress=float(min(max(progress, 0.0), 1.0)))
+
+
+def is_final(status: pb.Status) -> bool:
+    """Whether this status ends its task: DONE, INCOMPLETE, CANCELLED, or an error that is not retried."""
+    if status.state in FINAL_STATES:
+        return True
+    return status.state == pb.STATE_ERROR and not status.message.endswith(TRANSIENT_SUFFIXES)
+
+
+def state_name(state: int) -> str:
+    return pb.State.Name(state).removeprefix("STATE_")
+
+
+# -- parsing -----------------------------------------------------------------------------------------
+def parse_frame(payload: bytes) -> pb.RGBDFrame:
+    """An RGBDFrame from wire bytes, with its structure checked (images are decoded later)."""
+    frame = pb.RGBDFrame()
+    try:
+        frame.ParseFromString(bytes(payload))
+    except DecodeError as exc:
+        raise InputError("rgbd", f"is not an RGBDFrame protobuf ({len(payload)} bytes: {exc})") from exc
+    check_frame(frame)
+    return frame
+
+
+def check_frame(frame: pb.RGBDFrame) -> None:
+    if not frame.HasField("color") or not frame.color.data:
+        raise InputError("rgbd.color", "is missing: a frame needs a color image")
+    if frame.color.format.lower() not in ("png", "jpeg", "jpg"):
+        raise InputError("rgbd.color.format", f"must be 'png' or 'jpeg', got {frame.color.format!r}")
+    if frame.HasField("depth"):
+        kind = frame.depth.WhichOneof("image")
+        if kind is None:
+            raise InputError("rgbd.depth", "has neither a compressed nor a raw image")
+        if frame.depth.scale < 0:
+            raise InputError("rgbd.depth.scale", f"must be positive (metres per unit), got {frame.depth.scale}")
+        if kind == "compressed" and frame.depth.compressed.format.lower() != "png":
+            raise InputError("rgbd.depth.compressed.format",
+                             f"must be 'png' (16-bit), got {frame.depth.compressed.format!r}")
+        if kind == "raw":
+            _check_raw(frame.depth.raw)
+    if frame.HasField("calibration") and len(frame.calibration.K) not in (0, 9):
+        raise InputError("rgbd.calibration.K", f"must hold 9 values (3x3 row-major), got {len(frame.calibration.K)}")
+
+
+def parse_task(payload: bytes) -> pb.Task:
+    task = pb.Task()
+    try:
+        task.ParseFromString(bytes(payload))
+    except DecodeError as exc:
+        raise InputError("task", f"is not a Task protobuf ({len(payload)} bytes: {exc})") from exc
+    check_task(task)
+    return task
+
+
+def check_task(task: pb.Task) -> None:
+    if not task.prompt.strip():
+        raise InputError("task.prompt", "must not be empty")
+    mode_name(task.mode)
+    if task.seed > MAX_SEED:
+        raise InputError("task.seed", f"must be at most {MAX_SEED}, got {task.seed}")
+    if any(not w.strip() for w in task.objects):
+        raise InputError("task.objects", "must not hold empty words")
+    if not (list(task.objects) or split_objects(task.prompt)):
+        raise InputError("task.prompt", "names no object (comma-separated words)")
+
+
+# -- RGBDFrame -> HTTP ----------------------------------------------------------------------------------
+_RAW_DTYPES = {"16uc1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32fc1": np.dtype("<f4")}
+
+
+def _check_raw(raw: pb.RawImage) -> None:
+    field = "rgbd.depth.raw"
+    dtype = _RAW_DTYPES.get(raw.encoding.lower())
+    if dtype is None:
+        raise InputError(f"{field}.encoding", f"must be '16UC1' or '32FC1', got {raw.encoding!r}")
+    if raw.width == 0 or raw.height == 0:
+        raise InputError(field, f"is {raw.width}x{raw.height}: width and height must be positive")
+    if raw.step < raw.width * dtype.itemsize:
+        raise InputError(f"{field}.step", f"is {raw.step} bytes, less than width x {dtype.itemsize}")
+    if len(raw.data) < raw.step * raw.height:
+        raise InputError(f"{field}.data", f"holds {len(raw.data)} bytes, step x height = {raw.step * raw.height}")
+
+
+def depth_metres(depth: pb.DepthImage, field: str = "rgbd.depth") -> np.ndarray:
+    """Depth in metres (float64), 0 where there is no reading, from either wire form."""
+    kind = depth.WhichOneof("image")
+    if kind == "compressed":
+        raw = codec.decode_gray(base64.b64encode(depth.compressed.data).decode("ascii"), f"{field}.compressed")
+        if raw.dtype != np.uint16:
+            raise InputError(f"{field}.compressed", "must be a 16-bit PNG")
+        return raw.astype(np.float64) * (depth.scale or DEPTH_MM)
+    if kind == "raw":
+        img = depth.raw
+        _check_raw(img)
+        dtype = _RAW_DTYPES[img.encoding.lower()]
+        rows = np.frombuffer(img.data, dtype=np.uint8, count=img.step * img.height).reshape(img.height, img.step)
+        values = rows[:, : img.width * dtype.itemsize].copy().view(dtype).reshape(img.height, img.width)
+        scale = depth.scale or (1.0 if dtype.kind == "f" else DEPTH_MM)
+        out = values.astype(np.float64) * scale
+        return np.where(np.isfinite(out) & (out > 0), out, 0.0)
+    raise InputError(field, "has neither a compressed nor a raw image")
+
+
+def depth_mm_png(depth: pb.DepthImage, field: str = "rgbd.depth") -> str:
+    """Any wire depth as the HTTP form: base64 16-bit PNG in millimetres (as is when it already is one)."""
+    if depth.WhichOneof("image") == "compressed" and depth.scale in (0.0, DEPTH_MM):
+        data = base64.b64encode(depth.compressed.data).decode("ascii")
+        if codec.decode_gray(data, f"{field}.compressed").dtype != np.uint16:
+            raise InputError(f"{field}.compressed", "must be a 16-bit PNG")
+        return data
+    metres = depth_metres(depth, field)
+    if metres.max(initial=0.0) > 65.535:
+        raise InputError(field, f"reaches {metres.max():.1f} m, beyond 16-bit millimetres (65.535 m); check scale")
+    return codec.encode_depth_mm(metres)
+
+
+def intrinsics_from_calibration(cal: pb.CameraCalibration) -> Intrinsics | None:
+    """fx, fy, cx, cy from K = [fx 0 cx; 0 fy cy; 0 0 1] (row-major); None without K."""
+    if not cal.K:
+        return None
+    if len(cal.K) != 9:
+        raise InputError("rgbd.calibration.K", f"must hold 9 values (3x3 row-major), got {len(cal.K)}")
+    fx, fy, cx, cy = cal.K[0], cal.K[4], cal.K[2], cal.K[5]
+    if fx <= 0 or fy <= 0:
+        raise InputError("rgbd.calibration.K", f"focal lengths must be positive, got fx={fx}, fy={fy}")
+    return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
+
+
+def frame_to_http(frame: pb.RGBDFrame) -> Frame:
+    """The orchestrator's Frame; images are decoded once here so a bad one is the robot's error, not a 422."""
+    check_frame(frame)
+    color = base64.b64encode(frame.color.data).decode("ascii")
+    rgb = codec.decode_rgb(color, "rgbd.color")
+    depth = None
+    if frame.HasField("depth"):
+        depth = depth_mm_png(frame.depth)
+        shape = codec.decode_gray(depth, "rgbd.depth").shape
+        if shape != rgb.shape[:2]:
+            raise InputError("rgbd.depth", f"is {shape[1]}x{shape[0]}, the color image {rgb.shape[1]}x{rgb.shape[0]}")
+    intrinsics = intrinsics_from_calibration(frame.calibration) if frame.HasField("calibration") else None
+    return Frame(color=color, depth=depth, intrinsics=intrinsics)
+
+
+def task_fields(task: pb.Task) -> dict:
+    """The RearrangeRequest fields a Task carries: prompt, objects, mode, seed."""
+    check_task(task)
+    return {"prompt": task.prompt, "objects": list(task.objects) or None, "mode": mode_name(task.mode),
+            "seed": int(task.seed)}
+
+
+def rearrange_request(task: pb.Task, frame: Frame, *, goal: Goal | None = None, steps: int = 50,
+                      tolerance: Tolerance | None = None) -> RearrangeRequest:
+    return RearrangeRequest(**task_fields(task), steps=steps, frame=frame, goal=goal,
+                            tolerance=tolerance or Tolerance())
+
+
+# -- HTTP -> Plan --------------------------------------------------------------------------------------
+def _pose(position: list[float], orientation: list[float]) -> pb.Pose:
+    x, y, z = [*position, 0.0, 0.0, 0.0][:3]
+    qx, qy, qz, qw = orientation
+    return pb.Pose(position=pb.Vector3(x=x, y=y, z=z), orientation=pb.Quaternion(x=qx, y=qy, z=qz, w=qw))
+
+
+def object_plan(o: ObjectPlanOut) -> pb.ObjectPlan:
+    return pb.ObjectPlan(
+        word=o.word, instance=o.instance, goal_instance=o.goal_instance,
+        pick=_pose(o.pick.position, o.pick.orientation), place=_pose(o.place.position, o.place.orientation),
+        transform=[float(v) for row in o.transform for v in row],
+        dx=o.delta.get("x", 0.0), dy=o.delta.get("y", 0.0), dz=o.delta.get("z", 0.0),
+        theta=o.delta.get("theta", 0.0), fitness=o.fitness, rmse=o.rmse,
+        within_tolerance=o.within_tolerance, units=o.units,
+    )
+
+
+def plan_from_response(resp: RearrangeResponse, *, task_id: str, robot_id: str, frame: pb.RGBDFrame,
+                       iteration: int) -> pb.Plan:
+    """The Plan for one orchestrator answer; the goal image rides along on the first plan only."""
+    plan = pb.Plan(
+        task_id=task_id, robot_id=robot_id, timestamp=timestamp(), frame_sequence=frame.sequence,
+        iteration=iteration, objects=[object_plan(o) for o in resp.objects], done=resp.done,
+        unmatched=[pb.Unmatched(word=u.word, instance=-1 if u.instance is None else u.instance, side=u.side,
+                                reason=u.reason, detail=u.detail) for u in resp.unmatched],
+    )
+    if frame.HasField("timestamp"):
+        plan.frame_timestamp.CopyFrom(frame.timestamp)
+    if iteration == 0:
+        plan.goal_image.CopyFrom(pb.CompressedImage(timestamp=plan.timestamp, frame_id=frame.frame_id,
+                                                    data=base64.b64decode(resp.goal.image), format="png"))
+    return plan
+
+
+def transform_matrix(obj: pb.ObjectPlan) -> np.ndarray:
+    """The 4x4 real -> goal transform of an ObjectPlan."""
+    if len(obj.transform) != 16:
+        raise InputError("plan.objects.transform", f"must hold 16 values, got {len(obj.transform)}")
+    return np.asarray(obj.transform, dtype=np.float64).reshape(4, 4)
+
+
+# -- numpy <-> RGBDFrame (robots, simulation, tests) ----------------------------------------------------
+def _png_bytes(img: Image.Image) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def make_frame(rgb: np.ndarray, depth_m: np.ndarray | None, intrinsics: tuple[float, float, float, float] | None,
+               *, robot_id: str = "", sequence: int = 0, frame_id: str = "camera", depth_encoding: str = "png",
+               camera_to_base: np.ndarray | None = None, stamp: float | None = None) -> pb.RGBDFrame:
+    """An RGBDFrame as a robot sends it: PNG color, depth as 16-bit PNG mm ("png") or raw "16UC1" mm."""
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    h, w = rgb.shape[:2]
+    ts = timestamp(stamp)
+    frame = pb.RGBDFrame(timestamp=ts, frame_id=frame_id, robot_id=robot_id, sequence=sequence,
+                         color=pb.CompressedImage(timestamp=ts, frame_id=frame_id, format="png",
+                                                  data=_png_bytes(Image.fromarray(rgb, mode="RGB"))))
+    if depth_m is not None:
+        mm = np.clip(np.round(np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0) * 1000.0), 0, 65535)
+        mm = mm.astype("<u2")
+        if depth_encoding == "png":
+            image = pb.CompressedImage(timestamp=ts, frame_id=frame_id, format="png",
+                                       data=base64.b64decode(codec.encode_u16(mm)))
+            frame.depth.CopyFrom(pb.DepthImage(compressed=image, scale=DEPTH_MM))
+        elif depth_encoding == "16UC1":
+            raw = pb.RawImage(timestamp=ts, frame_id=frame_id, width=w, height=h, encoding="16UC1", step=2 * w,
+                              data=mm.tobytes())
+            frame.depth.CopyFrom(pb.DepthImage(raw=raw, scale=DEPTH_MM))
+        else:
+            raise ValueError(f"depth_encoding must be 'png' or '16UC1', got {depth_encoding!r}")
+    if intrinsics is not None:
+        fx, fy, cx, cy = intrinsics
+        frame.calibration.CopyFrom(pb.CameraCalibration(
+            timestamp=ts, frame_id=frame_id, width=w, height=h, distortion_model="plumb_bob", D=[0.0] * 5,
+            K=[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0], R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
+            P=[fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]))
+    if camera_to_base is not None:
+        t = np.asarray(camera_to_base, dtype=np.float64)
+        qx, qy, qz, qw = quaternion_from_matrix(t[:3, :3])
+        frame.camera_to_base.CopyFrom(pb.FrameTransform(
+            timestamp=ts, parent_frame_id="base", child_frame_id=frame_id,
+            translation=pb.Vector3(x=t[0, 3], y=t[1, 3], z=t[2, 3]), rotation=pb.Quaternion(x=qx, y=qy, z=qz, w=qw)))
+    return frame
+
+
+def frame_from_scene(scene, robot_id: str = "", sequence: int = 0, *, depth_encoding: str = "png") -> pb.RGBDFrame:
+    """The RGBDFrame of a `paca.scenes.Scene` (the simulated robot's camera); the table is the base frame."""
+    return make_frame(scene.rgb, scene.depth, scene.intrinsics, robot_id=robot_id, sequence=sequence,
+                      depth_encoding=depth_encoding, camera_to_base=scene.table_from_camera)
+
+
+def frame_arrays(frame: pb.RGBDFrame) -> tuple[np.ndarray, np.ndarray | None, tuple[float, float, float, float] | None]:
+    """(rgb uint8, depth in metres or None, (fx, fy, cx, cy) or None) of a frame."""
+    http = frame_to_http(frame)
+    rgb = codec.decode_rgb(http.color, "rgbd.color")
+    depth = codec.decode_depth_mm(http.depth, "rgbd.depth") if http.depth else None
+    k = http.intrinsics
+    return rgb, depth, (k.fx, k.fy, k.cx, k.cy) if k else None
+
+
+def make_task(prompt: str, *, objects: list[str] | None = None, mode: str = "3dof", seed: int = 0,
+              task_id: str | None = None) -> pb.Task:
+    return pb.Task(task_id=task_id or uuid.uuid4().hex[:12], prompt=prompt, objects=objects or [],
+                   mode=mode_enum(mode), seed=seed)

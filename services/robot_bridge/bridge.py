@@ -1,0 +1,395 @@
+"""What the bridge does with robots' messages, whatever carries them (zenoh in `link.py`).
+
+Per robot: the latest frame only, one task, one worker. A worker runs its task on the latest frame, then
+re-observes each frame that arrives after its last plan, sending the kept goal back, until the plan says
+done or `max_iterations` re-observations have run (frames arriving within `settle_s` of a plan are
+skipped: the robot is still acting on it). Orchestrator calls go through `FairSlots`; an outage
+is retried with backoff, a refusal (4xx) ends the task. Everything runs on one asyncio loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+
+import httpx
+from prometheus_client import Counter, Gauge, Histogram
+from pydantic import ValidationError
+
+from paca.errors import InputError
+from proto import convert
+from proto import paca_pb2 as pb
+from proto.http import Goal, RearrangeResponse
+from services.common.app import Metrics
+from services.robot_bridge.settings import BridgeSettings
+from services.robot_bridge.slots import FairSlots
+
+log = logging.getLogger("paca.robot_bridge")
+Publish = Callable[[str, bytes], None]
+
+
+class BridgeMetrics:
+    """The bridge's counters, in the service's registry (so /metrics shows them beside the HTTP ones)."""
+
+    def __init__(self, metrics: Metrics) -> None:
+        reg = metrics.registry
+        self.frames = Counter("paca_bridge_frames_total", "RGBD frames received", ["robot"], registry=reg)
+        self.stale = Counter("paca_bridge_frames_stale_total", "frames replaced by a newer one before any use",
+                             ["robot"], registry=reg)
+        self.tasks = Counter("paca_bridge_tasks_total", "task messages received", ["robot"], registry=reg)
+        self.malformed = Counter("paca_bridge_malformed_total", "messages refused as malformed",
+                                 ["robot", "channel"], registry=reg)
+        self.plans = Counter("paca_bridge_plans_total", "plans published", ["robot"], registry=reg)
+        self.outcomes = Counter("paca_bridge_task_outcomes_total", "tasks ended, by final state", ["state"],
+                                registry=reg)
+        self.orchestrator_errors = Counter("paca_bridge_orchestrator_errors_total",
+                                           "orchestrator calls that failed, by reason", ["reason"], registry=reg)
+        self.inflight = Gauge("paca_bridge_inflight", "orchestrator calls running", registry=reg)
+        self.waiting = Gauge("paca_bridge_waiting_robots", "robots waiting for an orchestrator slot", registry=reg)
+        self.robots = Gauge("paca_bridge_robots_present", "robots whose liveliness token is up", registry=reg)
+        self.call_seconds = Histogram("paca_bridge_orchestrator_seconds", "orchestrator call latency",
+                                      registry=reg, buckets=(0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600))
+
+
+class TaskFailed(Exception):
+    """The orchestrator refused the task or answered nonsense: the task ends with STATE_ERROR."""
+
+
+class Robot:
+    def __init__(self, robot_id: str) -> None:
+        self.id = robot_id
+        self.frame: pb.RGBDFrame | None = None
+        self.frame_no = 0  # frames accepted so far; `frame` is number frame_no
+        self.used_no = 0  # the newest frame number a call has used
+        self.changed = asyncio.Event()
+        self.task: pb.Task | None = None
+        self.worker: asyncio.Task | None = None
+        self.present: bool | None = None  # None: no liveliness token seen yet
+        self.absent_since: float | None = None
+        self.last_status: pb.Status | None = None
+        self.ended: deque[str] = deque(maxlen=32)  # task ids that reached a final state
+        self.last_error: dict[str, float] = {}
+
+    @property
+    def busy(self) -> bool:
+        return self.worker is not None and not self.worker.done()
+
+    async def frame_after(self, number: int) -> tuple[int, pb.RGBDFrame]:
+        while self.frame is None or self.frame_no <= number:
+            self.changed.clear()
+            await self.changed.wait()
+        self.used_no = self.frame_no
+        return self.frame_no, self.frame
+
+
+def _detail(r: httpx.Response) -> str:
+    try:
+        body = r.json()
+    except ValueError:
+        return r.text[:300]
+    detail = body.get("detail", body) if isinstance(body, dict) else body
+    if isinstance(detail, list):
+        return "; ".join(f"{'.'.join(str(p) for p in e.get('loc', []))}: {e.get('msg')}" if isinstance(e, dict)
+                         else str(e) for e in detail)
+    return str(detail)
+
+
+class Bridge:
+    def __init__(self, settings: BridgeSettings, http: httpx.AsyncClient, metrics: Metrics,
+                 publish: Publish | None = None) -> None:
+        self.settings = settings
+        self.http = http
+        self.metrics = BridgeMetrics(metrics)
+        self.publish: Publish = publish or (lambda key, data: None)
+        self.robots: dict[str, Robot] = {}
+        self.slots = FairSlots(settings.max_inflight)
+        self.link_up_since: float | None = None
+        self.orchestrator: tuple[bool, str] = (False, "orchestrator not asked yet")
+        self._poller: asyncio.Task | None = None
+        self._timeout = httpx.Timeout(settings.request_timeout_s, connect=settings.connect_timeout_s)
+        self._headers = {"content-type": "application/json"}
+        if settings.orchestrator_api_key:
+            self._headers["authorization"] = f"Bearer {settings.orchestrator_api_key}"
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+    async def start(self) -> None:
+        self._poller = asyncio.create_task(self._poll_orchestrator())
+
+    async def stop(self) -> None:
+        for robot in list(self.robots.values()):
+            self._cancel(robot, "bridge shutting down")
+        workers = [r.worker for r in self.robots.values() if r.worker is not None]
+        if self._poller is not None:
+            self._poller.cancel()
+            workers.append(self._poller)
+        await asyncio.gather(*workers, return_exceptions=True)
+
+    async def _poll_orchestrator(self) -> None:
+        url = self.settings.orchestrator_url.rstrip("/") + "/readyz"
+        while True:
+            try:
+                r = await self.http.get(url, timeout=httpx.Timeout(2.0))
+                self.orchestrator = (r.status_code == 200,
+                                     "orchestrator ready" if r.status_code == 200 else f"orchestrator: {_detail(r)}")
+            except httpx.HTTPError as exc:
+                self.orchestrator = (False, f"orchestrator unreachable at {url} ({type(exc).__name__})")
+            await asyncio.sleep(self.settings.ready_poll_s)
+
+    # -- inputs (called on the loop) ---------------------------------------------------------------------
+    def on_link(self, up: bool) -> None:
+        """The zenoh link to the router (or peers) came up or went down."""
+        self.link_up_since = time.monotonic() if up else None
+
+    def on_alive(self, robot_id: str, alive: bool) -> None:
+        robot = self._robot(robot_id) if alive else self.robots.get(robot_id)
+        if robot is None:
+            return
+        was = robot.present
+        robot.present = alive
+        if alive:
+            robot.absent_since = None
+            if was is False and robot.last_status is not None:  # back after a break: it may have missed this
+                self._send(robot, robot.last_status)
+        elif was is not False:
+            robot.absent_since = time.monotonic()
+            asyncio.get_running_loop().call_later(self.settings.liveliness_grace_s, self._check_absent, robot_id)
+        self.metrics.robots.set(sum(1 for r in self.robots.values() if r.present))
+
+    def _check_absent(self, robot_id: str) -> None:
+        robot = self.robots.get(robot_id)
+        if robot is None or robot.present is not False or robot.absent_since is None:
+            return
+        grace, now = self.settings.liveliness_grace_s, time.monotonic()
+        if self.link_up_since is None:  # we cannot see anyone: not evidence that the robot left
+            asyncio.get_running_loop().call_later(max(grace, 0.2), self._check_absent, robot_id)
+            return
+        remaining = max(robot.absent_since, self.link_up_since) + grace - now
+        if remaining > 0:
+            asyncio.get_running_loop().call_later(remaining, self._check_absent, robot_id)
+            return
+        log.info("robot %s left (liveliness token gone)", robot_id)
+        self._cancel(robot, "robot left: its liveliness token is gone")
+        del self.robots[robot_id]
+        self.metrics.robots.set(sum(1 for r in self.robots.values() if r.present))
+
+    def on_frame(self, robot_id: str, payload: bytes) -> None:
+        self.metrics.frames.labels(robot_id).inc()
+        try:
+            frame = convert.parse_frame(payload)
+            if frame.robot_id and frame.robot_id != robot_id:
+                raise InputError("rgbd.robot_id", f"is {frame.robot_id!r} on the key of robot {robot_id!r}")
+        except InputError as exc:
+            self._malformed(robot_id, "rgbd", exc)
+            return
+        robot = self._robot(robot_id)
+        if robot is None:
+            return
+        if robot.frame is not None and robot.frame_no > robot.used_no:
+            self.metrics.stale.labels(robot_id).inc()
+        robot.frame, robot.frame_no = frame, robot.frame_no + 1
+        robot.changed.set()
+
+    def on_stale(self, robot_id: str, channel: str) -> None:
+        """A message the transport dropped because a newer one of the same robot and channel came first."""
+        if channel == "rgbd":
+            self.metrics.frames.labels(robot_id).inc()
+            self.metrics.stale.labels(robot_id).inc()
+        else:
+            self.metrics.tasks.labels(robot_id).inc()
+
+    def on_task(self, robot_id: str, payload: bytes) -> None:
+        self.metrics.tasks.labels(robot_id).inc()
+        try:
+            task = convert.parse_task(payload)
+        except InputError as exc:
+            self._malformed(robot_id, "task", exc, task_id=_task_id_of(payload))
+            return
+        robot = self._robot(robot_id)
+        if robot is None:
+            return
+        task.task_id = task.task_id or f"{robot_id}-{uuid.uuid4().hex[:8]}"
+        current = robot.task.task_id if robot.task is not None else None
+        if task.task_id in robot.ended or (task.task_id == current and robot.busy):
+            if robot.last_status is not None and robot.last_status.task_id == task.task_id:
+                self._send(robot, robot.last_status)  # a resent task: say again where it stands
+            return
+        if robot.busy:
+            self._cancel(robot, f"replaced by task {task.task_id}")
+        robot.task = task
+        robot.worker = asyncio.create_task(self._run(robot, task), name=f"paca-bridge-{robot_id}")
+
+    # -- helpers -----------------------------------------------------------------------------------------
+    def _robot(self, robot_id: str) -> Robot | None:
+        robot = self.robots.get(robot_id)
+        if robot is None:
+            if len(self.robots) >= self.settings.max_robots:
+                self._error_once(robot_id, "capacity", "",
+                                 f"the bridge serves at most {self.settings.max_robots} robots; message ignored")
+                return None
+            robot = self.robots[robot_id] = Robot(robot_id)
+        return robot
+
+    def _malformed(self, robot_id: str, channel: str, exc: InputError, task_id: str = "") -> None:
+        self.metrics.malformed.labels(robot_id, channel).inc()
+        log.warning("robot %s: malformed %s message: %s", robot_id, channel, exc)
+        robot = self.robots.get(robot_id)
+        if channel == "rgbd":  # the robot's task, if any, goes on with its next frame
+            task_id = robot.task.task_id if robot is not None and robot.busy else ""
+            message = f"malformed {channel} message: {exc}; waiting for the next frame"
+        else:
+            message = f"malformed {channel} message: {exc}; task ignored"
+        self._error_once(robot_id, f"{channel}:{exc}", task_id, message)
+
+    def _error_once(self, robot_id: str, what: str, task_id: str, message: str) -> None:
+        """An error status, at most once per `error_interval_s` for the same problem, so floods stay small."""
+        robot = self.robots.get(robot_id)
+        now = time.monotonic()
+        if robot is not None:
+            if now - robot.last_error.get(what, -1e9) < self.settings.error_interval_s:
+                return
+            robot.last_error[what] = now
+            if len(robot.last_error) > 64:
+                robot.last_error.clear()
+        status = convert.make_status(robot_id, task_id, pb.STATE_ERROR, message)
+        self._publish(robot_id, "status", status.SerializeToString())
+
+    def _publish(self, robot_id: str, channel: str, data: bytes) -> None:
+        try:
+            self.publish(convert.robot_key(robot_id, channel), data)
+        except Exception:  # a transport failure must not end a task; the next status will try again
+            log.exception("publishing %s of robot %s failed", channel, robot_id)
+
+    def _send(self, robot: Robot, status: pb.Status) -> None:
+        self._publish(robot.id, "status", status.SerializeToString())
+
+    def _status(self, robot: Robot, task: pb.Task, state: int, message: str, progress: float = 0.0) -> None:
+        status = convert.make_status(robot.id, task.task_id, state, message, progress)
+        if robot.task is task:
+            robot.last_status = status
+        log.info("robot %s task %s: %s %s", robot.id, task.task_id, convert.state_name(state), message)
+        self._send(robot, status)
+
+    def _end(self, robot: Robot, task: pb.Task, state: int, message: str) -> None:
+        self._status(robot, task, state, message, progress=1.0)
+        robot.ended.append(task.task_id)
+        self.metrics.outcomes.labels(convert.state_name(state)).inc()
+
+    def _cancel(self, robot: Robot, reason: str) -> None:
+        if robot.busy and robot.task is not None:
+            robot.worker.cancel()
+            self._end(robot, robot.task, pb.STATE_CANCELLED, reason)
+
+    # -- one task --------------------------------------------------------------------------------------
+    async def _run(self, robot: Robot, task: pb.Task) -> None:
+        s = self.settings
+        goal: Goal | None = None
+        answered = 0  # frames up to this number were sent before the last plan
+        iteration = 0
+        waiting = "waiting for a frame" if robot.frame is None else "starting on the latest frame"
+        self._status(robot, task, pb.STATE_ACCEPTED, waiting)
+        try:
+            while True:
+                number, frame = await robot.frame_after(answered)
+                try:
+                    http_frame = await asyncio.to_thread(convert.frame_to_http, frame)
+                except InputError as exc:
+                    answered = number
+                    self.metrics.malformed.labels(robot.id, "rgbd").inc()
+                    self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
+                                 "waiting for the next frame")
+                    continue
+                body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps)
+                resp = await self._call(robot, task, body.model_dump_json(exclude_none=True), iteration, frame)
+                plan = convert.plan_from_response(resp, task_id=task.task_id, robot_id=robot.id, frame=frame,
+                                                  iteration=iteration)
+                answered = robot.frame_no
+                self._publish(robot.id, "plan", plan.SerializeToString())
+                self.metrics.plans.labels(robot.id).inc()
+                goal = resp.goal
+                moves = sum(1 for o in resp.objects if not o.within_tolerance)
+                summary = f"plan {iteration}: {moves} to move, {len(resp.objects) - moves} in place, " \
+                          f"{len(resp.unmatched)} unmatched"
+                if resp.done:
+                    self._end(robot, task, pb.STATE_DONE, f"{summary}; every object is at its goal")
+                    return
+                if iteration >= s.max_iterations:
+                    self._end(robot, task, pb.STATE_INCOMPLETE,
+                              f"{summary}; gave up after {s.max_iterations} re-observations")
+                    return
+                self._status(robot, task, pb.STATE_PLANNED, f"{summary}; waiting for a new frame",
+                             progress=(iteration + 1) / (s.max_iterations + 1))
+                if s.settle_s > 0:  # frames of the robot still acting on the plan are not re-observed
+                    await asyncio.sleep(s.settle_s)
+                    answered = robot.frame_no
+                iteration += 1
+        except TaskFailed as exc:
+            self._end(robot, task, pb.STATE_ERROR, str(exc))
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # a bug must end this task, not the bridge
+            log.exception("robot %s task %s failed", robot.id, task.task_id)
+            self._end(robot, task, pb.STATE_ERROR, f"bridge error: {type(exc).__name__}: {exc}")
+
+    async def _call(self, robot: Robot, task: pb.Task, body: str, iteration: int,
+                    frame: pb.RGBDFrame) -> RearrangeResponse:
+        """One orchestrator answer for this body: outages wait and retry, refusals raise TaskFailed."""
+        s = self.settings
+        url = s.orchestrator_url.rstrip("/") + "/v1/rearrange"
+        delay = s.retry_initial_s
+        holder = (robot.id, task.task_id)  # a replaced task's worker may still be letting go of its slot
+        while True:
+            if len(self.slots.active) >= self.slots.limit:
+                self._status(robot, task, pb.STATE_ACCEPTED,
+                             f"waiting for an orchestrator slot ({len(self.slots.waiting)} robots ahead)")
+            self.metrics.waiting.inc()
+            try:
+                await self.slots.acquire(holder)
+            finally:
+                self.metrics.waiting.dec()
+            try:
+                if iteration == 0:
+                    self._status(robot, task, pb.STATE_PLANNING, f"imagining the goal and reading frame "
+                                 f"{frame.sequence}")
+                else:
+                    self._status(robot, task, pb.STATE_OBSERVING, f"re-observing frame {frame.sequence} against "
+                                 f"the kept goal (iteration {iteration})",
+                                 progress=iteration / (s.max_iterations + 1))
+                self.metrics.inflight.inc()
+                t0 = time.perf_counter()
+                try:
+                    r = await self.http.post(url, content=body, headers=self._headers, timeout=self._timeout)
+                except httpx.TransportError as exc:
+                    why, reason = f"{type(exc).__name__}: {exc or 'no answer'}", type(exc).__name__
+                else:
+                    self.metrics.call_seconds.observe(time.perf_counter() - t0)
+                    if r.status_code == 200:
+                        try:
+                            return RearrangeResponse.model_validate_json(r.content)
+                        except ValidationError as exc:
+                            self.metrics.orchestrator_errors.labels("bad_response").inc()
+                            raise TaskFailed(f"orchestrator answered an unreadable plan: {exc}") from exc
+                    if r.status_code not in (429, 502, 503, 504):
+                        self.metrics.orchestrator_errors.labels(f"http_{r.status_code}").inc()
+                        raise TaskFailed(f"orchestrator refused the task (HTTP {r.status_code}): {_detail(r)}")
+                    why, reason = f"HTTP {r.status_code}: {_detail(r)}", f"http_{r.status_code}"
+                finally:
+                    self.metrics.inflight.dec()
+            finally:
+                self.slots.release(holder)
+            self.metrics.orchestrator_errors.labels(reason).inc()
+            self._status(robot, task, pb.STATE_ERROR,
+                         f"orchestrator unavailable: {why} (next try in {delay:.1f} s), retrying")
+            await asyncio.sleep(delay)
+            delay = min(delay * 2, s.retry_max_s)
+
+
+def _task_id_of(payload: bytes) -> str:
+    """The task id of a Task that parsed but was refused, so its error names it; '' if it did not parse."""
+    try:
+        return pb.Task.FromString(bytes(payload)).task_id
+    except Exception:
+        return ""

@@ -1,0 +1,174 @@
+"""The zenoh side of the bridge: one session, three subscribers, puts; messages handed to `Bridge` on its loop.
+
+Zenoh calls back on its own threads. Each callback only stores the payload as the latest of its
+(robot, channel) and wakes the loop once, so a robot sending faster than the bridge reads never grows a
+queue: what was replaced unread is counted as stale. A client session needs its router to open; until it
+is reachable the session is retried with backoff, and once open zenoh itself reconnects after a router
+restart (its `connect/retry` settings below), which `watch` notices to tell the bridge the link is back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import threading
+from collections.abc import Callable
+
+import zenoh
+
+from proto import convert
+from services.robot_bridge.bridge import Bridge
+from services.robot_bridge.settings import BridgeSettings
+
+log = logging.getLogger("paca.robot_bridge.zenoh")
+
+
+def zenoh_config(mode: str, connect: list[str], listen: list[str] | None = None, retry_ms: int = 500) -> zenoh.Config:
+    """Explicit endpoints, multicast scouting off, quick reconnection: what robots and bridge both use."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    retry = {"period_init_ms": retry_ms, "period_max_ms": 4 * retry_ms, "period_increase_factor": 2}
+    config.insert_json5("connect/retry", json.dumps(retry))
+    if mode == "peer":
+        config.insert_json5("connect/exit_on_failure", "false")  # start alone; peers and router may come later
+    return config
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    return zenoh.open(config)
+
+
+def is_connected(session: zenoh.Session) -> bool:
+    """Whether the session reaches anyone (a router in client mode; a router or a peer in peer mode)."""
+    info = session.info
+    return bool(info.routers_zid() or info.peers_zid())
+
+
+class ZenohLink:
+    def __init__(self, settings: BridgeSettings, bridge: Bridge) -> None:
+        self.settings = settings
+        self.bridge = bridge
+        self.session: zenoh.Session | None = None
+        self.connected = False
+        self.error = "zenoh session not opened yet"
+        self._entities: list = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._lock = threading.Lock()
+        self._latest: dict[tuple[str, str], bytes] = {}
+        self._runner: asyncio.Task | None = None
+        self.closing = False
+
+    @property
+    def is_open(self) -> bool:
+        return self.session is not None and not self.session.is_closed()
+
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self.bridge.publish = self.publish
+        self._runner = asyncio.create_task(self._run(), name="paca-bridge-zenoh")
+
+    async def stop(self) -> None:
+        self.closing = True
+        if self._runner is not None:
+            self._runner.cancel()
+            await asyncio.gather(self._runner, return_exceptions=True)
+        session, self.session = self.session, None
+        if session is not None:
+            for entity in self._entities:
+                entity.undeclare()
+            self._entities.clear()
+            await asyncio.to_thread(session.close)
+
+    # -- session ---------------------------------------------------------------------------------------
+    async def _run(self) -> None:
+        s = self.settings
+        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms)
+        delay = s.zenoh_retry_ms / 1000
+        while self.session is None:
+            try:
+                session = await asyncio.to_thread(open_session, zenoh_config(*config_args))
+            except zenoh.ZError as exc:
+                self.error = f"zenoh {s.zenoh_mode} cannot open ({s.zenoh_connect}): {exc}"
+                log.warning("%s; retrying in %.1f s", self.error, delay)
+                await asyncio.sleep(delay)
+                delay = min(delay * 2, 4 * s.zenoh_retry_ms / 1000)
+                continue
+            self._declare(session)
+            self.session = session
+            self.error = "zenoh session open, checking its link"
+            log.info("zenoh %s session open (%s)", s.zenoh_mode, s.zenoh_connect)
+        await self._watch()
+
+    def _declare(self, session: zenoh.Session) -> None:
+        self._entities = [
+            session.declare_subscriber(convert.all_robots_key("rgbd"), self._on_sample("rgbd")),
+            session.declare_subscriber(convert.all_robots_key("task"), self._on_sample("task")),
+            session.liveliness().declare_subscriber(convert.all_robots_key("alive"), self._on_alive, history=True),
+        ]
+
+    async def _watch(self) -> None:
+        """Follow the link's state: the bridge waits before cancelling work while it cannot see robots."""
+        while True:
+            session = self.session
+            up = session is not None and not session.is_closed() and is_connected(session)
+            if up != self.connected:
+                self.connected = up
+                self.error = "zenoh session open" if up else "zenoh session open, no router or peer reachable"
+                log.info("zenoh link %s", "up" if up else "down")
+                self.bridge.on_link(up)
+            await asyncio.sleep(0.2)
+
+    # -- zenoh threads -> loop -------------------------------------------------------------------------
+    def _call(self, fn: Callable, *args) -> None:
+        loop = self._loop
+        if loop is None or self.closing:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closing
+            loop.call_soon_threadsafe(fn, *args)
+
+    def _on_sample(self, channel: str) -> Callable[[zenoh.Sample], None]:
+        def callback(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            key = str(sample.key_expr)
+            robot_id = key.split("/")[2] if key.count("/") == 3 else key
+            payload = sample.payload.to_bytes()
+            with self._lock:
+                replaced = (robot_id, channel) in self._latest
+                self._latest[(robot_id, channel)] = payload
+            if replaced:
+                self._call(self.bridge.on_stale, robot_id, channel)
+            else:
+                self._call(self._deliver, robot_id, channel)
+
+        return callback
+
+    def _deliver(self, robot_id: str, channel: str) -> None:
+        with self._lock:
+            payload = self._latest.pop((robot_id, channel), None)
+        if payload is None:
+            return
+        if channel == "rgbd":
+            self.bridge.on_frame(robot_id, payload)
+        else:
+            self.bridge.on_task(robot_id, payload)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        if len(parts) == 4:
+            self._call(self.bridge.on_alive, parts[2], sample.kind == zenoh.SampleKind.PUT)
+
+    # -- loop -> zenoh ---------------------------------------------------------------------------------
+    def publish(self, key: str, data: bytes) -> None:
+        session = self.session
+        if session is None or session.is_closed():
+            log.warning("zenoh session not open: %s dropped", key)
+            return
+        session.put(key, data)

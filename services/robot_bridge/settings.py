@@ -1,0 +1,41 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import AliasChoices, Field
+
+from paca.limits import MAX_STEPS, MIN_STEPS
+from services.common.settings import ServiceSettings
+
+
+class BridgeSettings(ServiceSettings):
+    """Zenoh side (robots), HTTP side (orchestrator) and the limits between them (`PACA_*` variables)."""
+
+    port: int = Field(8004, validation_alias=AliasChoices("PACA_BRIDGE_PORT", "PACA_PORT"))
+    orchestrator_url: str = "http://127.0.0.1:8000"
+    orchestrator_api_key: str | None = Field(None, description="sent as `Authorization: Bearer <key>`")
+    zenoh_mode: Literal["client", "peer"] = "client"
+    zenoh_connect: str = Field("tcp/127.0.0.1:7447", description="comma-separated zenoh endpoints")
+    zenoh_listen: str | None = Field(None, description="comma-separated endpoints to listen on (peer mode)")
+    zenoh_retry_ms: int = Field(500, ge=10, description="first wait before reconnecting to zenoh; doubles to 4x")
+    max_inflight: int = Field(2, ge=1, description="orchestrator calls at once, over all robots")
+    max_iterations: int = Field(10, ge=0, description="re-observations of one task before it ends INCOMPLETE")
+    settle_s: float = Field(0.5, ge=0, description="frames arriving this soon after a plan are not re-observed "
+                                               "(the robot is still acting on it)")
+    max_robots: int = Field(256, ge=1, description="robots tracked at once; more are refused")
+    steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS, description="DDIM steps asked of the orchestrator")
+    request_timeout_s: float = Field(600.0, gt=0, description="one orchestrator call")
+    connect_timeout_s: float = Field(5.0, gt=0)
+    retry_initial_s: float = Field(0.5, gt=0, description="first wait after an orchestrator outage")
+    retry_max_s: float = Field(15.0, gt=0, description="longest wait between retries")
+    liveliness_grace_s: float = Field(3.0, ge=0, description="a robot's token may vanish this long (and our "
+                                                            "zenoh link must be up this long) before its work stops")
+    ready_poll_s: float = Field(2.0, gt=0, description="how often the orchestrator's /readyz is asked")
+    error_interval_s: float = Field(1.0, ge=0, description="the same malformed-message error is sent at most "
+                                                           "once per interval per robot")
+
+    def connect_endpoints(self) -> list[str]:
+        return [e.strip() for e in self.zenoh_connect.split(",") if e.strip()]
+
+    def listen_endpoints(self) -> list[str]:
+        return [e.strip() for e in (self.zenoh_listen or "").split(",") if e.strip()]

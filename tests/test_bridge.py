@@ -1,0 +1,327 @@
+"""The robot bridge with real parts only: an in-process zenoh router, the orchestrator, generator, attention
+and matcher on loopback ports (one tiny-model engine), and simulated robots.
+
+The tiny model's attention is noise, so `done` is never expected: tasks end by the re-observation limit
+(INCOMPLETE). What is checked is the system: keys, states, isolation, outages, departures, reconnection.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import threading
+import time
+from contextlib import contextmanager
+
+import httpx
+import numpy as np
+import pytest
+import uvicorn
+import zenoh
+from prometheus_client.parser import text_string_to_metric_families
+
+from paca.models import ModelSpec
+from paca.sim import SimRobot
+from paca.sim.cli import run_sim_robot
+from proto import convert
+from proto import paca_pb2 as pb
+from services.attention.app import create_app as attention_app
+from services.attention.settings import AttentionSettings
+from services.common.engine import Engine
+from services.generator.app import create_app as generator_app
+from services.generator.settings import GeneratorSettings
+from services.matcher.app import create_app as matcher_app
+from services.orchestrator.app import create_app as orchestrator_app
+from services.orchestrator.settings import OrchestratorSettings
+from services.robot_bridge.app import create_app as bridge_app
+from services.robot_bridge.link import zenoh_config
+from services.robot_bridge.settings import BridgeSettings
+from services.robot_bridge.slots import FairSlots
+from tests.conftest import free_port, live_server
+
+SIZE, STEPS = 64, 4
+PROMPT = "apple, orange, plate"
+pytestmark = pytest.mark.timeout(240)
+
+
+class Server:
+    """A uvicorn server that can be stopped and started again on the same port (an outage)."""
+
+    def __init__(self, make_app) -> None:
+        self.make_app = make_app
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.server: uvicorn.Server | None = None
+        self.thread: threading.Thread | None = None
+
+    def start(self, timeout: float = 60.0) -> None:
+        self.server = uvicorn.Server(uvicorn.Config(self.make_app(), host="127.0.0.1", port=self.port,
+                                                    log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + timeout
+        while not self.server.started:
+            assert time.monotonic() < deadline, "server did not start"
+            time.sleep(0.02)
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=60)
+
+
+class Router:
+    def __init__(self) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.session: zenoh.Session | None = None
+
+    def start(self) -> None:
+        self.session = zenoh.open(zenoh_config("router", [], [self.endpoint]))
+
+    def stop(self) -> None:
+        self.session.close()
+        self.session = None
+
+
+@pytest.fixture(scope="module")
+def orchestrator():
+    engine = Engine(ModelSpec(model="tiny", device="cpu"), queue_size=16)
+    gen = generator_app(GeneratorSettings(device="cpu", max_side=512), engine)
+    att = attention_app(AttentionSettings(device="cpu", max_side=512), engine)
+    with live_server(gen) as g, live_server(att) as a, live_server(matcher_app()) as m:
+        server = Server(lambda: orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a,
+                                                                      matcher_url=m, retries=0)))
+        server.start()
+        yield server
+        server.stop()
+    engine.shutdown()
+
+
+@pytest.fixture(scope="module")
+def router():
+    r = Router()
+    r.start()
+    yield r
+    if r.session is not None:
+        r.stop()
+
+
+@contextmanager
+def bridge(orchestrator: Server, router: Router, **overrides):
+    values = dict(orchestrator_url=orchestrator.url, zenoh_connect=router.endpoint, steps=STEPS, max_iterations=0,
+                  retry_initial_s=0.2, retry_max_s=1.0, ready_poll_s=0.2, liveliness_grace_s=0.5, zenoh_retry_ms=200)
+    settings = BridgeSettings(**(values | overrides))
+    with live_server(bridge_app(settings), "/readyz", timeout=30) as url:
+        yield url
+
+
+@contextmanager
+def listener(router: Router, *channels: str):
+    """A plain zenoh client recording (key, message) of every robot on the given channels."""
+    session = zenoh.open(zenoh_config("client", [router.endpoint]))
+    seen: list[tuple[str, object]] = []
+    kinds = {"plan": pb.Plan, "status": pb.Status}
+
+    def record(channel):
+        return lambda s: seen.append((str(s.key_expr), kinds[channel].FromString(s.payload.to_bytes())))
+
+    subs = [session.declare_subscriber(convert.all_robots_key(c), record(c)) for c in channels]
+    try:
+        yield session, seen
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+
+
+def robot(router: Router, robot_id: str, seed: int = 0, rate_hz: float = 4.0) -> SimRobot:
+    return SimRobot(robot_id, connect=router.endpoint, prompt=PROMPT, seed=seed, rate_hz=rate_hz, size=SIZE)
+
+
+def wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while not (out := predicate()):
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+    return out
+
+
+def metric(url: str, name: str, **labels) -> float:
+    for family in text_string_to_metric_families(httpx.get(url + "/metrics").text):
+        for sample in family.samples:
+            if sample.name == name and sample.labels == labels:
+                return sample.value
+    return 0.0
+
+
+def statuses(seen, robot_id: str) -> list[pb.Status]:
+    return [m for k, m in seen if k == convert.robot_key(robot_id, "status")]
+
+
+def test_fair_slots_take_robots_in_turn_so_a_chatty_one_cannot_starve_others():
+    async def turns() -> list[str]:
+        slots, order = FairSlots(1), []
+
+        async def robot(name: str, calls: int) -> None:
+            for _ in range(calls):
+                async with slots.slot(name):
+                    order.append(name)
+                    await asyncio.sleep(0.01)
+
+        await asyncio.gather(robot("chatty", 5), robot("a", 2), robot("b", 2))
+        assert not slots.active and not slots.waiting
+        return order
+
+    async def cancelled_waiter() -> list[str]:
+        slots = FairSlots(1)
+        await slots.acquire("holder")
+        waiter = asyncio.create_task(slots.acquire("leaves"))
+        other = asyncio.create_task(slots.acquire("stays"))
+        await asyncio.sleep(0.01)
+        waiter.cancel()
+        await asyncio.gather(waiter, return_exceptions=True)
+        slots.release("holder")
+        await asyncio.wait_for(other, 1)
+        return sorted(slots.active)
+
+    assert asyncio.run(turns()) == ["chatty", "a", "b", "chatty", "a", "b", "chatty", "chatty", "chatty"]
+    assert asyncio.run(cancelled_waiter()) == ["stays"]
+
+
+def test_three_robots_get_their_own_plans_and_a_malformed_one_gets_errors(orchestrator, router):
+    with bridge(orchestrator, router, max_inflight=2) as url, listener(router, "plan", "status") as (session, seen):
+        before = metric(url, "paca_bridge_malformed_total", robot="junk", channel="rgbd")
+        robots = [robot(router, f"r{i}", seed=i).start() for i in range(3)]
+        token = session.liveliness().declare_token(convert.robot_key("junk", "alive"))
+        garbage = [("rgbd", b"\x08\x96\x01 not a frame \xff\xff"), ("task", b"\xff\xfe\xfd"),
+                   ("task", pb.Task(task_id="j1", prompt=" ").SerializeToString()),
+                   ("rgbd", pb.RGBDFrame(robot_id="junk", sequence=1).SerializeToString())]
+        for channel, payload in garbage:
+            session.put(convert.robot_key("junk", channel), payload)
+            time.sleep(0.05)
+        results = [r.wait(120) for r in robots]
+        for r in robots:
+            r.stop()
+        token.undeclare()
+
+        for i, res in enumerate(results):
+            assert res.final_state == "INCOMPLETE", (res.robot_id, res.states)  # tiny model: never done
+            assert res.plans and all(p.robot_id == f"r{i}" and p.task_id == res.task_id for p in res.plans)
+            assert res.plans[0].iteration == 0 and res.plans[0].goal_image.data[:4] == b"\x89PNG"
+            assert res.states[0] == "ACCEPTED" and "PLANNING" in res.states
+            assert "ERROR" not in res.states, res.statuses  # undisturbed by the junk robot
+        plans = [(k, m) for k, m in seen if k.endswith("/plan")]
+        assert {m.robot_id for _, m in plans} == {"r0", "r1", "r2"}
+        assert all(convert.split_key(k)[0] == m.robot_id for k, m in plans)  # each plan on its robot's key only
+
+        junk = statuses(seen, "junk")
+        messages = [s.message for s in junk]
+        assert junk and all(s.state == pb.STATE_ERROR for s in junk), messages
+        assert any("not an RGBDFrame" in m for m in messages), messages
+        assert any("not a Task" in m for m in messages), messages
+        assert any("task.prompt" in m for m in messages), messages
+        assert any("rgbd.color" in m for m in messages), messages
+        assert metric(url, "paca_bridge_malformed_total", robot="junk", channel="rgbd") >= before + 2
+        assert metric(url, "paca_bridge_malformed_total", robot="junk", channel="task") >= 2
+        assert metric(url, "paca_bridge_plans_total", robot="r1") >= 1
+        assert httpx.get(url + "/healthz").status_code == 200
+
+
+def test_orchestrator_outage_is_reported_and_the_task_resumes(orchestrator, router):
+    with bridge(orchestrator, router, max_iterations=2) as url:
+        sim = robot(router, "outage", rate_hz=5.0).start()
+        try:
+            wait_for(lambda: sim.result.plans, 120, "the first plan")
+            orchestrator.stop()  # lets a call in flight finish; the next one is refused
+            try:
+                wait_for(lambda: any(s.state == pb.STATE_ERROR and "orchestrator unavailable" in s.message
+                                     for s in sim.result.statuses), 60, "an outage status")
+                assert not sim.result.final_state
+                wait_for(lambda: httpx.get(url + "/readyz").status_code == 503, 10, "the bridge not ready")
+            finally:
+                orchestrator.start()
+            res = sim.wait(120)
+        finally:
+            sim.stop()
+    errors = [s for s in res.statuses if s.state == pb.STATE_ERROR]
+    assert errors and all(s.message.endswith("retrying") and not convert.is_final(s) for s in errors)
+    assert res.final_state == "INCOMPLETE", res.states
+    assert [p.iteration for p in res.plans] == [0, 1, 2]  # the kept goal carried over the outage
+    after = res.states[res.states.index("ERROR"):]
+    assert "OBSERVING" in after and after[-1] == "INCOMPLETE"
+
+
+def test_a_robot_that_leaves_has_its_work_cancelled_and_a_new_task_replaces_the_old(orchestrator, router):
+    with bridge(orchestrator, router) as url:
+        sim = robot(router, "leaver", rate_hz=0.0).start()  # no frames: its task waits
+        try:
+            wait_for(lambda: "ACCEPTED" in sim.result.states, 20, "the task accepted")
+            sim.leave()
+            res = sim.wait(20)
+        finally:
+            sim.stop()
+        assert res.final_state == "CANCELLED", res.states
+        assert "liveliness" in res.statuses[-1].message
+        assert metric(url, "paca_bridge_task_outcomes_total", state="CANCELLED") >= 1
+
+        with listener(router, "status") as (session, seen):
+            for task_id in ("first", "second"):
+                session.put(convert.robot_key("swapper", "task"), convert.make_task(PROMPT, task_id=task_id)
+                            .SerializeToString())
+                wait_for(lambda t=task_id: any(s.task_id == t and s.state == pb.STATE_ACCEPTED
+                                               for s in statuses(seen, "swapper")), 20, f"task {task_id}")
+            old = [s for s in statuses(seen, "swapper") if s.task_id == "first"]
+            assert old[-1].state == pb.STATE_CANCELLED and "replaced by task second" in old[-1].message
+
+
+def test_the_bridge_keeps_working_across_a_router_restart(orchestrator, router):
+    with bridge(orchestrator, router, max_iterations=1, liveliness_grace_s=2.0):
+        sim = robot(router, "survivor", rate_hz=4.0).start()
+        try:
+            wait_for(lambda: "PLANNING" in sim.result.states, 60, "planning to start")
+            router.stop()
+            time.sleep(0.5)
+            router.start()
+            res = sim.wait(120)
+        finally:
+            sim.stop()
+    assert res.final_state == "INCOMPLETE", res.states
+    assert "CANCELLED" not in res.states
+    assert res.plans and res.plans[-1].iteration >= 1  # re-observed after the restart
+
+
+def test_the_bridge_waits_for_its_router_and_is_ready_once_it_is_up(orchestrator):
+    late = Router()  # nobody listens on its port yet: a client session cannot open
+    settings = BridgeSettings(orchestrator_url=orchestrator.url, zenoh_connect=late.endpoint, zenoh_retry_ms=100,
+                              ready_poll_s=0.2)
+    with live_server(bridge_app(settings), ready_path=None) as url:
+        time.sleep(0.5)
+        r = httpx.get(url + "/readyz")
+        assert r.status_code == 503 and "cannot open" in r.json()["detail"]
+        late.start()
+        try:
+            wait_for(lambda: httpx.get(url + "/readyz").status_code == 200, 20, "the bridge ready")
+            with listener(late, "status") as (session, seen):
+                session.put(convert.robot_key("late", "task"), convert.make_task(PROMPT).SerializeToString())
+                wait_for(lambda: statuses(seen, "late"), 10, "a status from the bridge")
+        finally:
+            late.stop()
+
+
+def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, router):
+    with bridge(orchestrator, router) as url, listener(router, "status") as (session, seen):
+        frame = convert.make_frame(np.zeros((60, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
+        session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 60 px: not a multiple of 8
+        session.put(convert.robot_key("odd", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
+        final = wait_for(lambda: [s for s in statuses(seen, "odd") if convert.is_final(s)], 30, "a final status")
+        assert final[0].state == pb.STATE_ERROR and final[0].task_id == "t"
+        assert "refused the task (HTTP 422)" in final[0].message and "multiple of 8" in final[0].message
+        assert metric(url, "paca_bridge_task_outcomes_total", state="ERROR") >= 1
+
+
+def test_sim_robot_command_runs_a_task_to_its_end(orchestrator, router, capsys):
+    args = argparse.Namespace(id="cli", connect=router.endpoint, prompt=PROMPT, mode="3dof", seed=1, size=SIZE,
+                              rate=4.0, timeout=120.0)
+    with bridge(orchestrator, router):
+        assert run_sim_robot(args) == 0
+    out = capsys.readouterr().out
+    assert "cli: task cli-task sent" in out and "cli: plan 0" in out and "cli: INCOMPLETE" in out

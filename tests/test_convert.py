@@ -1,0 +1,158 @@
+"""proto.convert: wire messages <-> HTTP models <-> numpy, with real numbers."""
+
+import base64
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from paca import codec
+from paca.errors import InputError
+from paca.scenes import make_scene, oblique_camera, top_down_camera
+from proto import convert
+from proto import paca_pb2 as pb
+from proto.http import Goal, ObjectPlanOut, PoseOut, RearrangeResponse, RepresentationIn, UnmatchedOut
+
+
+def known_depth(h: int = 16, w: int = 24) -> np.ndarray:
+    mm = (np.arange(h * w, dtype=np.int64).reshape(h, w) * 137 + 250) % 65000
+    mm[0, 0] = 0  # no reading
+    return mm.astype(np.uint16)
+
+
+def test_frame_with_known_depth_survives_the_round_trip_exactly():
+    mm = known_depth()
+    rgb = np.random.default_rng(0).integers(0, 256, (16, 24, 3), dtype=np.uint8)
+    for encoding in ("png", "16UC1"):
+        frame = convert.make_frame(rgb, mm / 1000.0, (50.0, 51.0, 12.0, 8.0), robot_id="r1", sequence=7,
+                                   depth_encoding=encoding)
+        wire = pb.RGBDFrame.FromString(frame.SerializeToString())
+        http = convert.frame_to_http(wire)
+        assert_array_equal(codec.decode_gray(http.depth, "d"), mm)
+        assert_array_equal(codec.decode_rgb(http.color), rgb)
+        back_rgb, back_depth, k = convert.frame_arrays(wire)
+        assert_array_equal(back_rgb, rgb)
+        assert_array_equal(np.round(back_depth * 1000).astype(np.uint16), mm)
+        assert k == (50.0, 51.0, 12.0, 8.0)
+
+
+def test_png_depth_in_millimetres_is_passed_through_unchanged():
+    mm = known_depth()
+    data = codec.encode_u16(mm)
+    depth = pb.DepthImage(compressed=pb.CompressedImage(format="png", data=base64.b64decode(data)), scale=0.001)
+    assert convert.depth_mm_png(depth) == data
+
+
+def test_calibration_k_gives_fx_fy_cx_cy():
+    cal = pb.CameraCalibration(K=[615.2, 0.0, 320.5, 0.0, 614.8, 240.25, 0.0, 0.0, 1.0])
+    k = convert.intrinsics_from_calibration(cal)
+    assert (k.fx, k.fy, k.cx, k.cy) == (615.2, 614.8, 320.5, 240.25)
+    assert convert.intrinsics_from_calibration(pb.CameraCalibration()) is None
+    with pytest.raises(InputError, match="9 values"):
+        convert.intrinsics_from_calibration(pb.CameraCalibration(K=[1.0, 2.0]))
+
+
+def test_raw_16uc1_with_scale_0_0001_converts_to_millimetres():
+    units = np.array([[0, 10000, 12346], [65535, 7, 14]], dtype="<u2")  # 0.1 mm per unit
+    padded = np.zeros((2, 4), dtype="<u2")  # rows padded to 8 bytes: step > 2 * width
+    padded[:, :3] = units
+    raw = pb.RawImage(width=3, height=2, encoding="16UC1", step=8, data=padded.tobytes())
+    depth = pb.DepthImage(raw=raw, scale=0.0001)
+    assert_allclose(convert.depth_metres(depth), units * 0.0001)
+    mm = codec.decode_gray(convert.depth_mm_png(depth), "d")
+    assert_array_equal(mm, [[0, 1000, 1235], [6554, 1, 1]])  # to the nearest millimetre
+
+
+def test_raw_32fc1_metres_and_bad_raw_images():
+    metres = np.array([[0.5, np.nan, 1.25]], dtype="<f4")
+    raw = pb.RawImage(width=3, height=1, encoding="32FC1", step=12, data=metres.tobytes())
+    assert_array_equal(codec.decode_gray(convert.depth_mm_png(pb.DepthImage(raw=raw)), "d"), [[500, 0, 1250]])
+    short = pb.RawImage(width=3, height=2, encoding="16UC1", step=6, data=b"\0" * 6)
+    with pytest.raises(InputError, match=r"rgbd\.depth\.raw\.data"):
+        convert.depth_metres(pb.DepthImage(raw=short))
+    with pytest.raises(InputError, match=r"rgbd\.depth\.raw\.encoding"):
+        convert.depth_metres(pb.DepthImage(raw=pb.RawImage(width=1, height=1, encoding="8UC1", step=1, data=b"1")))
+
+
+def test_malformed_messages_name_the_problem():
+    with pytest.raises(InputError, match="not an RGBDFrame"):
+        convert.parse_frame(b"\xff\xfe garbage \x00\x01")
+    with pytest.raises(InputError, match=r"rgbd\.color"):
+        convert.parse_frame(pb.RGBDFrame(robot_id="r").SerializeToString())
+    bad_png = pb.RGBDFrame(color=pb.CompressedImage(format="png", data=b"not a png"))
+    with pytest.raises(InputError, match=r"rgbd\.color"):
+        convert.frame_to_http(bad_png)
+    with pytest.raises(InputError, match=r"task\.prompt"):
+        convert.parse_task(pb.Task(task_id="t", prompt="  ").SerializeToString())
+    with pytest.raises(InputError, match="not a Task"):
+        convert.parse_task(b"\xff\xff\xff")
+    frame = convert.make_frame(np.zeros((8, 8, 3), np.uint8), np.ones((4, 4)), None)
+    with pytest.raises(InputError, match=r"rgbd\.depth.*4x4"):
+        convert.frame_to_http(frame)
+
+
+def test_task_to_request_fields_and_keys():
+    task = convert.make_task("apple, orange, plate", mode="6dof", seed=9, task_id="t1")
+    assert convert.task_fields(pb.Task.FromString(task.SerializeToString())) == {
+        "prompt": "apple, orange, plate", "objects": None, "mode": "6dof", "seed": 9}
+    assert convert.task_fields(pb.Task(prompt="a, b", objects=["a"]))["mode"] == "3dof"
+    assert convert.robot_key("r7", "plan") == "paca/robots/r7/plan"
+    assert convert.split_key("paca/robots/r7/rgbd") == ("r7", "rgbd")
+    with pytest.raises(InputError):
+        convert.robot_key("a/b", "plan")
+
+
+def response(image: str) -> RearrangeResponse:
+    t = np.eye(4)
+    t[:3, 3] = (0.1, -0.2, 0.0)
+    obj = ObjectPlanOut(word="apple", instance=1, goal_instance=0,
+                        pick=PoseOut(position=[0.1, 0.2, 0.6], orientation=[0.0, 0.0, 0.0, 1.0]),
+                        place=PoseOut(position=[0.2, 0.0, 0.6], orientation=[0.0, 0.0, 0.7071, 0.7071]),
+                        transform=t.tolist(), delta={"x": 0.1, "y": -0.2, "z": 0.0, "theta": 0.5},
+                        fitness=0.9, rmse=0.004, units="m", pick_pixel=[1, 2], place_pixel=[3, 4],
+                        within_tolerance=False)
+    goal = Goal(prompt="apple", objects=["apple"], mode="3dof", seed=0, image=image,
+                representations={"apple": RepresentationIn(region=image)})
+    return RearrangeResponse(objects=[obj], unmatched=[UnmatchedOut(word="plate", side="goal", instance=None,
+                                                                    reason="no_goal_instance")],
+                             done=False, goal=goal, timings={})
+
+
+def test_response_to_plan():
+    image = codec.encode_rgb(np.zeros((8, 8, 3), np.uint8))
+    frame = convert.make_frame(np.zeros((8, 8, 3), np.uint8), None, None, robot_id="r1", sequence=42)
+    plan = convert.plan_from_response(response(image), task_id="t", robot_id="r1", frame=frame, iteration=0)
+    plan = pb.Plan.FromString(plan.SerializeToString())
+    assert (plan.robot_id, plan.task_id, plan.frame_sequence, plan.done) == ("r1", "t", 42, False)
+    assert plan.frame_timestamp == frame.timestamp
+    o = plan.objects[0]
+    assert (o.word, o.instance, o.goal_instance, o.units, o.within_tolerance) == ("apple", 1, 0, "m", False)
+    assert (o.dx, o.dy, o.dz, o.theta, o.fitness, o.rmse) == (0.1, -0.2, 0.0, 0.5, 0.9, 0.004)
+    assert (o.pick.position.z, o.place.orientation.z, o.place.orientation.w) == (0.6, 0.7071, 0.7071)
+    assert_allclose(convert.transform_matrix(o)[:3, 3], [0.1, -0.2, 0.0])
+    assert (plan.unmatched[0].word, plan.unmatched[0].instance, plan.unmatched[0].reason) == (
+        "plate", -1, "no_goal_instance")
+    assert plan.goal_image.format == "png" and plan.goal_image.data == base64.b64decode(image)
+    later = convert.plan_from_response(response(image), task_id="t", robot_id="r1", frame=frame, iteration=1)
+    assert not later.HasField("goal_image")
+
+
+def test_status_and_finality():
+    s = convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator unavailable: refused, retrying", 2.0)
+    assert s.progress == 1.0 and not convert.is_final(s)
+    assert convert.is_final(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator refused the task: 422"))
+    assert convert.is_final(convert.make_status("r1", "t", pb.STATE_INCOMPLETE))
+    assert not convert.is_final(convert.make_status("r1", "t", pb.STATE_PLANNED))
+    assert convert.state_name(pb.STATE_DONE) == "DONE"
+
+
+@pytest.mark.parametrize("camera", [top_down_camera(32), oblique_camera(32)])
+def test_frame_from_scene(camera):
+    scene = make_scene("apple, orange", camera=camera, seed=2)
+    frame = convert.frame_from_scene(scene, "sim", 3)
+    rgb, depth, k = convert.frame_arrays(frame)
+    assert_array_equal(rgb, scene.rgb)
+    assert np.abs(depth - scene.depth).max() <= 0.0005 + 1e-7  # millimetre quantisation
+    assert_allclose(k, scene.intrinsics)
+    t = frame.camera_to_base
+    assert_allclose([t.translation.x, t.translation.y, t.translation.z], scene.table_from_camera[:3, 3])
