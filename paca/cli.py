@@ -92,7 +92,8 @@ def _demo(args: argparse.Namespace) -> int:
         return 0
     from paca.sim.demo import run_stack_demo
 
-    return run_stack_demo(args.out, mode=args.mode, size=args.size, steps=args.steps, seed=args.seed)
+    return run_stack_demo(args.out, mode=args.mode, size=args.size, steps=args.steps, seed=args.seed,
+                          iterations=args.iterations)
 
 
 def _rearrange(args: argparse.Namespace) -> int:
@@ -139,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--size", type=int, default=128)
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--iterations", type=int, default=3, help="re-observations before the bridge gives up")
     d.set_defaults(func=_demo)
     from paca.sim.cli import add_arguments, run_sim_robot
 

@@ -239,6 +239,8 @@ class RearrangeResponse(BaseModel):
     unmatched: list[UnmatchedOut]
     done: bool = Field(description="every object was found and is within tolerance of its goal")
     goal: Goal
+    real_representations: dict[str, RepresentationIn] = Field(
+        default_factory=dict, description="the real frame's representation per object (as the goal's)")
     reconstruction: str | None = None
     psnr: float | None = None
     depth_alignment: DepthAlignmentOut | None = None

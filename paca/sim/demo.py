@@ -62,9 +62,12 @@ def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: 
         _save(out / "line_map.png", codec.decode_rgb(plan["goal"]["line_map"], "line_map"))
     if plan["reconstruction"]:
         _save(out / "reconstruction.png", codec.decode_rgb(plan["reconstruction"], "reconstruction"))
-    for word, rep in plan["goal"]["representations"].items():
-        core = codec.decode_mask(rep["core"], "core") if rep.get("core") else None
-        _save(out / f"attention_goal_{word}.png", overlay_masks(goal, codec.decode_mask(rep["region"], "r"), core))
+    for side, image, reps in (("goal", goal, plan["goal"]["representations"]),
+                              ("real", real, plan["real_representations"])):
+        for word, rep in reps.items():
+            core = codec.decode_mask(rep["core"], "core") if rep.get("core") else None
+            region = codec.decode_mask(rep["region"], "region")
+            _save(out / f"attention_{side}_{word}.png", overlay_masks(image, region, core))
     moves = [(o["word"], o["pick_pixel"], o["place_pixel"]) for o in plan["objects"]]
     _save(out / "pick_place.png", arrows(real, moves))
     return plan

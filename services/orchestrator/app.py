@@ -169,14 +169,16 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
         timings["total"] = time.perf_counter() - t0
         unmatched = [UnmatchedOut(**u.to_dict()) for u in refused(objects, mode, exc.detail).unmatched]
         return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal,
-                                 reconstruction=inv.reconstruction, psnr=inv.psnr, timings=timings,
+                                 real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
+                                 psnr=inv.psnr, timings=timings,
                                  warnings=[*warnings, f"matcher refused the representations: {exc.detail}"])
     plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol))
              for o in m.objects]
     timings["total"] = time.perf_counter() - t0
     return RearrangeResponse(objects=plans, unmatched=m.unmatched,
                              done=is_done([p.within_tolerance for p in plans], len(m.unmatched)), goal=goal,
-                             reconstruction=inv.reconstruction, psnr=inv.psnr, depth_alignment=m.depth_alignment,
+                             real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
+                             psnr=inv.psnr, depth_alignment=m.depth_alignment,
                              timings=timings, warnings=warnings)
 
 
