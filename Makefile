@@ -27,6 +27,7 @@ demo: setup
 bench: setup
 	$(BIN)/python bench/capture.py
 	$(BIN)/python bench/matching.py --markdown
+	$(BIN)/python bench/e2e.py
 
 clean:
 	rm -rf out .pytest_cache
