@@ -64,6 +64,8 @@ def main() -> None:
     ap.add_argument("--mode", default="6dof", choices=["3dof", "6dof"])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--base-port", type=int, default=18000)
+    ap.add_argument("--robots", default="", help="e.g. 1,2,4: plans per minute through the zenoh bridge")
+    ap.add_argument("--window", type=float, default=60.0, help="seconds each robot count is measured")
     args = ap.parse_args()
 
     spec = ModelSpec(model=args.model, device=args.device)
@@ -97,6 +99,7 @@ def main() -> None:
             r.raise_for_status()
             return r.json()["timings"]
 
+        throughput = bridge_throughput(o.url, args, p + 10) if args.robots else {}
         in_process()  # warm-up
         over_http()
         runs: dict[str, list[tuple[float, dict]]] = {"in-process": [], "HTTP services": []}
@@ -115,6 +118,36 @@ def main() -> None:
         stages = {k: statistics.median(s[k] for _, s in rs if k in s) for k in ("generate", "invert", "match")}
         print(f"{name:14s}: {med[name]:7.3f} s   " + "  ".join(f"{k} {v:.3f}" for k, v in stages.items()))
     print(f"ratio HTTP / in-process: {med['HTTP services'] / med['in-process']:.3f}  (target <= 1.05)")
+    for n, (plans, per_robot) in throughput.items():
+        print(f"{n} robot(s) through the bridge: {plans * 60 / args.window:6.1f} plans/min "
+              f"(per robot: {', '.join(str(c) for c in per_robot)} plans in {args.window:g} s)")
+
+
+def bridge_throughput(orchestrator: str, args, port: int) -> dict[int, tuple[int, list[int]]]:
+    """Robots re-observing without end (no iteration limit): plans delivered per window."""
+    from paca.sim.robot import SimRobot
+    from services.common.zenoh_router import open_router
+    from services.robot_bridge.app import create_app as bridge_app
+    from services.robot_bridge.settings import BridgeSettings
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = open_router([endpoint])
+    out = {}
+    try:
+        for n in (int(v) for v in args.robots.split(",")):
+            settings = BridgeSettings(orchestrator_url=orchestrator, zenoh_connect=endpoint, steps=args.steps,
+                                      max_iterations=10**6, port=port + 1)
+            with Server(bridge_app(settings), port + 1):
+                robots = [SimRobot(f"bench{i}", connect=endpoint, mode=args.mode, seed=i, size=args.size,
+                                   rate_hz=2.0).start() for i in range(n)]
+                time.sleep(args.window)
+                counts = [len(r.result.plans) for r in robots]
+                for r in robots:
+                    r.stop()
+            out[n] = (sum(counts), counts)
+    finally:
+        router.close()
+    return out
 
 
 if __name__ == "__main__":
