@@ -261,14 +261,19 @@ def relative_goal_depth(depth: np.ndarray, rng: np.random.Generator) -> np.ndarr
     return np.where(valid, rel, 1.0)
 
 
-def component_labels(scene: Scene, word: str, rep: dict[str, np.ndarray], min_area: int) -> list[tuple[int, int]]:
-    """Per matcher instance of `word` (split as the matcher does): (scene instance it overlaps most or -1, overlap)."""
+def region_labels(scene: Scene, word: str, regions: list[np.ndarray]) -> list[tuple[int, int]]:
+    """Per matcher instance region: (the true instance it overlaps most or -1, that overlap), from the true masks."""
     labels = []
-    for inst in split_instances(word, rep["region"], rep["core"], min_area):
-        overlaps = [int((inst.region & m).sum()) for m in scene.masks[word]]
+    for region in regions:
+        overlaps = [int((region & m).sum()) for m in scene.masks[word]]
         best = int(np.argmax(overlaps))
         labels.append((best if overlaps[best] > 0 else -1, overlaps[best]))
     return labels
+
+
+def component_labels(scene: Scene, word: str, rep: dict[str, np.ndarray], min_area: int) -> list[tuple[int, int]]:
+    """Labels of the instances `split_instances` finds, for a pair the matcher refused."""
+    return region_labels(scene, word, [i.region for i in split_instances(word, rep["region"], rep["core"], min_area)])
 
 
 # --- one pair ----------------------------------------------------------------------------------------------
@@ -297,10 +302,13 @@ def evaluate(
     try:
         res = match(rep_g, rep_r, mode=setting, config=cfg, **kwargs)
         objects = res.objects
+        # Score the instances the matcher used (it may split touching objects), each named by the true masks.
+        lab_r = {w: region_labels(real, w, res.instance_regions["real"].get(w, [])) for w in rep_r}
+        lab_g = {w: region_labels(goal, w, res.instance_regions["goal"].get(w, [])) for w in rep_g}
     except InputError as exc:
         objects, error = [], str(exc)
-    lab_r = {w: component_labels(real, w, rep, cfg.min_area) for w, rep in rep_r.items()}
-    lab_g = {w: component_labels(goal, w, rep, cfg.min_area) for w, rep in rep_g.items()}
+        lab_r = {w: component_labels(real, w, rep, cfg.min_area) for w, rep in rep_r.items()}
+        lab_g = {w: component_labels(goal, w, rep, cfg.min_area) for w, rep in rep_g.items()}
     by_real = {(m.word, m.instance): m for m in objects}
     rows = []
     for index, obj in enumerate(real.objects):

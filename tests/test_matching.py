@@ -30,8 +30,20 @@ from paca.matching import (
     rigid_fit_2d,
     rotation_about,
     split_instances,
+    split_merged,
 )
-from paca.scenes import PlanarMove, Scene, make_goal_pair, oblique_camera, top_down_camera
+from paca.matching.assign import WEIGHTS, assign
+from paca.scenes import (
+    COLOURS,
+    PlanarMove,
+    Scene,
+    SceneObject,
+    make_goal_pair,
+    oblique_camera,
+    render_scene,
+    top_down_camera,
+)
+from paca.scenes.objects import BUILDERS
 
 
 def oracle(scene: Scene, erode: int = 3, drop: dict[str, list[int]] | None = None) -> dict[str, dict]:
@@ -455,3 +467,135 @@ def test_fit_table_plane_tiny() -> None:
     b1, b2 = plane.basis()
     np.testing.assert_allclose(b1, e1, atol=1e-9)
     np.testing.assert_allclose(b2, e2, atol=1e-9)
+
+
+# --- same-word instances: metric sizes, lengths, touching objects ------------------------------------------
+
+
+def _scene_object(word: str, instance: int, scale: float, x: float, y: float, theta: float) -> SceneObject:
+    """An object of an exact size (build_object draws it)."""
+    prims, symmetric = BUILDERS[word](COLOURS[word], scale)
+    return SceneObject(word, instance, x, y, theta, tuple(prims), COLOURS[word], symmetric, {"scale": scale})
+
+
+def _pixel_assignment(real: Scene, goal: Scene, word: str) -> list[tuple[int, int]]:
+    """(real, goal) scene instances the image-only descriptor (no footprint) pairs."""
+    rep_r, rep_g = oracle(real)[word], oracle(goal)[word]
+    rs = split_instances(word, rep_r["region"], rep_r["core"])
+    gs = split_instances(word, rep_g["region"], rep_g["core"])
+    pairs, _, _ = assign(rs, gs, rep_r["region"].shape)
+    return sorted(
+        (scene_instance(real, word, tuple(rs[i].centroid)), scene_instance(goal, word, tuple(gs[j].centroid)))
+        for i, j, _ in pairs
+    )
+
+
+def test_6dof_oblique_same_word_by_metric_size() -> None:
+    # Apples 15% apart in size; seen at 45 degrees the near one looks twice as big as the far one, so
+    # the small near apple has the larger image area, and in the goal they swap near and far.
+    cam = oblique_camera(256, tilt_deg=45, distance=0.45)
+    small_near, big_far = (-0.08, -0.1), (0.08, 0.1)
+    real = render_scene(
+        [_scene_object("apple", 0, 1.0, *small_near, 0.0), _scene_object("apple", 1, 1.15, *big_far, 0.0)], cam
+    )
+    goal = render_scene(
+        [_scene_object("apple", 0, 1.0, 0.1, 0.12, 0.0), _scene_object("apple", 1, 1.15, -0.1, -0.08, 0.0)], cam
+    )
+    rep_r, rep_g = oracle(real), oracle(goal)
+    areas = [int(m.sum()) for m in real.masks["apple"]]
+    assert areas[0] > 1.3 * areas[1]  # perspective beats the size difference in the image
+    assert _pixel_assignment(real, goal, "apple") == [(0, 1), (1, 0)]  # image areas swap them
+    res = match(
+        rep_g,
+        rep_r,
+        mode="6dof",
+        real_depth=real.depth_clean,
+        goal_depth=relative_depth(goal.depth_clean, 2.0, 0.3),
+        intrinsics=real.intrinsics,
+    )
+    assert len(res.objects) == 2 and not res.unmatched
+    for m in res.objects:
+        assert scene_instance(real, "apple", m.pick_pixel) == scene_instance(goal, "apple", m.place_pixel)
+
+
+def test_3dof_two_pens_by_length(monkeypatch) -> None:
+    # Pens 15% apart in length, both 1 cm wide (4 px): their areas are swamped by pixel rounding of the
+    # width, their lengths are not. They swap places in the goal.
+    cam = top_down_camera(256)
+    real = render_scene(
+        [_scene_object("pen", 0, 1.0, -0.12, 0.05, -0.31), _scene_object("pen", 1, 1.15, 0.1, -0.06, -0.79)], cam
+    )
+    goal = render_scene(
+        [_scene_object("pen", 0, 1.0, 0.11, -0.04, -2.34), _scene_object("pen", 1, 1.15, -0.1, 0.07, -1.78)], cam
+    )
+    rep_r, rep_g = oracle(real), oracle(goal)
+    rs = split_instances("pen", rep_r["pen"]["region"], rep_r["pen"]["core"])
+    lengths = sorted(i.extent[0] for i in rs)
+    assert lengths[1] / lengths[0] == pytest.approx(1.15, abs=0.04)
+    res = match(rep_g, rep_r, real_depth=real.depth_clean, intrinsics=real.intrinsics)
+    assert len(res.objects) == 2 and not res.unmatched
+    for m in res.objects:
+        assert scene_instance(real, "pen", m.pick_pixel) == scene_instance(goal, "pen", m.place_pixel)
+    # Without the length term area, elongation and moments swap this pair.
+    monkeypatch.setitem(WEIGHTS, "length", 0.0)
+    assert _pixel_assignment(real, goal, "pen") == [(0, 1), (1, 0)]
+
+
+def test_principal_extents_of_a_bar() -> None:
+    region = np.zeros((40, 80), bool)
+    region[10:14, 5:65] = True
+    inst = split_instances("pen", region, None)[0]
+    np.testing.assert_allclose(inst.extent, [60.0, 4.0], atol=1e-9)
+
+
+def _disc(shape: tuple[int, int], centre: tuple[float, float], radius: float) -> np.ndarray:
+    vv, uu = np.mgrid[: shape[0], : shape[1]]
+    return (uu - centre[0]) ** 2 + (vv - centre[1]) ** 2 <= radius**2
+
+
+def test_touching_apples_split_by_their_cores() -> None:
+    # Real: two apples touching, one connected component with two cores (eroded centres); goal: apart.
+    shape = (96, 128)
+    kernel = np.ones((7, 7), np.uint8)
+    a, b = _disc(shape, (40, 48), 15), _disc(shape, (74, 48), 19)
+    real_region = a | b
+    assert cv2.connectedComponents(real_region.astype(np.uint8), connectivity=8)[0] == 2  # one object
+    ga, gb = _disc(shape, (25, 30), 15), _disc(shape, (95, 65), 19)
+    rep_r = {"apple": {"region": real_region, "core": cv2.erode(real_region.astype(np.uint8), kernel) > 0}}
+    goal_region = ga | gb
+    rep_g = {"apple": {"region": goal_region, "core": cv2.erode(goal_region.astype(np.uint8), kernel) > 0}}
+    assert len(split_instances("apple", rep_r["apple"]["region"], rep_r["apple"]["core"])) == 1
+    res = match(rep_g, rep_r)
+    assert len(res.objects) == 2 and not res.unmatched
+    regions = res.instance_regions["real"]["apple"]
+    assert len(regions) == 2
+    for m in res.objects:
+        mine = regions[m.instance]
+        truth = a if (mine & a).sum() > (mine & b).sum() else b
+        assert (mine & truth).sum() / (mine | truth).sum() > 0.9
+        goal_truth = ga if truth is a else gb
+        assert res.instance_regions["goal"]["apple"][m.goal_instance][round(m.place_pixel[1]), round(m.place_pixel[0])]
+        assert goal_truth[round(m.place_pixel[1]), round(m.place_pixel[0])]
+    # With as many instances on both sides nothing is split: one component, one instance.
+    same = match(rep_r, rep_r)
+    assert len(same.instance_regions["real"]["apple"]) == 1
+
+
+def test_overlapping_apples_split_at_the_depth_step() -> None:
+    # One apple partly hides another: one component and one core, but a depth step of 5 cm between them.
+    shape = (96, 128)
+    front, back = _disc(shape, (50, 55), 18), _disc(shape, (76, 40), 18)
+    region = front | back
+    core = cv2.erode(region.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert cv2.connectedComponents(core.astype(np.uint8), connectivity=8)[0] == 2  # one core
+    depth = np.where(front, 0.40, np.where(back, 0.45, 0.5))
+    insts = split_instances("apple", region, core)
+    assert len(insts) == 1
+    assert len(split_merged(insts, 2)) == 1  # without depth there is nothing to split on
+    parts = split_merged(insts, 2, depth)
+    assert [p.index for p in parts] == [0, 1]
+    for p in parts:
+        truth = front if (p.region & front).sum() > (p.region & back).sum() else back
+        visible = truth if truth is front else back & ~front
+        assert (p.region & visible).sum() / (p.region | visible).sum() > 0.9
+    assert parts[0].area >= parts[1].area  # the largest part keeps the component's index

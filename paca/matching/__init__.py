@@ -1,7 +1,17 @@
 """Matching (PACA steps 4 and 5): instances, assignment, 3-DoF and 6-DoF transforms, pick and place poses."""
 
 from paca.matching.assign import assign, descriptor_cost
-from paca.matching.instances import Instance, describe, principal_axes, split_instances
+from paca.matching.instances import (
+    Footprint,
+    Instance,
+    depth_pieces,
+    describe,
+    merged_seeds,
+    principal_axes,
+    principal_extents,
+    split_instances,
+    split_merged,
+)
 from paca.matching.match import MODES, MatchConfig, match, parse_intrinsics
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
 from paca.matching.poses import grasp_frame, matrix_from_quaternion, quaternion_from_matrix
@@ -12,6 +22,7 @@ from paca.matching.spatial import (
     angle_about,
     backproject,
     fit_table_plane,
+    footprint,
     lift_mask,
     ray_plane,
     register,
@@ -43,6 +54,7 @@ __all__ = [
     "WORD_NOT_IN_GOAL",
     "WORD_NOT_IN_REAL",
     "DepthAlignment",
+    "Footprint",
     "Instance",
     "Intrinsics",
     "MatchConfig",
@@ -58,21 +70,26 @@ __all__ = [
     "assign",
     "backproject",
     "boundary_points",
+    "depth_pieces",
     "describe",
     "descriptor_cost",
     "fit_planar",
     "fit_table_plane",
+    "footprint",
     "grasp_frame",
     "icp_2d",
     "lift_mask",
     "match",
     "matrix_from_quaternion",
+    "merged_seeds",
     "parse_intrinsics",
     "principal_axes",
+    "principal_extents",
     "quaternion_from_matrix",
     "ray_plane",
     "register",
     "rigid_fit_2d",
     "rotation_about",
     "split_instances",
+    "split_merged",
 ]

@@ -3,10 +3,35 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy import ndimage
+
+
+@dataclass
+class Footprint:
+    """Metric shape of an instance seen from above: its lifted points projected on the table plane.
+
+    `shape` describes the footprint rasterised at `cell` metres per pixel (so its area, extents, moments
+    and core are those of the object on the table, free of the camera's perspective); `height` is the
+    object's top (95th percentile of the lifted points' heights above the table), metres.
+    """
+
+    shape: Instance
+    cell: float
+    height: float
+
+    @property
+    def area(self) -> float:
+        """Footprint area, square metres."""
+        return self.shape.area * self.cell**2
+
+    @property
+    def extent(self) -> np.ndarray:
+        """Footprint extents along and across its principal axis, metres."""
+        return self.shape.extent * self.cell
 
 
 @dataclass
@@ -15,7 +40,9 @@ class Instance:
 
     Pixel coordinates are (u, v) = (column, row). `angle` is the principal axis direction in the image,
     defined up to pi; `core_offset` is the core centroid in the principal frame over sqrt(area), in
-    absolute values so that it does not depend on that pi ambiguity.
+    absolute values so that it does not depend on that pi ambiguity. `extent` is the length and width
+    along and across the principal axis (exact for a uniform bar, see principal_extents), in pixels.
+    `footprint` is the metric top view, when depth can give one (the matcher fills it in 6-DoF).
     """
 
     word: str
@@ -30,6 +57,8 @@ class Instance:
     hu: np.ndarray
     core_fraction: float
     core_offset: np.ndarray
+    extent: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    footprint: Footprint | None = None
 
     @property
     def pixels(self) -> np.ndarray:
@@ -49,6 +78,15 @@ class Instance:
         return np.concatenate(
             [[math.log(self.area), self.elongation], self.hu[:2], [self.core_fraction], self.core_offset]
         )
+
+
+def principal_extents(cov: np.ndarray) -> np.ndarray:
+    """Length and width along and across the principal axis of a raster of unit pixels.
+
+    sqrt(12 * eigenvalue + 1): a bar of L x W pixels has centre variances (L^2 - 1) / 12 and (W^2 - 1) / 12.
+    """
+    evals = np.linalg.eigvalsh(cov)
+    return np.sqrt(12.0 * np.clip(evals[::-1], 0.0, None) + 1.0)
 
 
 def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -93,6 +131,7 @@ def describe(word: str, index: int, region: np.ndarray, core: np.ndarray) -> Ins
         _log_hu(region),
         core_area / len(pts),
         offset,
+        principal_extents(cov),
     )
 
 
@@ -110,4 +149,93 @@ def split_instances(word: str, region: np.ndarray, core: np.ndarray | None, min_
             continue
         comp = labels == label
         out.append(describe(word, len(out), comp, core & comp))
+    return out
+
+
+def _pieces(mask: np.ndarray, min_area: int, share: float) -> np.ndarray | None:
+    """4-connected pieces of `mask` of at least max(min_area, share x the largest), labelled 1..n; None if < 2."""
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
+    if count < 3:
+        return None
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = [i + 1 for i in np.argsort(-areas) if areas[i] >= max(min_area, share * areas.max())]
+    if len(keep) < 2:
+        return None
+    out = np.zeros(labels.shape, np.int32)
+    for new, old in enumerate(keep, start=1):
+        out[labels == old] = new
+    return out
+
+
+def depth_pieces(region: np.ndarray, depth: np.ndarray, jump: float) -> np.ndarray:
+    """Region pixels with depth whose 8 neighbours in the region are all within `jump` of them.
+
+    Where one object hides part of another the depth steps by centimetres, while a single object's
+    surface is continuous, so removing the step pixels leaves one piece per object.
+    """
+    valid = region & np.isfinite(depth) & (depth > 0)
+    z = np.where(valid, depth, 0.0)
+    h, w = z.shape
+    edge = np.zeros_like(valid)
+    for dv, du in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        a = (slice(0, h - dv), slice(max(0, -du), w - max(0, du)))
+        b = (slice(dv, h), slice(max(0, du), w - max(0, -du)))
+        step = valid[a] & valid[b] & (np.abs(z[a] - z[b]) > jump)
+        edge[a] |= step
+        edge[b] |= step
+    return valid & ~edge
+
+
+def merged_seeds(
+    inst: Instance, depth: np.ndarray | None, min_area: int = 20, jump: float = 0.01, share: float = 0.2
+) -> np.ndarray | None:
+    """Seeds (labels 1..n) of n >= 2 objects merged into one component, or None where it looks like one.
+
+    First the core: it is the eroded centre of each object, so two touching objects usually have two
+    cores. Then, with metric `depth`, the pieces left after cutting at depth steps above `jump` (one
+    object in front of another). A piece counts when it is at least `share` of the largest, so a
+    mug handle or a speck does not make an object.
+    """
+    seeds = _pieces(inst.core, min_area, share)
+    if seeds is None and depth is not None:
+        seeds = _pieces(depth_pieces(inst.region, depth, jump), min_area, share)
+    return seeds
+
+
+def split_merged(
+    instances: list[Instance],
+    wanted: int,
+    depth: np.ndarray | None = None,
+    min_area: int = 20,
+    jump: float = 0.01,
+) -> list[Instance]:
+    """Split components that hold several touching objects until there are `wanted` instances (if possible).
+
+    Used when the other side shows more instances of the word than this one: same-word objects that
+    touch in the image form one connected component. The largest splittable component goes first; its
+    pixels go to the nearest seed (merged_seeds). Indices stay split_instances': a split component's
+    largest part keeps its index, the other parts are appended after the last instance.
+    """
+    out = list(instances)
+    tried: set[int] = set()
+    while len(out) < wanted:
+        candidates = [(inst.area, i) for i, inst in enumerate(out) if id(inst) not in tried]
+        if not candidates:
+            break
+        _, i = max(candidates)
+        inst = out[i]
+        tried.add(id(inst))
+        seeds = merged_seeds(inst, depth, min_area, jump)
+        if seeds is None:
+            continue
+        n = min(int(seeds.max()), wanted - len(out) + 1)
+        seeds[seeds > n] = 0
+        _, (iv, iu) = ndimage.distance_transform_edt(seeds == 0, return_indices=True)
+        owner = seeds[iv, iu]
+        parts = [inst.region & (owner == s) for s in range(1, n + 1)]
+        if any(p.sum() < min_area for p in parts):
+            continue
+        parts.sort(key=lambda p: -int(p.sum()))
+        out[i] = describe(inst.word, inst.index, parts[0], inst.core & parts[0])
+        out += [describe(inst.word, len(out) + k, p, inst.core & p) for k, p in enumerate(parts[1:])]
     return out

@@ -12,7 +12,7 @@ import numpy as np
 
 from paca.errors import InputError
 from paca.matching.assign import assign
-from paca.matching.instances import Instance, split_instances
+from paca.matching.instances import Instance, split_instances, split_merged
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
 from paca.matching.spatial import (
@@ -20,6 +20,7 @@ from paca.matching.spatial import (
     align_depth,
     angle_about,
     fit_table_plane,
+    footprint,
     lift_mask,
     lift_mask_dense,
     ray_plane,
@@ -57,6 +58,8 @@ class MatchConfig:
     plane_threshold: float = 0.004
     min_depth_points: int = 30
     voxel: float = 0.002
+    footprint_cell: float = 0.0015
+    split_jump: float = 0.01
     seed: int = 0
 
 
@@ -272,6 +275,25 @@ def match(
             raise InputError("goal.depth", f"cannot align to real.depth: {exc}") from None
         result.depth_alignment = alignment
         aligned_goal = alignment.scale * depth_g + alignment.shift
+
+    # Same-word objects touching in the image form one component: where the other side shows more
+    # instances, split components at their separate cores or (with metric depth) at depth steps.
+    for word in set(inst_r) & set(inst_g):
+        rs, gs = inst_r[word], inst_g[word]
+        if len(rs) < len(gs):
+            inst_r[word] = split_merged(rs, len(gs), depth_r, cfg.min_area, cfg.split_jump)
+        elif len(gs) < len(rs):
+            inst_g[word] = split_merged(gs, len(rs), aligned_goal, cfg.min_area, cfg.split_jump)
+    for side, insts in (("real", inst_r), ("goal", inst_g)):
+        result.instance_regions[side] = {w: [i.region for i in v] for w, v in insts.items()}
+
+    if mode == "6dof":
+        # Metric top views for the assignment: perspective changes image sizes more than objects differ.
+        assert geo is not None and depth_r is not None and aligned_goal is not None
+        for insts, depth in ((inst_r, depth_r), (inst_g, aligned_goal)):
+            for word_insts in insts.values():
+                for inst in word_insts:
+                    inst.footprint = footprint(inst, depth, geo.k, geo.plane, cfg.footprint_cell, cfg.min_depth_points)
 
     for word in list(dict.fromkeys(list(reps_r) + list(reps_g))):
         if word not in reps_g:

@@ -10,7 +10,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from paca.matching.instances import describe
+from paca.matching.instances import Footprint, Instance, describe
 from paca.matching.planar import fit_planar, rigid_fit_2d
 from paca.matching.types import DepthAlignment, Intrinsics
 
@@ -257,6 +257,28 @@ def _footprints(clouds: list[np.ndarray], plane: TablePlane, cell: float) -> tup
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kernel)
         masks.append(m.astype(bool))
     return masks, lo
+
+
+def footprint(
+    inst: Instance, depth: np.ndarray, k: Intrinsics, plane: TablePlane, cell: float = 0.0015, min_points: int = 30
+) -> Footprint | None:
+    """The instance's metric top view: region and core lifted through `depth`, rasterised on the table plane.
+
+    An oblique camera sees near objects larger than far ones and squashes them along its tilt; on the
+    table plane an upright object's visible top and sides fall on its footprint from any view, so areas,
+    lengths and moments of footprints compare in metres. `depth` must be metric and in the frame of
+    `plane` (for the goal: its depth aligned to the real one on the table). None with under `min_points`
+    depth readings.
+    """
+    pts = lift_mask(inst.region, depth, k)
+    if len(pts) < min_points:
+        return None
+    dense = lift_mask_dense(inst.region, depth, k, cell)
+    core = lift_mask_dense(inst.core, depth, k, cell) if inst.core.any() else np.empty((0, 3))
+    (m_region, m_core), _ = _footprints([dense, core], plane, cell)
+    heights = pts @ plane.normal + plane.offset
+    shape = describe(inst.word, inst.index, m_region, m_core & m_region)
+    return Footprint(shape, cell, float(np.quantile(heights, 0.95)))
 
 
 def _footprint_score(src2: np.ndarray, dst2: np.ndarray, t2: tuple[np.ndarray, np.ndarray], cap: float) -> float:

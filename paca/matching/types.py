@@ -133,13 +133,19 @@ class DepthAlignment:
 
 @dataclass
 class MatchResult:
-    """Everything the matcher found: matched objects, unmatched instances, and (6-DoF) the depth fit."""
+    """Everything the matcher found: matched objects, unmatched instances, and (6-DoF) the depth fit.
+
+    `instance_regions[side][word][i]` is the mask of instance i ("real" or "goal"), what the indices
+    in `objects` and `unmatched` refer to: split_instances' components, except where touching objects
+    were split because the other side had more instances of the word. Not in to_dict (masks).
+    """
 
     mode: str
     objects: list[ObjectMatch] = field(default_factory=list)
     unmatched: list[Unmatched] = field(default_factory=list)
     depth_alignment: DepthAlignment | None = None
     table_plane: tuple[np.ndarray, float] | None = None
+    instance_regions: dict[str, dict[str, list[np.ndarray]]] = field(default_factory=dict)
 
     def get(self, word: str, instance: int) -> ObjectMatch | None:
         """The match of real instance `instance` of `word`, if any."""
