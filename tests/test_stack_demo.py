@@ -24,3 +24,59 @@ def test_demo_runs_the_whole_stack_over_zenoh(tmp_path):
     assert record["final_state"] in ("DONE", "INCOMPLETE")
     assert len(record["plans"]) >= 2 and all(p["robotId"] == "demo" for p in record["plans"])
     assert [p["iteration"] for p in record["plans"]][:2] == [0, 1]
+
+
+def test_serve_all_serves_three_robots_and_shrugs_off_garbage():
+    """`paca serve all` (embedded router) with three simulated robots and one sending garbage."""
+    import time
+
+    import httpx
+    import zenoh
+
+    from paca.sim.robot import SimRobot, sim_config
+    from proto import convert
+    from proto import paca_pb2 as pb
+
+    ports = {k: free_port() for k in ("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE")}
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = os.environ | {f"PACA_{k}_PORT": str(v) for k, v in ports.items()} | {
+        "PACA_ROUTER_LISTEN": endpoint, "PACA_DEVICE": "cpu", "PACA_STEPS": "3", "PACA_MAX_ITERATIONS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "all", "--log-level", "warning"], env=env)
+    try:
+        deadline = time.monotonic() + 180
+        while True:
+            assert proc.poll() is None and time.monotonic() < deadline
+            try:
+                if httpx.get(f"http://127.0.0.1:{ports['BRIDGE']}/readyz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.3)
+        session = zenoh.open(sim_config(endpoint))
+        statuses: list[pb.Status] = []
+        sub = session.declare_subscriber(convert.robot_key("junk", "status"),
+                                         lambda s: statuses.append(pb.Status.FromString(s.payload.to_bytes())))
+        token = session.liveliness().declare_token(convert.robot_key("junk", "alive"))
+        robots = [SimRobot(f"r{i}", connect=endpoint, prompt="apple, plate", seed=i, size=64, rate_hz=3.0).start()
+                  for i in range(3)]
+        time.sleep(1.0)
+        for _ in range(3):
+            session.put(convert.robot_key("junk", "rgbd"), b"\xff\x00 not a frame")
+            session.put(convert.robot_key("junk", "task"), b"\x01\x02\x03")
+            time.sleep(0.3)
+        results = [r.wait(240) for r in robots]
+        for i, res in enumerate(results):
+            assert res.final_state in ("DONE", "INCOMPLETE"), (i, res.states)
+            assert res.plans and all(p.robot_id == f"r{i}" for p in res.plans)
+            assert "ERROR" not in res.states
+        assert any(s.state == pb.STATE_ERROR for s in statuses), statuses
+        metrics = httpx.get(f"http://127.0.0.1:{ports['BRIDGE']}/metrics").text
+        assert 'paca_bridge_malformed_total{channel="rgbd",robot="junk"}' in metrics
+        for r in robots:
+            r.stop()
+        token.undeclare()
+        sub.undeclare()
+        session.close()
+    finally:
+        proc.terminate()
+        assert proc.wait(30) == 0
