@@ -25,6 +25,7 @@ from paca.sim import SimRobot
 from paca.sim.cli import run_sim_robot
 from proto import convert
 from proto import paca_pb2 as pb
+from proto.session import zenoh_config
 from services.attention.app import create_app as attention_app
 from services.attention.settings import AttentionSettings
 from services.common.engine import Engine
@@ -34,7 +35,6 @@ from services.matcher.app import create_app as matcher_app
 from services.orchestrator.app import create_app as orchestrator_app
 from services.orchestrator.settings import OrchestratorSettings
 from services.robot_bridge.app import create_app as bridge_app
-from services.robot_bridge.link import zenoh_config
 from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
 from tests.conftest import free_port, live_server

@@ -9,7 +9,6 @@ client tool, not the library.
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
@@ -22,6 +21,7 @@ import zenoh
 from paca.scenes import Scene, apply_camera_transform, make_scene, oblique_camera, top_down_camera
 from proto import convert
 from proto import paca_pb2 as pb
+from proto.session import zenoh_config
 
 log = logging.getLogger("paca.sim")
 
@@ -49,14 +49,8 @@ class SimResult:
 
 
 def sim_config(connect: str, retry_ms: int = 250) -> zenoh.Config:
-    """A client of one router: explicit endpoint, no multicast scouting, quick reconnection."""
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("client"))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps([e.strip() for e in connect.split(",") if e.strip()]))
-    retry = {"period_init_ms": retry_ms, "period_max_ms": 4 * retry_ms, "period_increase_factor": 2}
-    config.insert_json5("connect/retry", json.dumps(retry))
-    return config
+    """A client of the router(s) in `connect` (comma-separated)."""
+    return zenoh_config("client", connect, retry_ms=retry_ms)
 
 
 def default_scene(prompt: str | None, mode: str, seed: int, size: int) -> Scene:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import threading
 from collections.abc import Callable
@@ -19,26 +18,11 @@ from collections.abc import Callable
 import zenoh
 
 from proto import convert
+from proto.session import zenoh_config
 from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.settings import BridgeSettings
 
 log = logging.getLogger("paca.robot_bridge.zenoh")
-
-
-def zenoh_config(mode: str, connect: list[str], listen: list[str] | None = None, retry_ms: int = 500) -> zenoh.Config:
-    """Explicit endpoints, multicast scouting off, quick reconnection: what robots and bridge both use."""
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    if connect:
-        config.insert_json5("connect/endpoints", json.dumps(connect))
-    if listen:
-        config.insert_json5("listen/endpoints", json.dumps(listen))
-    retry = {"period_init_ms": retry_ms, "period_max_ms": 4 * retry_ms, "period_increase_factor": 2}
-    config.insert_json5("connect/retry", json.dumps(retry))
-    if mode == "peer":
-        config.insert_json5("connect/exit_on_failure", "false")  # start alone; peers and router may come later
-    return config
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:

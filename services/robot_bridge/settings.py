@@ -5,6 +5,7 @@ from typing import Literal
 from pydantic import AliasChoices, Field
 
 from paca.limits import MAX_STEPS, MIN_STEPS
+from proto.session import endpoints
 from services.common.settings import ServiceSettings
 
 
@@ -35,7 +36,7 @@ class BridgeSettings(ServiceSettings):
                                                            "once per interval per robot")
 
     def connect_endpoints(self) -> list[str]:
-        return [e.strip() for e in self.zenoh_connect.split(",") if e.strip()]
+        return endpoints(self.zenoh_connect)
 
     def listen_endpoints(self) -> list[str]:
-        return [e.strip() for e in (self.zenoh_listen or "").split(",") if e.strip()]
+        return endpoints(self.zenoh_listen)
