@@ -93,7 +93,7 @@ def _demo(args: argparse.Namespace) -> int:
     from paca.sim.demo import run_stack_demo
 
     return run_stack_demo(args.out, mode=args.mode, size=args.size, steps=args.steps, seed=args.seed,
-                          iterations=args.iterations)
+                          iterations=args.iterations, timeout_s=args.timeout)
 
 
 def _rearrange(args: argparse.Namespace) -> int:
@@ -141,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--iterations", type=int, default=3, help="re-observations before the bridge gives up")
+    d.add_argument("--timeout", type=float, default=600.0, help="seconds the robot waits for its task to end")
     d.set_defaults(func=_demo)
     from paca.sim.cli import add_arguments, run_sim_robot
 
