@@ -99,7 +99,6 @@ def main() -> None:
             r.raise_for_status()
             return r.json()["timings"]
 
-        throughput = bridge_throughput(o.url, args, p + 10) if args.robots else {}
         in_process()  # warm-up
         over_http()
         runs: dict[str, list[tuple[float, dict]]] = {"in-process": [], "HTTP services": []}
@@ -108,6 +107,8 @@ def main() -> None:
                 t0 = time.perf_counter()
                 stages = fn()
                 runs[name].append((time.perf_counter() - t0, stages))
+        # After the side-by-side runs: in-process calls share the services' pipeline, which is single-threaded.
+        throughput = bridge_throughput(o.url, args, p + 10) if args.robots else {}
     print(f"model={args.model} device={models.info['device']} mode={args.mode} size={args.size} "
           f"steps={args.steps} repeats={args.repeats}")
     print("(in-process runs generation then inversion; the orchestrator runs them concurrently on one "
