@@ -13,11 +13,11 @@ import binascii
 import io
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import Image, ImageOps, UnidentifiedImageError
 
 from paca.errors import InputError
 
-Image.MAX_IMAGE_PIXELS = 64_000_000  # refuse decompression bombs before decoding them
+MAX_PIXELS = 4096 * 4096  # checked from the header, before any pixel is decoded
 
 
 def b64decode(data: str, field: str) -> bytes:
@@ -34,12 +34,14 @@ def b64decode(data: str, field: str) -> bytes:
 def _open(raw: bytes, field: str) -> Image.Image:
     try:
         img = Image.open(io.BytesIO(raw))
+        if img.format not in ("PNG", "JPEG", "MPO"):  # MPO: the multi-picture JPEG many cameras write
+            raise InputError(field, f"must be PNG or JPEG, got {img.format}")
+        if img.width * img.height > MAX_PIXELS:
+            raise InputError(field, f"is {img.width}x{img.height}, more than {MAX_PIXELS} pixels")
         img.load()
     except (UnidentifiedImageError, OSError, Image.DecompressionBombError, SyntaxError) as exc:
         raise InputError(field, f"is not a decodable PNG or JPEG image ({exc})") from exc
-    if img.format not in ("PNG", "JPEG"):
-        raise InputError(field, f"must be PNG or JPEG, got {img.format}")
-    return img
+    return ImageOps.exif_transpose(img)  # JPEGs from cameras: the orientation they are shown in
 
 
 def decode_rgb(data: str, field: str = "image") -> np.ndarray:

@@ -75,6 +75,10 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
               tolerance: Tolerance = Tolerance()) -> Rearrangement:
     """One plan for one frame; pass the previous `goal` to re-observe without regenerating."""
     objects = objects or split_objects(prompt)
+    if mode == "6dof" and (depth is None or intrinsics is None):
+        raise InputError("depth" if depth is None else "intrinsics", "is required for mode '6dof'")
+    if depth is not None and intrinsics is None:
+        raise InputError("intrinsics", "is required to use depth")
     t0 = time.perf_counter()
     if goal is None:
         goal = generate_goal(models, prompt, objects, seed=seed, mode=mode, image=rgb, steps=steps,

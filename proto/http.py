@@ -17,6 +17,7 @@ from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
 from paca.limits import MAX_STEPS, MIN_STEPS
 
 Mode = Literal["3dof", "6dof"]
+MAX_PROMPT_CHARS = 1000  # far above 77 CLIP tokens; keeps tokenising a hostile prompt cheap
 
 
 class Maps(BaseModel):
@@ -38,7 +39,7 @@ class CaptureFields(BaseModel):
 
 
 class GenerateRequest(CaptureFields):
-    prompt: str = Field(min_length=1, examples=["apple, orange, plate"])
+    prompt: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS, examples=["apple, orange, plate"])
     objects: list[str] | None = Field(None, description="object words; default: the prompt's comma-separated words")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     mode: Mode = "3dof"
@@ -61,7 +62,7 @@ class GenerateResponse(BaseModel):
 
 class InvertRequest(CaptureFields):
     image: str = Field(description="real RGB as base64 PNG or JPEG; sides multiples of 8")
-    prompt: str = Field(min_length=1)
+    prompt: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS)
     objects: list[str] | None = None
     mode: Mode = "3dof"
 
@@ -209,8 +210,8 @@ class Tolerance(BaseModel):
 class Goal(BaseModel):
     """What a re-observation needs of the goal, returned by the first call and sent back unchanged."""
 
-    prompt: str
-    objects: list[str]
+    prompt: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS)
+    objects: list[str] = Field(min_length=1)
     mode: Mode
     seed: int
     image: str = Field(description="the generated goal, base64 PNG")
@@ -220,7 +221,7 @@ class Goal(BaseModel):
 
 
 class RearrangeRequest(BaseModel):
-    prompt: str = Field(min_length=1, examples=["apple, orange, plate"])
+    prompt: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS, examples=["apple, orange, plate"])
     objects: list[str] | None = None
     mode: Mode = "3dof"
     seed: int = Field(0, ge=0, le=2**63 - 1)

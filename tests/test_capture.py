@@ -122,3 +122,17 @@ def test_memory_is_objects_by_pixels_whatever_steps_layers_or_cfg(tiny):
     peaks = {(s, f, g): _record(tiny, s, f, g).peak_bytes
              for s, f, g in [(4, (2,), 7.5), (12, (2, 4), 7.5), (12, (1, 2, 4, 8), 1.0)]}
     assert set(peaks.values()) == {expected}, peaks
+
+
+@pytest.mark.parametrize(("height", "width"), [(72, 72), (72, 136)])
+def test_sides_that_do_not_halve_evenly_record_every_layer(tiny, height, width):
+    """A 9x17 latent: the UNet rounds each downsampling up (9 -> 5 -> 3), the capture must follow."""
+    from paca.attention import map_words_to_tokens
+
+    words = map_words_to_tokens(tiny.sd.tokenizer, PROMPT, OBJECTS)
+    store = AttentionStore(words, (1, 2), (height // 8, width // 8), (height, width), cfg=True)
+    with torch.inference_mode(), capture_cross_attention(tiny.sd.unet, store):
+        tiny.sd(PROMPT, num_inference_steps=3, height=height, width=width, callback_on_step_end=store.on_step_end,
+                generator=torch.Generator().manual_seed(0))
+    assert store.layers_seen == {1: 6, 2: 6}
+    assert store.normalized(2).shape == (1, 3, height, width)

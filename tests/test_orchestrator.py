@@ -96,6 +96,22 @@ def test_bad_input_is_422_naming_the_field(orch, patch, loc):
     assert any(d["loc"][1:] == loc for d in r.json()["detail"]), r.json()
 
 
+def test_reobservation_is_checked_against_the_kept_goal(orch):
+    body = dict(prompt=PROMPT, mode="6dof", steps=3, frame=frame("6dof"))
+    goal = httpx.post(orch + "/v1/rearrange", json=body, timeout=120).json()["goal"]
+    no_depth = dict(prompt=PROMPT, steps=3, goal=goal, frame={k: v for k, v in frame("6dof").items() if k != "depth"})
+    r = httpx.post(orch + "/v1/rearrange", json=no_depth, timeout=60)  # mode left at 3dof, the goal's is 6dof
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "frame", "depth"], r.text
+    bad_goal = dict(body, goal=dict(goal, prompt=""))
+    r = httpx.post(orch + "/v1/rearrange", json=bad_goal, timeout=60)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "goal", "prompt"], r.text
+    tiny_region = codec.encode_mask(np.ones((8, 8), bool))
+    bad_reps = dict(goal, representations={w: {"region": tiny_region} for w in goal["representations"]})
+    r = httpx.post(orch + "/v1/rearrange", json=dict(body, goal=bad_reps), timeout=120)
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"][:3] == ["body", "goal", "representations"], r.text
+
+
 def test_a_service_down_is_503_naming_it_and_readyz_says_so(services):
     g, a, m = services
     dead = f"http://127.0.0.1:{free_port()}"

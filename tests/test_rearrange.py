@@ -16,6 +16,17 @@ def test_in_process_plan_and_reobservation(tiny):
     assert again.goal is first.goal and again.timings["generate"] < 0.01
 
 
+def test_6dof_needs_depth_and_intrinsics_before_any_work(tiny):
+    import pytest
+
+    from paca.errors import InputError
+
+    rgb = make_scene(["apple"], camera=top_down_camera(64), seed=0).rgb
+    with pytest.raises(InputError) as err:
+        rearrange(tiny, "apple", rgb, mode="6dof", steps=4)
+    assert err.value.field == "depth"
+
+
 def test_tolerance_and_done():
     tol = Tolerance(translation_m=0.02, translation_px=5, rotation_deg=10)
     assert within_tolerance({"x": 0.01, "y": 0.01, "z": 0.0, "theta": math.radians(9)}, "m", tol)

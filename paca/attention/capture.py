@@ -2,8 +2,8 @@
 
 Only cross-attention layers get the capturing processor; self-attention keeps scaled-dot-product
 attention. The capturing processor always computes its output with SDPA as well: the probabilities
-are computed beside it, and only at the steps being recorded, so capture never changes the image and
-costs two extra `QK^T` products per layer at two of T steps.
+are computed beside it (one extra query/key projection and softmax(QK^T) per recorded layer), and
+only at the steps being recorded, so capture never changes the image and costs little.
 
 Layers: SD 1.x has cross-attention at latent/1, /2, /4 (64, 32, 16 for a 512 image) and /8 (mid,
 8x8). By default the /2 and /4 layers are aggregated. The 16x16 layers carry the most object-level
@@ -24,6 +24,14 @@ from diffusers.models.attention_processor import Attention, AttnProcessor2_0
 from paca.attention.tokens import WordTokens
 
 DEFAULT_LAYER_FACTORS = (2, 4)
+
+
+def level_size(latent: tuple[int, int], factor: int) -> tuple[int, int]:
+    """The UNet's feature size `factor` times below the latent: each stride-2 conv rounds up (65 -> 33)."""
+    h, w = latent
+    while factor > 1:
+        h, w, factor = (h + 1) // 2, (w + 1) // 2, factor // 2
+    return h, w
 
 
 def default_record_steps(steps: int) -> tuple[int, int]:
@@ -51,7 +59,8 @@ class AttentionStore:
         self.layer_factors = frozenset(layer_factors)
         if not self.layer_factors:
             raise ValueError("layer_factors must name at least one resolution")
-        self.acc_size = (latent_size[0] // min(self.layer_factors), latent_size[1] // min(self.layer_factors))
+        self.sizes = {f: level_size(latent_size, f) for f in self.layer_factors}
+        self.acc_size = self.sizes[min(self.layer_factors)]
         self.step = 0
         self.active = False
         self.maps: dict[int, torch.Tensor] = {}
@@ -87,9 +96,8 @@ class AttentionStore:
         """The layer's downsampling factor if this layer is recorded now, else None."""
         if not self.active or self.step not in self.record_steps:
             return None
-        lh, lw = self.latent_size
-        for f in self.layer_factors:
-            if (lh // f) * (lw // f) == queries:
+        for f, (h, w) in self.sizes.items():
+            if h * w == queries:
                 return f
         return None
 
@@ -106,7 +114,7 @@ class AttentionStore:
             cond = slice(0, batch)  # guidance off: the batch is the conditional branch alone
         p = probs.view(batch, heads, *probs.shape[1:])[cond].float().mean(dim=1)  # (B, Q, S)
         per_word = torch.stack([p[..., list(w.positions)].mean(dim=-1) for w in self.words], dim=1)
-        h, w = self.latent_size[0] // factor, self.latent_size[1] // factor
+        h, w = self.sizes[factor]
         per_word = per_word.view(per_word.shape[0], len(self.words), h, w)
         if (h, w) != self.acc_size:
             per_word = F.interpolate(per_word, size=self.acc_size, mode="bilinear", align_corners=False)

@@ -73,7 +73,13 @@ def install(app: FastAPI, metrics: Metrics, ready: Callable[[], tuple[bool, str]
         rid = request.headers.get(REQUEST_ID) or uuid.uuid4().hex
         request.state.request_id = rid
         t0 = time.perf_counter()
-        response = await call_next(request)
+        try:
+            response = await call_next(request)
+        except Exception:
+            path = getattr(request.scope.get("route"), "path", "unmatched")
+            metrics.requests.labels(metrics.service, path, "500").inc()
+            log.exception("%s %s %s 500 request_id=%s", metrics.service, request.method, path, rid)
+            raise
         route = request.scope.get("route")
         path = getattr(route, "path", "unmatched")
         elapsed = time.perf_counter() - t0

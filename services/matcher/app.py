@@ -47,10 +47,19 @@ def _match(req: MatchRequest) -> MatchResponse:
 @router.post("/match")
 async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep) -> MatchResponse:
     """Pair goal and real instances per word; pick and place poses for each pair."""
+    deadline = asyncio.get_running_loop().time() + settings.request_timeout_s
     try:
-        async with asyncio.timeout(settings.request_timeout_s):
-            async with slots:
-                return await run_in_threadpool(_match, req)
+        async with asyncio.timeout_at(deadline):
+            await slots.acquire()
+    except TimeoutError as exc:
+        raise DeadlineExceeded(f"waited past the {settings.request_timeout_s:g} s deadline") from exc
+    # The slot is freed when the computation ends, not when the caller stops waiting for it: a
+    # match past its deadline still holds a CPU, so it still counts against max_concurrency.
+    work = asyncio.ensure_future(run_in_threadpool(_match, req))
+    work.add_done_callback(lambda _: slots.release())
+    try:
+        async with asyncio.timeout_at(deadline):
+            return await asyncio.shield(work)
     except TimeoutError as exc:
         raise DeadlineExceeded(f"no result within the {settings.request_timeout_s:g} s deadline") from exc
 

@@ -80,7 +80,7 @@ def check_api_key(request: Request, authorization: Annotated[str | None, Header(
 ClientsDep = Annotated[Clients, Depends(get_clients)]
 
 
-def _validate_frame(req: RearrangeRequest) -> tuple[int, int]:
+def _validate_frame(req: RearrangeRequest, mode: str) -> tuple[int, int]:
     """Everything about the client's frame the services would otherwise reject later, checked first."""
     rgb = codec.decode_rgb(req.frame.color, "frame.color")
     h, w = rgb.shape[:2]
@@ -92,7 +92,7 @@ def _validate_frame(req: RearrangeRequest) -> tuple[int, int]:
             raise InputError("frame.depth", f"is {depth.shape[1]}x{depth.shape[0]}, the color image {w}x{h}")
         if not np.any(depth > 0):
             raise InputError("frame.depth", "is all zero: no depth reading at all")
-    if req.mode == "6dof":
+    if mode == "6dof":
         if req.frame.depth is None:
             raise InputError("frame.depth", "is required for mode '6dof'")
         if req.frame.intrinsics is None:
@@ -112,6 +112,14 @@ def _rejected(exc: DependencyRejected) -> JSONResponse:
     return JSONResponse({"detail": errors}, status_code=422)
 
 
+def _goal_rejected(exc: DependencyRejected) -> DependencyRejected:
+    """The matcher refused the goal the client sent back: name its fields as the client wrote them."""
+    renamed = {"objects": "representations"}
+    errors = [{**e, "loc": ["body", "goal", *[renamed.get(p, p) for p in e["loc"][2:3]], *e["loc"][3:]]}
+              for e in exc.errors if e.get("loc", [])[1:2] == ["goal"]]
+    return DependencyRejected(exc.service, errors)
+
+
 def _reps(objects) -> dict[str, RepresentationIn]:
     return {w: RepresentationIn(region=r.region, core=r.core) for w, r in objects.items()}
 
@@ -121,7 +129,6 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     """A plan for this frame: per object, pick and place poses; `done` once all are at their goal."""
     rid = request.state.request_id
     t0 = time.perf_counter()
-    h, w = await run_in_threadpool(_validate_frame, req)
     timings: dict[str, float] = {}
     warnings: list[str] = []
     goal = req.goal
@@ -130,6 +137,7 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     prompt = goal.prompt if goal else req.prompt
     objects = goal.objects if goal else (req.objects or split_objects(req.prompt))
     mode = goal.mode if goal else req.mode
+    h, w = await run_in_threadpool(_validate_frame, req, mode)
     inv_req = InvertRequest(image=req.frame.color, prompt=prompt, objects=objects, mode=mode, steps=req.steps)
 
     async def timed(name: str, coro):
@@ -164,6 +172,8 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     try:
         m = await timed("match", clients.matcher.match(match_req, rid))
     except DependencyRejected as exc:
+        if req.goal is not None and any(e.get("loc", [])[1:2] == ["goal"] for e in exc.errors):
+            raise _goal_rejected(exc) from None
         # The client's frame was checked above, so the matcher refused the representations themselves.
         timings["match"] = time.perf_counter() - t_match
         timings["total"] = time.perf_counter() - t0
