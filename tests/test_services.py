@@ -233,3 +233,17 @@ def test_not_ready_until_loaded_and_a_failed_load_names_the_model(tmp_path):
         assert r.status_code == 503
         r = httpx.post(url + "/v1/generate", json=GEN_OK, timeout=10)
         assert r.status_code == 503 and "model" in r.json()["detail"]
+
+
+def test_work_past_its_deadline_stops_and_frees_the_worker():
+    engine = Engine(SPEC, queue_size=2)
+    app = generator_app(GeneratorSettings(device="cpu", request_timeout_s=1.0, warmup=False), engine)
+    with live_server(app) as url:
+        slow = dict(prompt=PROMPT, steps=200, height=256, width=256)  # minutes of work on a CPU
+        t0 = time.monotonic()
+        r = httpx.post(url + "/v1/generate", json=slow, timeout=60)
+        assert r.status_code == 504, r.text
+        # the loop stopped at its next step: the worker takes the next request at once
+        r = httpx.post(url + "/v1/generate", json=GEN_OK | {"steps": 2}, timeout=60)
+        assert r.status_code == 200
+        assert time.monotonic() - t0 < 10

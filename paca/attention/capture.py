@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from diffusers.models.attention_processor import Attention, AttnProcessor2_0
 
+from paca import deadline
 from paca.attention.tokens import WordTokens
 
 DEFAULT_LAYER_FACTORS = (2, 4)
@@ -87,8 +88,9 @@ class AttentionStore:
         self._track()
 
     def on_step_end(self, pipe, step: int, timestep, callback_kwargs: dict) -> dict:
-        """`callback_on_step_end` for diffusers pipelines."""
+        """`callback_on_step_end` for diffusers pipelines; also where a request past its deadline stops."""
         self.end_step(step)
+        deadline.check()
         return callback_kwargs
 
     # -- called by the processors ------------------------------------------------------------

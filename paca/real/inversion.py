@@ -14,6 +14,7 @@ import torch
 from diffusers import DDIMInverseScheduler, DDIMScheduler
 from PIL import Image
 
+from paca import deadline
 from paca.attention.representation import Representation
 from paca.attention.tokens import map_words_to_tokens
 from paca.denoise import CaptureOptions, denoise_with_capture, pipeline_for
@@ -69,6 +70,7 @@ def ddim_invert(models: Models, mode: str, latents: torch.Tensor, prompt_embeds:
     pipe = pipeline_for(models, mode)
     inverse = inverse_scheduler(pipe.scheduler, steps)
     for t in inverse.timesteps:
+        deadline.check()
         kwargs = {}
         if control is not None:
             down, mid = pipe.controlnet(latents, t, encoder_hidden_states=prompt_embeds,

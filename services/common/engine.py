@@ -18,6 +18,8 @@ from typing import TypeVar
 
 import torch
 
+from paca.deadline import DeadlineExceeded as LibraryDeadline
+from paca.deadline import scope as deadline_scope
 from paca.models import Models, ModelSpec, load_models
 
 log = logging.getLogger(__name__)
@@ -28,7 +30,7 @@ class QueueFull(Exception):
     """The service already holds as much work as it accepts (429)."""
 
 
-class DeadlineExceeded(Exception):
+class DeadlineExceeded(LibraryDeadline):
     """The request ran or waited past its deadline (504)."""
 
 
@@ -108,7 +110,11 @@ class Engine:
             if time.monotonic() > deadline:
                 raise DeadlineExceeded(f"waited in the queue past its {timeout_s:g} s deadline")
             try:
-                return fn(models)
+                # the denoising loops stop between steps once the deadline passes, freeing the worker
+                with deadline_scope(deadline):
+                    return fn(models)
+            except LibraryDeadline as exc:
+                raise DeadlineExceeded(f"ran past its {timeout_s:g} s deadline: {exc}") from exc
             except torch.OutOfMemoryError as exc:
                 free_accelerator_memory()
                 raise ResourceExhausted(f"accelerator out of memory: {exc}") from exc
