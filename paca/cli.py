@@ -97,24 +97,34 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _rearrange(args: argparse.Namespace) -> int:
+    import base64
     import json
 
-    import numpy as np
     from PIL import Image
 
+    from paca import codec
+    from paca.errors import InputError
     from paca.models import load_models
     from paca.rearrange import rearrange
     from services.common.settings import ModelServiceSettings
 
-    rgb = np.asarray(Image.open(args.rgb).convert("RGB"))
-    depth = np.asarray(Image.open(args.depth), dtype=np.float32) / 1000.0 if args.depth else None
+    def b64(path: str) -> str:
+        return base64.b64encode(Path(path).read_bytes()).decode("ascii")
+
     k = tuple(float(v) for v in args.intrinsics.split(",")) if args.intrinsics else None
     if k is not None and len(k) != 4:
         print("--intrinsics takes fx,fy,cx,cy", file=sys.stderr)
         return 2
-    models = load_models(ModelServiceSettings().model_spec(), depth=args.mode == "6dof")
-    out = rearrange(models, args.prompt, rgb, depth=depth, intrinsics=k, mode=args.mode, seed=args.seed,
-                    steps=args.steps)
+    try:
+        # the services' decoders, with their checks: a depth that is not 16-bit millimetres is refused
+        rgb = codec.decode_rgb(b64(args.rgb), "--rgb")
+        depth = codec.decode_depth_mm(b64(args.depth), "--depth") if args.depth else None
+        models = load_models(ModelServiceSettings().model_spec(), depth=args.mode == "6dof")
+        out = rearrange(models, args.prompt, rgb, depth=depth, intrinsics=k, mode=args.mode, seed=args.seed,
+                        steps=args.steps)
+    except InputError as exc:
+        print(f"paca rearrange: {exc}", file=sys.stderr)
+        return 2
     plan = out.match.to_dict() | {"done": out.done, "timings": out.timings}
     text = json.dumps(plan, indent=2)
     if args.out:

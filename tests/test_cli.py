@@ -70,3 +70,8 @@ def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
     assert {o["word"] for o in plan["objects"]} | {u["word"] for u in plan["unmatched"]} == {"apple", "plate"}
     assert (tmp_path / "plan.goal.png").exists()
     assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--prompt", "apple", "--intrinsics", "1,2"]) == 2
+    # an 8-bit depth is not millimetres: refused before any model runs
+    Image.fromarray((scene.depth * 100).astype(np.uint8)).save(tmp_path / "depth8.png")
+    assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth8.png"),
+                 "--intrinsics", k, "--prompt", "apple"]) == 2
+    assert "16-bit" in capsys.readouterr().err
