@@ -90,15 +90,14 @@ def mode_enum(mode: str) -> int:
 
 
 def make_status(robot_id: str, task_id: str, state: int, message: str = "", progress: float = 0.0) -> pb.Status:
+    final = state in FINAL_STATES or (state == pb.STATE_ERROR and not message.endswith(TRANSIENT_SUFFIXES))
     return pb.Status(task_id=task_id, robot_id=robot_id, timestamp=timestamp(), state=state, message=message,
-                     progress=float(min(max(progress, 0.0), 1.0)))
+                     progress=float(min(max(progress, 0.0), 1.0)), final=final)
 
 
 def is_final(status: pb.Status) -> bool:
     """Whether this status ends its task: DONE, INCOMPLETE, CANCELLED, or an error that is not retried."""
-    if status.state in FINAL_STATES:
-        return True
-    return status.state == pb.STATE_ERROR and not status.message.endswith(TRANSIENT_SUFFIXES)
+    return status.final
 
 
 def state_name(state: int) -> str:

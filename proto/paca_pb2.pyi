@@ -251,17 +251,19 @@ class Plan(_message.Message):
     def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_sequence: _Optional[int] = ..., iteration: _Optional[int] = ..., objects: _Optional[_Iterable[_Union[ObjectPlan, _Mapping]]] = ..., unmatched: _Optional[_Iterable[_Union[Unmatched, _Mapping]]] = ..., done: _Optional[bool] = ..., goal_image: _Optional[_Union[CompressedImage, _Mapping]] = ...) -> None: ...
 
 class Status(_message.Message):
-    __slots__ = ("task_id", "robot_id", "timestamp", "state", "message", "progress")
+    __slots__ = ("task_id", "robot_id", "timestamp", "state", "message", "progress", "final")
     TASK_ID_FIELD_NUMBER: _ClassVar[int]
     ROBOT_ID_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     PROGRESS_FIELD_NUMBER: _ClassVar[int]
+    FINAL_FIELD_NUMBER: _ClassVar[int]
     task_id: str
     robot_id: str
     timestamp: _timestamp_pb2.Timestamp
     state: State
     message: str
     progress: float
-    def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., state: _Optional[_Union[State, str]] = ..., message: _Optional[str] = ..., progress: _Optional[float] = ...) -> None: ...
+    final: bool
+    def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., state: _Optional[_Union[State, str]] = ..., message: _Optional[str] = ..., progress: _Optional[float] = ..., final: _Optional[bool] = ...) -> None: ...

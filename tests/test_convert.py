@@ -142,6 +142,11 @@ def test_status_and_finality():
     assert s.progress == 1.0 and not convert.is_final(s)
     assert convert.is_final(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator refused the task: 422"))
     assert convert.is_final(convert.make_status("r1", "t", pb.STATE_INCOMPLETE))
+    # the flag travels on the wire, so robots in any language read it instead of parsing messages
+    wire = pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator down, retrying")
+                                .SerializeToString())
+    assert wire.final is False
+    assert pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_DONE).SerializeToString()).final is True
     assert not convert.is_final(convert.make_status("r1", "t", pb.STATE_PLANNED))
     assert convert.state_name(pb.STATE_DONE) == "DONE"
 
