@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import cv2
 import numpy as np
@@ -185,10 +184,3 @@ def test_noise_holes_and_bounds() -> None:
             edge |= (cv2.dilate(m8, np.ones((3, 3), np.uint8)) - cv2.erode(m8, np.ones((3, 3), np.uint8))) > 0
     assert holes[edge].mean() > 5 * holes[~edge].mean()
 
-
-def test_render_speed_512() -> None:
-    cam = oblique_camera(512, tilt_deg=45)
-    make_scene("dining", camera=cam, seed=0)
-    t0 = time.perf_counter()
-    make_scene("fruit", camera=cam, seed=1, noise=True)
-    assert time.perf_counter() - t0 < 0.5

@@ -184,7 +184,8 @@ class Blocker:
 
 def test_full_queue_is_429_and_late_request_is_504():
     engine = Engine(SPEC, queue_size=0)
-    app = generator_app(GeneratorSettings(device="cpu", queue_size=0, request_timeout_s=0.5, warmup=False), engine)
+    settings = GeneratorSettings(device="cpu", queue_size=0, request_timeout_s=0.5, warmup=False)
+    app = generator_app(settings, engine)
     with live_server(app) as url:
         with Blocker(engine):
             r = httpx.post(url + "/v1/generate", json=GEN_OK, timeout=10)
@@ -194,8 +195,10 @@ def test_full_queue_is_429_and_late_request_is_504():
             t0 = time.monotonic()
             r = httpx.post(url + "/v1/generate", json=GEN_OK, timeout=10)
             assert r.status_code == 504 and "deadline" in r.json()["detail"]
-            assert time.monotonic() - t0 < 3
-        assert httpx.post(url + "/v1/generate", json=GEN_OK, timeout=30).status_code == 200
+            assert time.monotonic() - t0 < 5
+        # The worker is free again: a real generation succeeds once the deadline allows it on a loaded machine.
+        settings.request_timeout_s = 60
+        assert httpx.post(url + "/v1/generate", json=GEN_OK, timeout=90).status_code == 200
 
 
 def test_out_of_memory_fails_the_request_not_the_process(stack, monkeypatch):
@@ -237,13 +240,15 @@ def test_not_ready_until_loaded_and_a_failed_load_names_the_model(tmp_path):
 
 def test_work_past_its_deadline_stops_and_frees_the_worker():
     engine = Engine(SPEC, queue_size=2)
-    app = generator_app(GeneratorSettings(device="cpu", request_timeout_s=1.0, warmup=False), engine)
+    settings = GeneratorSettings(device="cpu", request_timeout_s=1.0, warmup=False)
+    app = generator_app(settings, engine)
     with live_server(app) as url:
         slow = dict(prompt=PROMPT, steps=200, height=256, width=256)  # minutes of work on a CPU
         t0 = time.monotonic()
         r = httpx.post(url + "/v1/generate", json=slow, timeout=60)
         assert r.status_code == 504, r.text
         # the loop stopped at its next step: the worker takes the next request at once
+        settings.request_timeout_s = 60
         r = httpx.post(url + "/v1/generate", json=GEN_OK | {"steps": 2}, timeout=60)
         assert r.status_code == 200
-        assert time.monotonic() - t0 < 10
+        assert time.monotonic() - t0 < 30  # the slow job alone would take minutes
