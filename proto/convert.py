@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import io
+import math
 import time
 import uuid
 
@@ -261,7 +262,7 @@ def object_plan(o: ObjectPlanOut) -> pb.ObjectPlan:
         pick=_pose(o.pick.position, o.pick.orientation), place=_pose(o.place.position, o.place.orientation),
         transform=[float(v) for row in o.transform for v in row],
         dx=o.delta.get("x", 0.0), dy=o.delta.get("y", 0.0), dz=o.delta.get("z", 0.0),
-        theta=o.delta.get("theta", 0.0), fitness=o.fitness, rmse=o.rmse,
+        theta=o.delta.get("theta", 0.0), fitness=o.fitness, rmse=math.inf if o.rmse is None else o.rmse,
         within_tolerance=o.within_tolerance, units=o.units,
     )
 

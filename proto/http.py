@@ -138,7 +138,7 @@ class ObjectMatchOut(BaseModel):
     transform: list[list[float]] = Field(description="4x4, maps real points to goal points")
     delta: dict[str, float] = Field(description="x, y, z in the table frame and theta about its normal (rad)")
     fitness: float
-    rmse: float
+    rmse: float | None = Field(description="residual of the matched points; null when no point had a close match")
     units: str
     pick_pixel: list[float]
     place_pixel: list[float]
@@ -183,7 +183,8 @@ def match_response(result, timings: dict[str, float]) -> MatchResponse:
     d = result.depth_alignment
     return MatchResponse(
         mode=result.mode,
-        objects=[ObjectMatchOut(**{k: v for k, v in m.to_dict().items() if k != "cost"}) for m in result.objects],
+        objects=[ObjectMatchOut(**{k: v for k, v in m.to_dict().items() if k != "cost"}
+                                | {"rmse": finite_or_none(m.rmse)}) for m in result.objects],
         unmatched=[UnmatchedOut(**u.to_dict()) for u in result.unmatched],
         depth_alignment=DepthAlignmentOut(scale=d.scale, shift=d.shift, inliers=d.inliers) if d else None,
         timings=timings,

@@ -161,3 +161,16 @@ def test_frame_from_scene(camera):
     assert_allclose(k, scene.intrinsics)
     t = frame.camera_to_base
     assert_allclose([t.translation.x, t.translation.y, t.translation.z], scene.table_from_camera[:3, 3])
+
+
+def test_a_fit_without_close_points_travels_as_null_rmse_over_http_and_inf_on_the_wire():
+    import json
+    import math
+
+    image = codec.encode_rgb(np.zeros((8, 8, 3), np.uint8))
+    resp = response(image)
+    resp.objects[0].rmse = None
+    assert json.loads(resp.model_dump_json())["objects"][0]["rmse"] is None
+    frame = convert.make_frame(np.zeros((8, 8, 3), np.uint8), None, None, robot_id="r1", sequence=1)
+    plan = convert.plan_from_response(resp, task_id="t", robot_id="r1", frame=frame, iteration=0)
+    assert math.isinf(pb.Plan.FromString(plan.SerializeToString()).objects[0].rmse)
