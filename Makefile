@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench clean
+.PHONY: setup test lint demo bench train-toy clean
 
 setup: $(STAMP)
 
@@ -24,10 +24,15 @@ test: setup lint
 demo: setup
 	$(BIN)/paca demo --out out/demo
 
+# Trains the embedded `toy` model from scratch into models/toy (about 45 minutes on two CPU cores).
+train-toy: setup
+	$(BIN)/paca train-toy --out models/toy
+
 bench: setup
 	$(BIN)/python bench/capture.py
 	$(BIN)/python bench/matching.py --markdown
 	$(BIN)/python bench/e2e.py
+	$(BIN)/python bench/toy.py --markdown
 
 clean:
 	rm -rf out .pytest_cache

@@ -134,6 +134,15 @@ def _rearrange(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_toy(args: argparse.Namespace) -> int:
+    from paca.train.toy import train_toy
+
+    meta = train_toy(Path(args.out), schedule=args.schedule, seed=args.seed)
+    seconds = sum(meta["seconds"].values())
+    print(f"toy model ({args.schedule} schedule) written to {Path(args.out).resolve()} in {seconds / 60:.1f} min")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="paca", description="PACA: tidy a table from a sentence")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -147,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--out", default="out/demo")
     d.add_argument("--in-process", action="store_true", help="the method without services, both modes")
     d.add_argument("--mode", default="6dof", choices=["3dof", "6dof"])
-    d.add_argument("--size", type=int, default=128)
+    d.add_argument("--size", type=int, default=64, help="image side (the toy model's is 64)")
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--iterations", type=int, default=3, help="re-observations before the bridge gives up")
@@ -168,6 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--steps", type=int, default=50)
     r.add_argument("--out", help="write the plan here (and the goal next to it)")
     r.set_defaults(func=_rearrange)
+    t = sub.add_parser("train-toy", help="train the embedded toy model from scratch (save_pretrained folders)")
+    t.add_argument("--out", default="models/toy")
+    t.add_argument("--schedule", default="full", choices=["full", "short"], help="short: a minute, for tests")
+    t.add_argument("--seed", type=int, default=0)
+    t.set_defaults(func=_train_toy)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)

@@ -13,7 +13,7 @@ import torch
 from PIL import Image
 
 from paca.attention import AttentionStore, capture_cross_attention, map_words_to_tokens
-from paca.attention.capture import DEFAULT_LAYER_FACTORS, default_record_steps
+from paca.attention.capture import default_record_steps
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation, joint_representation
 from paca.errors import InputError
 from paca.limits import check_record_steps
@@ -23,7 +23,7 @@ from paca.models import Models
 @dataclass
 class CaptureOptions:
     record_steps: tuple[int, int] | None = None  # loop indices of (T/2, last); None = the paper's
-    layer_factors: tuple[int, ...] = DEFAULT_LAYER_FACTORS
+    layer_factors: tuple[int, ...] | None = None  # None = the model's own (Models.layer_factors)
     tau_region: float = TAU_REGION
     tau_core: float = TAU_CORE
 
@@ -65,7 +65,7 @@ def denoise_with_capture(
     f = models.vae_scale_factor
     # diffusers runs classifier-free guidance exactly when guidance_scale > 1.
     store = AttentionStore(words, record, (height // f, width // f), (height, width),
-                           cfg=guidance_scale > 1.0, layer_factors=capture.layer_factors)
+                           cfg=guidance_scale > 1.0, layer_factors=capture.layer_factors or models.layer_factors)
     kwargs = dict(num_inference_steps=steps, guidance_scale=guidance_scale, height=height, width=width,
                   generator=generator, latents=latents, output_type="np",
                   callback_on_step_end=store.on_step_end)

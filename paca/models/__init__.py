@@ -2,12 +2,16 @@
 
 Presets build their modules in memory; anything else goes through `from_pretrained`. Both end in
 `_assemble`, so the pipelines, schedulers and capture code a request meets are the same either way.
+`toy` names the project's own trained folder, `models/toy/`: a folder like any other, which may
+carry its own `controlnet/` and `depth/` and a `paca.json` naming the layers its attention is read at.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 from diffusers import (
@@ -18,6 +22,7 @@ from diffusers import (
     StableDiffusionPipeline,
 )
 
+from paca.attention.capture import DEFAULT_LAYER_FACTORS
 from paca.models import presets
 from paca.models.device import resolve_device, resolve_dtype
 
@@ -25,14 +30,33 @@ log = logging.getLogger(__name__)
 
 DEFAULT_CONTROLNET = "lllyasviel/control_v11p_sd15_mlsd"
 DEFAULT_DEPTH = "prs-eth/marigold-depth-v1-1"
+TOY = Path(__file__).resolve().parents[2] / "models" / "toy"
+NAMED = {"toy": TOY}
+
+
+def model_source(name: str) -> str:
+    """A folder the project names ('toy'), else the name itself: a hub id or a folder."""
+    return str(NAMED[name]) if name in NAMED else name
+
+
+def bundled(model: str, part: str) -> str | None:
+    """`<folder>/<part>` when a local model folder carries that part (a ControlNet or a depth pipeline)."""
+    path = Path(model_source(model)) / part
+    return str(path) if (path / "config.json").exists() or (path / "model_index.json").exists() else None
+
+
+def folder_meta(model: str) -> dict:
+    """What a folder's `paca.json` says (native size, capture layers); empty for anything else."""
+    path = Path(model_source(model)) / "paca.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """What to load. `controlnet` and `depth` default to the preset itself, or to the public
-    line ControlNet and Marigold checkpoints when `model` is a hub id or folder."""
+    """What to load. `controlnet` and `depth` default to the preset itself, to the folder's own
+    `controlnet/` and `depth/`, or else to the public line ControlNet and Marigold checkpoints."""
 
-    model: str = "tiny"
+    model: str = "toy"
     controlnet: str | None = None
     depth: str | None = None
     device: str = "auto"
@@ -41,13 +65,17 @@ class ModelSpec:
 
     def controlnet_source(self) -> str:
         if self.controlnet:
-            return self.controlnet
-        return self.model if self.model in presets.PRESETS else DEFAULT_CONTROLNET
+            return model_source(self.controlnet)
+        if self.model in presets.PRESETS:
+            return self.model
+        return bundled(self.model, "controlnet") or DEFAULT_CONTROLNET
 
     def depth_source(self) -> str:
         if self.depth:
-            return self.depth
-        return self.model if self.model in presets.PRESETS else DEFAULT_DEPTH
+            return model_source(self.depth)
+        if self.model in presets.PRESETS:
+            return self.model
+        return bundled(self.model, "depth") or DEFAULT_DEPTH
 
 
 @dataclass
@@ -61,10 +89,16 @@ class Models:
     controlnet: StableDiffusionControlNetPipeline | None = None
     depth: MarigoldDepthPipeline | None = None
     info: dict = field(default_factory=dict)
+    layer_factors: tuple[int, ...] = DEFAULT_LAYER_FACTORS  # where capture reads attention (see capture.py)
 
     @property
     def vae_scale_factor(self) -> int:
         return self.sd.vae_scale_factor
+
+    @property
+    def native_size(self) -> int:
+        """The side the model was trained at, as diffusers pipelines default to (512 for SD 1.5, 64 for toy)."""
+        return int(self.sd.unet.config.sample_size) * self.vae_scale_factor
 
 
 def _cast(obj, dtype: torch.dtype):
@@ -79,7 +113,10 @@ def _load_sd(spec: ModelSpec, dtype: torch.dtype) -> StableDiffusionPipeline:
                                        unet=m.unet, scheduler=m.scheduler, safety_checker=None,
                                        feature_extractor=None, requires_safety_checker=False)
         return _cast(pipe, dtype)
-    return StableDiffusionPipeline.from_pretrained(spec.model, dtype=dtype, safety_checker=None,
+    source = model_source(spec.model)
+    if spec.model in NAMED and not Path(source).is_dir():
+        raise FileNotFoundError(f"{source} does not exist: train it with `make train-toy`")
+    return StableDiffusionPipeline.from_pretrained(source, dtype=dtype, safety_checker=None,
                                                    requires_safety_checker=False)
 
 
@@ -138,8 +175,11 @@ def _assemble(spec: ModelSpec, device: torch.device, dtype: torch.dtype, sd: Sta
     if dp is not None:
         dp = dp.to(device)
         dp.set_progress_bar_config(disable=True)
+    meta = folder_meta(spec.model) if spec.model not in presets.PRESETS else {}
+    factors = tuple(meta.get("layer_factors", DEFAULT_LAYER_FACTORS))
     info = {"model": spec.model, "controlnet": spec.controlnet_source() if cn is not None else None,
             "depth": spec.depth_source() if dp is not None else None, "device": str(device),
-            "dtype": str(dtype).removeprefix("torch.")}
+            "dtype": str(dtype).removeprefix("torch."), "layer_factors": list(factors)}
     log.info("models loaded: %s", info)
-    return Models(spec=spec, device=device, dtype=dtype, sd=sd, controlnet=cn_pipe, depth=dp, info=info)
+    return Models(spec=spec, device=device, dtype=dtype, sd=sd, controlnet=cn_pipe, depth=dp, info=info,
+                  layer_factors=factors)

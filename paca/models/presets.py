@@ -70,7 +70,7 @@ def _vae_kwargs(name: str) -> dict:
     )
 
 
-def _text_config(name: str, tokenizer: CLIPTokenizer) -> CLIPTextConfig:
+def text_config(name: str, tokenizer: CLIPTokenizer) -> CLIPTextConfig:
     ids = dict(bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id,
                pad_token_id=tokenizer.pad_token_id)
     if name == "tiny":
@@ -96,7 +96,7 @@ def build_sd(name: str, seed: int = 0) -> PresetModules:
     torch.manual_seed(seed + 1)
     vae = AutoencoderKL(**_vae_kwargs(name))
     torch.manual_seed(seed + 2)
-    text_encoder = CLIPTextModel(_text_config(name, tokenizer))
+    text_encoder = CLIPTextModel(text_config(name, tokenizer))
     return PresetModules(unet, vae, text_encoder.eval(), tokenizer, sd_scheduler())
 
 

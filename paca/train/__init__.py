@@ -1,0 +1,1 @@
+"""Training of the project's own `toy` model (see `paca.train.toy`)."""

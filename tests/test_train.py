@@ -1,0 +1,51 @@
+"""`paca train-toy`: training runs end to end and saves folders that load like any checkpoint."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import paca.models
+from paca.goal import generate_goal
+from paca.models import ModelSpec, load_models
+from paca.real import invert_real
+from paca.scenes.world import world_scene
+
+
+def test_short_training_saves_weights_that_load_through_from_pretrained(tmp_path):
+    out = tmp_path / "toy"
+    proc = subprocess.run([sys.executable, "-m", "paca.cli", "train-toy", "--schedule", "short", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    meta = json.loads((out / "paca.json").read_text())
+    assert meta["schedule"] == "short" and meta["size"] == 64 and meta["layer_factors"] == [1]
+    log = [json.loads(line) for line in (out / "training.jsonl").read_text().splitlines()]
+    assert {r["stage"] for r in log} == {"vae", "unet+text", "controlnet", "depth"}
+    assert all(math.isfinite(r["mse"]) for r in log) and all("attention" in r for r in log if r["stage"] == "unet+text")
+
+    models = load_models(ModelSpec(model=str(out), device="cpu"))
+    assert models.info["controlnet"] == str(out / "controlnet") and models.info["depth"] == str(out / "depth")
+    assert (models.vae_scale_factor, models.native_size, models.layer_factors) == (4, 64, (1,))
+    scene = world_scene(["apple", "plate"], "6dof", seed=0)
+    goal = generate_goal(models, "apple, plate", ["apple", "plate"], mode="6dof", image=scene.rgb, steps=3,
+                         height=64, width=64, depth=True)
+    assert goal.image.shape == (64, 64, 3) and goal.depth.shape == (64, 64)
+    assert np.isfinite(goal.depth).all() and 0.0 <= goal.depth.min() <= goal.depth.max() <= 1.0
+    real = invert_real(models, scene.rgb, "apple, plate", ["apple", "plate"], steps=3)
+    assert set(real.objects) == {"apple", "plate"} and real.objects["plate"].region.shape == (64, 64)
+
+
+def test_toy_without_its_folder_says_how_to_make_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(paca.models.NAMED, "toy", tmp_path / "missing")
+    with pytest.raises(FileNotFoundError, match="make train-toy"):
+        load_models(ModelSpec(model="toy", device="cpu"))
+
+
+def test_a_folder_without_its_own_parts_falls_back_to_the_public_checkpoints(tmp_path):
+    spec = ModelSpec(model=str(tmp_path))
+    assert spec.controlnet_source() == paca.models.DEFAULT_CONTROLNET
+    assert spec.depth_source() == paca.models.DEFAULT_DEPTH
+    assert ModelSpec(model="toy").depth_source() == str(paca.models.TOY / "depth")
