@@ -38,6 +38,8 @@ COPY services/ services/
 COPY proto/ proto/
 COPY scripts/ scripts/
 RUN pip install --no-deps . && rm -rf build *.egg-info
+# The project's trained toy model (tens of MB), a plain diffusers folder: PACA_MODEL=/opt/paca/toy.
+COPY models/toy/ /opt/paca/toy/
 
 # Not root. /models is the model cache (HF_HOME): mount a volume there (compose.yaml does for generator and
 # attention) so that the weights are downloaded once; a fresh named volume takes this directory's owner.

@@ -1,6 +1,6 @@
 # The CPU variant: docker compose -f compose.yaml -f compose.cpu.yaml up --build
-# Naming the files leaves compose.override.yaml (the GPU reservations) out. Tiny random weights on the CPU: the
-# whole plumbing (zenoh, bridge, orchestrator, the three services) in seconds, without meaningful pictures.
+# Naming the files leaves compose.override.yaml (the GPU reservations) out. The project's toy model on the CPU:
+# the whole stack (zenoh, bridge, orchestrator, the three services) on 64 px toy-world tables, in seconds.
 # The image is built with torch's CPU wheel (no CUDA libraries) and tagged paca:cpu.
 
 x-cpu-build: &cpu-build
@@ -14,10 +14,10 @@ x-cpu-build: &cpu-build
 x-cpu-model: &cpu-model
   <<: *cpu-build
   environment:
-    PACA_MODEL: tiny
+    PACA_MODEL: /opt/paca/toy
     PACA_DEVICE: cpu
   healthcheck:
-    # Tiny weights load in seconds; no download.
+    # The toy weights are in the image and load in seconds; no download.
     start_period: 2m
 
 services:

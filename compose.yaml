@@ -7,10 +7,10 @@
 #   (PACA_MODEL=stable-diffusion-v1-5/stable-diffusion-v1-5, or export PACA_MODEL=<hub id> first); they are
 #   downloaded once into the `models` volume (HF_HOME=/models), so the first start takes a while.
 #
-#   CPU (any machine; tiny random weights, the plumbing without the pictures):
+#   CPU (any machine; the project's toy model, 64 px toy-world tables):
 #     docker compose -f compose.yaml -f compose.cpu.yaml up --build
 #   Naming the files with -f leaves compose.override.yaml out, so no GPU is reserved; compose.cpu.yaml sets
-#   PACA_MODEL=tiny and PACA_DEVICE=cpu and builds the image with the CPU wheel of torch (paca:cpu).
+#   PACA_MODEL=/opt/paca/toy (in the image) and PACA_DEVICE=cpu and builds the image with the CPU wheel of torch (paca:cpu).
 #
 # The GPU reservations live in compose.override.yaml rather than here because a compose override can only add
 # to a `deploy` section: removing it needs the `!reset` tag, which only Docker Compose v2.24+ reads, and the

@@ -19,16 +19,27 @@ from paca.goal import generate_goal
 from paca.matching import match
 from paca.models import Models, ModelSpec, load_models
 from paca.real import invert_real
-from paca.scenes import make_scene, oblique_camera, top_down_camera
+from paca.scenes.world import SIZE, world_prompt, world_scene
 
 OBJECTS = ["apple", "orange", "plate"]
+REAL_WEIGHTS = ("For Stable Diffusion set PACA_MODEL to an SD 1.5 folder or hub id (e.g. "
+                "PACA_MODEL=stable-diffusion-v1-5/stable-diffusion-v1-5), with PACA_CONTROLNET_MODEL and "
+                "PACA_DEPTH_MODEL for 6-DoF.")
 PRESET_NOTE = (
     "The '{model}' preset has random weights: its goal and reconstruction pictures are noise and its "
-    "attention maps carry no meaning; the pictures show the pipeline runs end to end. For real goals "
-    "set PACA_MODEL to a Stable Diffusion 1.5 folder or hub id (e.g. "
-    "PACA_MODEL=stable-diffusion-v1-5/stable-diffusion-v1-5), with PACA_CONTROLNET_MODEL and "
-    "PACA_DEPTH_MODEL for 6-DoF."
+    "attention maps carry no meaning; the pictures show the pipeline runs end to end. " + REAL_WEIGHTS
 )
+TOY_NOTE = (
+    "The 'toy' model was trained by PACA on synthetic 64 px tables with supervised cross-attention: it "
+    "shows the pipeline working end to end, not how Stable Diffusion's attention behaves. " + REAL_WEIGHTS
+)
+
+
+def model_note(model: str) -> str:
+    """What the pictures of `model` mean; empty for real weights."""
+    if model in ("tiny", "sd15-random"):
+        return PRESET_NOTE.format(model=model)
+    return TOY_NOTE if model == "toy" else ""
 
 
 def outline(image: np.ndarray, region: np.ndarray, core: np.ndarray | None) -> np.ndarray:
@@ -83,9 +94,8 @@ def _save(path: Path, rgb: np.ndarray) -> None:
 
 
 def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: int) -> dict:
-    camera = top_down_camera(size) if mode == "3dof" else oblique_camera(size, tilt_deg=45.0)
-    scene = make_scene(OBJECTS, camera=camera, seed=seed)
-    prompt = scene.prompt
+    scene = world_scene(OBJECTS, mode, seed, size)
+    prompt = world_prompt(OBJECTS, mode)
     goal = generate_goal(models, prompt, OBJECTS, seed=seed, mode=mode, image=scene.rgb, steps=steps,
                          height=size, width=size, depth=mode == "6dof")
     real = invert_real(models, scene.rgb, prompt, OBJECTS, mode=mode, steps=steps)
@@ -124,7 +134,7 @@ def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: 
     }
 
 
-def run_demo(out_dir: str | Path, spec: ModelSpec | None = None, size: int = 256, steps: int = 50,
+def run_demo(out_dir: str | Path, spec: ModelSpec | None = None, size: int = SIZE, steps: int = 50,
              seed: int = 0) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -141,6 +151,5 @@ def run_demo(out_dir: str | Path, spec: ModelSpec | None = None, size: int = 256
               flush=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"pictures and summary.json written to {out.resolve()}")
-    if spec.model in ("tiny", "sd15-random"):
-        print(PRESET_NOTE.format(model=spec.model))
+    print(model_note(spec.model))
     return summary

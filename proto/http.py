@@ -45,8 +45,8 @@ class GenerateRequest(CaptureFields):
     mode: Mode = "3dof"
     image: str | None = Field(None, description="real RGB as base64 PNG or JPEG; required for 6dof")
     guidance_scale: float = Field(7.5, ge=0.0, le=50.0)
-    height: int = Field(512, gt=0, multiple_of=8)
-    width: int = Field(512, gt=0, multiple_of=8)
+    height: int | None = Field(None, gt=0, multiple_of=8, description="default: the model's native size")
+    width: int | None = Field(None, gt=0, multiple_of=8, description="default: the model's native size")
     return_depth: bool = False
 
 

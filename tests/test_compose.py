@@ -286,7 +286,7 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
     if service in MODEL_SERVICES:
         assert {"models:/models", "models:/models:rw"} & set(svc.get("volumes", [])), \
             f"{service}: mount the model cache volume at /models (HF_HOME)"
-        expected = {"default": (SD15, "cuda"), "cpu": ("tiny", "cpu"), "base-only": (SD15, "auto")}[variant]
+        expected = {"default": (SD15, "cuda"), "cpu": ("/opt/paca/toy", "cpu"), "base-only": (SD15, "auto")}[variant]
         assert (settings.model, settings.device) == expected, service
     if service == "orchestrator":
         services = merged(variant)

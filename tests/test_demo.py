@@ -15,4 +15,4 @@ def test_demo_writes_pictures_and_plans(tmp_path):
         assert ("objects" in plan) != ("error" in plan)  # a plan, or the matcher's reason for none
         assert summary["modes"][mode]["psnr"] > 0
     assert "line_map.png" in {p.name for p in (tmp_path / "6dof").iterdir()}
-    assert json.loads((tmp_path / "summary.json").read_text())["model"]["model"] == "tiny"
+    assert json.loads((tmp_path / "summary.json").read_text())["model"]["model"] == "toy"

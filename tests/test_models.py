@@ -34,9 +34,9 @@ def test_same_seed_same_bytes_other_seed_other_image(tiny):
 
 
 def test_presets_are_seeded():
-    a = load_models(ModelSpec(device="cpu"), controlnet=False, depth=False)
-    b = load_models(ModelSpec(device="cpu"), controlnet=False, depth=False)
-    c = load_models(ModelSpec(device="cpu", seed=1), controlnet=False, depth=False)
+    a = load_models(ModelSpec(model="tiny", device="cpu"), controlnet=False, depth=False)
+    b = load_models(ModelSpec(model="tiny", device="cpu"), controlnet=False, depth=False)
+    c = load_models(ModelSpec(model="tiny", device="cpu", seed=1), controlnet=False, depth=False)
     wa, wb, wc = (next(m.sd.unet.parameters()) for m in (a, b, c))
     assert torch.equal(wa, wb) and not torch.equal(wa, wc)
 
@@ -75,7 +75,7 @@ def test_device_and_dtype_resolution():
 
 @pytest.mark.gpu
 def test_cuda_fp16_generation():
-    m = load_models(ModelSpec(device="cuda"), depth=False)
+    m = load_models(ModelSpec(model="tiny", device="cuda"), depth=False)
     assert m.dtype == torch.float16
     g = generate_goal(m, "apple, plate", ["apple"], steps=4, height=128, width=128)
     assert g.image.shape == (128, 128, 3) and g.objects["apple"].mid.max() == pytest.approx(1.0)

@@ -16,7 +16,7 @@ def test_demo_runs_the_whole_stack_over_zenoh(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "paca.cli", "demo", "--out", str(out), "--size", "64", "--steps", "4",
                            "--iterations", "1", "--mode", "6dof"], env=env, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "random weights" in proc.stdout and "PACA_MODEL" in proc.stdout
+    assert "trained by PACA" in proc.stdout and "PACA_MODEL" in proc.stdout
     names = {p.name for p in out.iterdir()}
     assert {"plan.json", "real.png", "goal.png", "line_map.png", "reconstruction.png", "pick_place.png",
             "attention_goal_apple.png", "attention_real_plate.png"} <= names

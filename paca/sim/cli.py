@@ -8,10 +8,11 @@ import argparse
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", required=True, help="robot id: its keys are paca/robots/{id}/...")
     parser.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh router endpoint(s), comma-separated")
-    parser.add_argument("--prompt", default=None, help="object words, comma-separated (default: the fruit set)")
+    parser.add_argument("--prompt", default=None, help="object words, comma-separated (default: apple, orange, plate)")
     parser.add_argument("--mode", choices=("3dof", "6dof"), default="3dof")
     parser.add_argument("--seed", type=int, default=0, help="scene layout and goal seed")
-    parser.add_argument("--size", type=int, default=128, help="camera image side in pixels (multiple of 8)")
+    parser.add_argument("--size", type=int, default=64, help="camera image side in pixels (multiple of 8; "
+                        "the toy model's is 64)")
     parser.add_argument("--rate", type=float, default=2.0, help="frames per second")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the task to end")
 

@@ -21,7 +21,7 @@ from google.protobuf.json_format import MessageToDict
 from PIL import Image
 
 from paca import codec
-from paca.demo import PRESET_NOTE, arrows, overlay_masks
+from paca.demo import arrows, model_note, overlay_masks
 from paca.sim.robot import SimRobot
 
 PROMPT = "apple, orange, plate"
@@ -73,7 +73,7 @@ def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: 
     return plan
 
 
-def run_stack_demo(out_dir: str | Path, mode: str = "6dof", size: int = 128, steps: int = 50, seed: int = 0,
+def run_stack_demo(out_dir: str | Path, mode: str = "6dof", size: int = 64, steps: int = 50, seed: int = 0,
                    iterations: int = 3, timeout_s: float = 600.0) -> int:
     from services.common.zenoh_router import RouterSettings
     from services.orchestrator.settings import OrchestratorSettings
@@ -96,7 +96,7 @@ def run_stack_demo(out_dir: str | Path, mode: str = "6dof", size: int = 128, ste
         fx, fy, cx, cy = scene.intrinsics
         frame = dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
                      intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))
-        print(f"robot 'demo' asks for {PROMPT!r} ({mode}) over zenoh at {router}", flush=True)
+        print(f"robot 'demo' asks for {robot.task.prompt!r} ({mode}) over zenoh at {router}", flush=True)
         result = robot.run(timeout_s)
         print(f"task ended: {result.final_state or 'timeout'} after {len(result.plans)} plans, "
               f"{result.moves} moves, {result.elapsed_s:.1f} s", flush=True)
@@ -116,5 +116,5 @@ def run_stack_demo(out_dir: str | Path, mode: str = "6dof", size: int = 128, ste
         except subprocess.TimeoutExpired:
             proc.kill()
     print(f"plan.json and pictures written to {out.resolve()}")
-    print(PRESET_NOTE.format(model=os.environ.get("PACA_MODEL", "tiny")))
+    print(model_note(os.environ.get("PACA_MODEL", "toy")))
     return 0 if result.finished else 1

@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from paca.scenes import Scene, apply_camera_transform, make_scene, oblique_camera, top_down_camera
+from paca.attention.tokens import split_objects
+from paca.scenes import Scene, apply_camera_transform
+from paca.scenes.world import SIZE, world_prompt, world_scene
 from proto import convert
 from proto import paca_pb2 as pb
 from proto.session import zenoh_config
@@ -53,15 +55,18 @@ def sim_config(connect: str, retry_ms: int = 250) -> zenoh.Config:
     return zenoh_config("client", connect, retry_ms=retry_ms)
 
 
+DEFAULT_OBJECTS = ["apple", "orange", "plate"]
+
+
 def default_scene(prompt: str | None, mode: str, seed: int, size: int) -> Scene:
-    camera = oblique_camera(size) if mode == "6dof" else top_down_camera(size)
-    return make_scene(prompt or "fruit", camera=camera, seed=seed)
+    """A messy table of the toy world: what the `toy` model was trained to see."""
+    return world_scene(split_objects(prompt) if prompt else DEFAULT_OBJECTS, mode, seed, size)
 
 
 class SimRobot:
     def __init__(self, robot_id: str, scene: Scene | None = None, connect: str = "tcp/127.0.0.1:7447",
                  prompt: str | None = None, mode: str = "3dof", seed: int = 0, rate_hz: float = 2.0, *,
-                 objects: list[str] | None = None, size: int = 128, task_id: str | None = None,
+                 objects: list[str] | None = None, size: int = SIZE, task_id: str | None = None,
                  depth_encoding: str = "png", task_resend_s: float = 2.0,
                  on_event: Callable[[str], None] | None = None) -> None:
         convert.check_robot_id(robot_id)
@@ -70,7 +75,9 @@ class SimRobot:
         self.robot_id = robot_id
         self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size)
         self.connect = connect
-        self.task = convert.make_task(prompt or self.scene.prompt, objects=objects, mode=mode, seed=seed,
+        # The prompt lists the objects; a 3-DoF task also asks for the top-down view, as the paper's prompts do.
+        words = list(dict.fromkeys(objects or (split_objects(prompt) if prompt else self.scene.words)))
+        self.task = convert.make_task(world_prompt(words, mode), objects=words, mode=mode, seed=seed,
                                       task_id=task_id or f"{robot_id}-task")
         self.rate_hz = rate_hz
         self.depth_encoding = depth_encoding

@@ -19,7 +19,8 @@ class ServiceSettings(BaseSettings):
 class ModelServiceSettings(ServiceSettings):
     """A GPU service: which weights, where they run, and how much work it accepts."""
 
-    model: str = Field("tiny", description="'tiny', 'sd15-random', a hub id or a local folder")
+    model: str = Field("toy", description="'toy' (trained here), 'tiny' or 'sd15-random' (random weights), "
+                                          "a hub id or a local folder")
     controlnet_model: str | None = None
     depth_model: str | None = None
     device: str = "auto"

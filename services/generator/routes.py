@@ -35,7 +35,8 @@ async def generate(req: GenerateRequest, engine: EngineDep, settings: SettingsDe
     image = await run_in_threadpool(codec.decode_rgb, req.image, "image") if req.image else None
     objects = req.objects or split_objects(req.prompt)
     args = dict(prompt=req.prompt, objects=objects, mode=req.mode, image=image, steps=req.steps,
-                guidance_scale=req.guidance_scale, height=req.height, width=req.width,
+                guidance_scale=req.guidance_scale, height=req.height or engine.models.native_size,
+                width=req.width or engine.models.native_size,
                 max_side=settings.max_side)
     check_goal_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
