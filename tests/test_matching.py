@@ -44,6 +44,7 @@ from paca.scenes import (
     top_down_camera,
 )
 from paca.scenes.objects import BUILDERS
+from paca.scenes.world import world_camera
 
 
 def oracle(scene: Scene, erode: int = 3, drop: dict[str, list[int]] | None = None) -> dict[str, dict]:
@@ -168,6 +169,49 @@ def test_3dof_180_degree_ambiguity() -> None:
     mi = np.clip(np.rint(moved).astype(int), 0, 255)
     assert goal.masks["keyboard"][0][mi[:, 1], mi[:, 0]].mean() > 0.97
     assert truth[1].move.dtheta == pytest.approx(moves[1].dtheta)
+
+
+# apple, orange, plate: apart from each other before and after, and in both cameras' views
+ROUND_POSES = [(-0.16, -0.16, 0.4), (0.16, -0.16, 1.0), (-0.16, 0.14, -2.0)]
+ROUND_MOVES = [PlanarMove(0.12, 0.04, math.radians(70.0)), PlanarMove(0.02, 0.12, math.radians(-130.0)),
+               PlanarMove(0.3, 0.0, math.radians(35.0))]
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_round_objects_get_no_turn(mode) -> None:
+    """An apple's or a plate's outline fits any turn: the plan shifts it and reports theta 0, so "in place" can hold."""
+    cam = world_camera(mode)  # 64 px, where the toy model's plans are judged
+    real, goal, truth = make_goal_pair(["apple", "orange", "plate"], camera=cam, seed=4, poses=ROUND_POSES,
+                                       moves=ROUND_MOVES, noise=mode == "6dof")
+    kwargs = {} if mode == "3dof" else dict(real_depth=real.depth, goal_depth=relative_depth(goal.depth_clean),
+                                            intrinsics=real.intrinsics)
+    res = match(oracle(goal), oracle(real), mode=mode, **kwargs)
+    assert not res.unmatched and len(res.objects) == 3
+    for m in res.objects:
+        assert m.delta["theta"] == 0.0, m.word
+        gt = truth[real.find(m.word, 0)]
+        if mode == "3dof":
+            moved = m.transform[:2, :2] @ np.asarray(m.pick_pixel) + m.transform[:2, 3]
+            vv, uu = np.nonzero(goal.masks[m.word][0])  # perspective shows other sides: the goal's own centre
+            assert np.linalg.norm(moved - [uu.mean(), vv.mean()]) < 0.5, m.word
+        else:
+            obj = real.objects[real.find(m.word, 0)]
+            centre = real.poses[m.word][0].camera_from_object @ np.array([0.0, 0.0, obj.top / 2, 1.0])
+            err = np.linalg.norm((m.transform @ centre)[:3] - (gt.camera_transform @ centre)[:3])
+            assert err < 0.02, (m.word, err)
+
+
+@pytest.mark.parametrize(("word", "size", "turn_deg"), [("mug", 256, 100.0), ("book", 64, 12.0), ("book", 64, -25.0)])
+def test_shapes_that_show_a_turn_keep_it(word, size, turn_deg) -> None:
+    """A mug's handle, a book's corners: a turn that fits clearly better than none is kept, even at 64 px."""
+    cam = top_down_camera(size, height=0.35 if word == "mug" else 0.45)
+    moves = [PlanarMove(0.08, 0.04, math.radians(turn_deg))]
+    real, goal, _ = make_goal_pair([word], camera=cam, seed=2, poses=[(-0.05, -0.03, 0.2)], moves=moves)
+    m = match(oracle(goal, erode=3 if size > 64 else 1), oracle(real, erode=3 if size > 64 else 1)).get(word, 0)
+    err = abs(math.degrees(wrap(m.delta["theta"] - moves[0].dtheta)))
+    if word == "book":
+        err = min(err, 180.0 - err)  # a box: a half turn fits as well
+    assert err < 5.0, m.delta
 
 
 def test_two_apples_assigned_by_shape_not_travel() -> None:

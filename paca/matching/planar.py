@@ -22,6 +22,7 @@ class PlanarFit:
     score: float
     fitness: float
     rmse: float
+    turn_observed: bool = True  # False: both outlines round, so no turn was read from them (theta 0)
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Map (N, 2) real pixels to goal pixels."""
@@ -62,11 +63,13 @@ def icp_2d(
     iterations: int = 40,
     trim: float = 0.9,
     tol: float = 1e-4,
+    turn: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Point-to-point ICP over several (source, target) sets sharing one rigid motion.
 
     Correspondences stay within a set (region outline to region outline, core to core); the worst
     (1 - trim) pairs are dropped each round so parts present on one side only do not drag the fit.
+    `turn=False` keeps `rotation` and solves the shift alone.
     """
     trees = [(src, cKDTree(dst), dst) for src, dst in sets if len(src) and len(dst)]
     r, t = rotation, translation
@@ -82,7 +85,10 @@ def icp_2d(
         keep = d_all <= np.quantile(d_all, trim)
         if keep.sum() < 3:
             break
-        r_new, t_new = rigid_fit_2d(src_all[keep], dst_all[keep])
+        if turn:
+            r_new, t_new = rigid_fit_2d(src_all[keep], dst_all[keep])
+        else:
+            r_new, t_new = r, (dst_all[keep] - src_all[keep] @ r.T).mean(axis=0)
         step = abs(math.atan2(r_new[1, 0], r_new[0, 0]) - math.atan2(r[1, 0], r[0, 0])) + np.abs(t_new - t).sum()
         r, t = r_new, t_new
         if step < tol:
@@ -99,7 +105,22 @@ def chamfer(a: np.ndarray, b: np.ndarray, cap: float) -> float:
     return 0.5 * float(np.minimum(da, cap).mean() + np.minimum(db, cap).mean())
 
 
-def candidate_angles(real_angle: float, goal_angle: float, elongation: float, isotropic: float = 0.8) -> list[float]:
+ISOTROPIC = 0.8  # elongation sqrt(l2/l1) above which an outline's principal axis is not trusted
+# Above this both outlines may be round: perspective stretches a cylinder's outline to 0.65-0.75 near
+# the image edge, so elongation alone cannot tell an apple from a book (0.7); the residual test in
+# `fit_planar` does, since a box's corners show a turn of a few degrees.
+ROUND = 0.6# How much better (outline residual, px) a turn must fit two round outlines than no turn to be believed.
+TURN_EVIDENCE_PX = 0.25
+TURN_EVIDENCE_SHARE = 0.1
+
+
+def turn_observable(real: Instance, goal: Instance, round_above: float = ROUND) -> bool:
+    """A turn can be read only if at least one outline has an axis; two round outlines fit any turn."""
+    return min(real.elongation, goal.elongation) <= round_above
+
+
+def candidate_angles(real_angle: float, goal_angle: float, elongation: float,
+                     isotropic: float = ISOTROPIC) -> list[float]:
     """Initial turns: the principal-axis difference and its 180-degree twin; eight turns for round shapes.
 
     A round outline has no reliable principal axis, so the outline/core fit has to choose among many.
@@ -118,23 +139,35 @@ def fit_planar(
 
     The turn of an outline is known only up to 180 degrees (and not at all for round ones), so each
     candidate start is refined and the one with the lowest symmetric outline (+ core) residual wins.
+    When both outlines are round, the fit without a turn is kept unless a turn fits clearly better
+    (a mug's handle): among near-equal residuals ICP picks a turn from noise, and a robot told to
+    turn an apple by that never sees it "in place".
     """
     src_b, dst_b = boundary_points(real.region, max_points), boundary_points(goal.region, max_points)
     src_c, dst_c = boundary_points(real.core, max_points // 2), boundary_points(goal.core, max_points // 2)
     use_core = len(src_c) >= 3 and len(dst_c) >= 3
     sets = [(src_b, dst_b)] + ([(src_c, dst_c)] if use_core else [])
     scale = math.sqrt(max(real.area, goal.area))
-    best: PlanarFit | None = None
-    for theta0 in candidate_angles(real.angle, goal.angle, max(real.elongation, goal.elongation)):
-        r0 = rot2(theta0)
-        t0 = goal.centroid - r0 @ real.centroid
-        r, t = icp_2d(sets, r0, t0)
+
+    def scored(r: np.ndarray, t: np.ndarray) -> float:
         score = chamfer(src_b @ r.T + t, dst_b, cap=0.25 * scale)
         if use_core:
             score += core_weight * chamfer(src_c @ r.T + t, dst_c, cap=0.25 * scale)
+        return score
+
+    best: PlanarFit | None = None
+    for theta0 in candidate_angles(real.angle, goal.angle, max(real.elongation, goal.elongation)):
+        r0 = rot2(theta0)
+        r, t = icp_2d(sets, r0, goal.centroid - r0 @ real.centroid)
+        score = scored(r, t)
         if best is None or score < best.score - 1e-9:
             best = PlanarFit(r, t, math.atan2(r[1, 0], r[0, 0]), score, 0.0, 0.0)
     assert best is not None
+    if not turn_observable(real, goal):
+        r, t = icp_2d(sets, np.eye(2), goal.centroid - real.centroid, turn=False)
+        score = scored(r, t)
+        if score <= best.score + TURN_EVIDENCE_PX + TURN_EVIDENCE_SHARE * best.score:
+            best = PlanarFit(r, t, 0.0, score, 0.0, 0.0, turn_observed=False)
     d, _ = cKDTree(dst_b).query(best.apply(src_b))
     inl = d <= tolerance
     best.fitness = float(inl.mean())

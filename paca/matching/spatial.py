@@ -201,9 +201,13 @@ class SpatialFit:
 
 
 def _constrained_refine(
-    src: np.ndarray, dst: np.ndarray, t: np.ndarray, plane: TablePlane, max_corr: float, iterations: int = 20
+    src: np.ndarray, dst: np.ndarray, t: np.ndarray, plane: TablePlane, max_corr: float, iterations: int = 20,
+    turn: bool = True,
 ) -> np.ndarray:
-    """ICP whose motion is a turn about the normal plus an in-plane shift, solved in table coordinates."""
+    """ICP whose motion is a turn about the normal plus an in-plane shift, solved in table coordinates.
+
+    `turn=False` keeps the start's turn and solves the shift alone (round objects).
+    """
     rot = plane.table_from_camera_rotation()
     s_tab, d_tab = src @ rot.T, dst @ rot.T
     t_tab = np.eye(4)
@@ -216,7 +220,11 @@ def _constrained_refine(
         keep = dist < max_corr
         if keep.sum() < 6:
             break
-        r2, t2 = rigid_fit_2d(s_tab[keep, :2], d_tab[idx[keep], :2])
+        if turn:
+            r2, t2 = rigid_fit_2d(s_tab[keep, :2], d_tab[idx[keep], :2])
+        else:
+            r2 = t_tab[:2, :2]
+            t2 = (d_tab[idx[keep], :2] - s_tab[keep, :2] @ r2.T).mean(axis=0)
         tz = t_tab[2, 3]  # the normal offset stays that of the tops: sides differ between views
         new = np.eye(4)
         new[:2, :2], new[:2, 3], new[2, 3] = r2, t2, tz
@@ -309,7 +317,8 @@ def register(
        180-degree twin, outline ICP, best residual) gives the turn and shift, the tops' heights the
        offset along the normal.
     2. Open3D point-to-point ICP refines that start in 3-D; its rotation is projected onto a turn
-       about the normal (objects stay upright) and refined under that constraint.
+       about the normal (objects stay upright) and refined under that constraint. Round footprints
+       (`fit_planar` read no turn) get the shift refined alone.
     3. The refinement is kept only if it does not worsen the footprint agreement: visible surfaces
        differ between views (other sides show), so 3-D residuals alone can prefer a wrong pose.
     """
@@ -340,15 +349,18 @@ def register(
     init[:3, :3] = rot.T @ init_tab[:3, :3] @ rot
     init[:3, 3] = rot.T @ init_tab[:3, 3]
 
-    method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
-    criteria = o3d.pipelines.registration.ICPConvergenceCriteria(1e-7, 1e-7, iterations)
-    res = o3d.pipelines.registration.registration_icp(src_pcd, dst_pcd, corr, init, method, criteria)
-    t = np.asarray(res.transformation).copy()
-    cs = src.mean(axis=0)
-    r_c = rotation_about(n, angle_about(t[:3, :3], n))
-    t[:3, 3] = t[:3, :3] @ cs + t[:3, 3] - r_c @ cs
-    t[:3, :3] = r_c
-    t = _constrained_refine(src, dst, t, plane, corr)
+    if fit2.turn_observed:
+        method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
+        criteria = o3d.pipelines.registration.ICPConvergenceCriteria(1e-7, 1e-7, iterations)
+        res = o3d.pipelines.registration.registration_icp(src_pcd, dst_pcd, corr, init, method, criteria)
+        t = np.asarray(res.transformation).copy()
+        cs = src.mean(axis=0)
+        r_c = rotation_about(n, angle_about(t[:3, :3], n))
+        t[:3, 3] = t[:3, :3] @ cs + t[:3, 3] - r_c @ cs
+        t[:3, :3] = r_c
+        t = _constrained_refine(src, dst, t, plane, corr)
+    else:  # round footprints: 3-D ICP would pick a turn from noise, so only the shift is refined
+        t = _constrained_refine(src, dst, init, plane, corr, turn=False)
 
     e1, e2 = plane.basis()
     src2, dst2 = np.stack([src @ e1, src @ e2], 1), np.stack([dst @ e1, dst @ e2], 1)
