@@ -7,7 +7,7 @@
 3. End to end: `paca serve all` and simulated robots over zenoh, task after task; the share of
    objects that the last re-observation finds within tolerance of the imagined goal.
 
-    python bench/toy.py                     # 100 scenes and 50 goals per view, 30 tasks
+    python bench/toy.py                     # 100 scenes and 50 goals per view, 30 tasks per view
     python bench/toy.py --markdown          # also the table for bench/RESULTS.md
 
 Scene seeds start at 2**31: training draws its layouts below that, so none of these were seen.
@@ -52,6 +52,7 @@ def real_side(url: str, n: int, steps: int) -> dict[str, dict]:
     out = {}
     for mode in MODES:
         ious, seg, t0 = [], [], time.perf_counter()
+        kinds: dict[str, list[float]] = {}
         for i in range(n):
             scene = world_scene(None, mode, UNSEEN + i)
             body = dict(image=codec.encode_rgb(scene.rgb), prompt=world_prompt(scene.words, mode),
@@ -60,21 +61,30 @@ def real_side(url: str, n: int, steps: int) -> dict[str, dict]:
             r.raise_for_status()
             reps = r.json()["objects"]
             truth = {w: np.any(scene.masks[w], axis=0) for w in scene.words}
-            ious += [iou(_region(reps[w]), truth[w]) for w in scene.words]
+            for w in scene.words:
+                ious.append(iou(_region(reps[w]), truth[w]))
+                kinds.setdefault(w, []).append(ious[-1])
             found = colour_segmentation(scene.rgb, scene.words)
             seg += [iou(found[w], truth[w]) for w in scene.words]
         out[mode] = {"scenes": n, "objects": len(ious), "iou": statistics.fmean(ious),
                      "iou_median": statistics.median(ious), "share_over_0.5": float(np.mean(np.array(ious) > 0.5)),
-                     "colour_seg_vs_truth": statistics.fmean(seg), "s_per_scene": (time.perf_counter() - t0) / n}
+                     "colour_seg_vs_truth": statistics.fmean(seg), "s_per_scene": (time.perf_counter() - t0) / n,
+                     "by_kind": _by_kind(kinds)}
         print(f"invert {mode}: mean IoU {out[mode]['iou']:.3f} over {len(ious)} objects in {n} scenes "
-              f"(colour segmentation vs truth on the same renders: {out[mode]['colour_seg_vs_truth']:.3f})", flush=True)
+              f"(colour segmentation vs truth on the same renders: {out[mode]['colour_seg_vs_truth']:.3f})\n"
+              f"  by kind: {out[mode]['by_kind']}", flush=True)
     return out
+
+
+def _by_kind(values: dict[str, list[float]]) -> dict[str, float]:
+    return {w: round(statistics.fmean(v), 3) for w, v in sorted(values.items())}
 
 
 def goal_side(url: str, n: int, steps: int) -> dict[str, dict]:
     out = {}
     for mode in MODES:
         ious, drawn = [], []
+        kinds: dict[str, list[float]] = {}
         for i in range(n):
             words = sample_words(np.random.default_rng([UNSEEN + i, 9]))
             body = dict(prompt=world_prompt(words, mode), objects=list(dict.fromkeys(words)), seed=i, mode=mode,
@@ -89,10 +99,12 @@ def goal_side(url: str, n: int, steps: int) -> dict[str, dict]:
             for w in body["objects"]:
                 ious.append(iou(_region(res["objects"][w]), seg[w]))
                 drawn.append(bool(seg[w].sum() >= 4))
+                kinds.setdefault(w, []).append(float(drawn[-1]))
         out[mode] = {"goals": n, "objects": len(ious), "iou": statistics.fmean(ious),
-                     "drawn": float(np.mean(drawn))}
+                     "drawn": float(np.mean(drawn)), "drawn_by_kind": _by_kind(kinds)}
         print(f"goal {mode}: mean IoU {out[mode]['iou']:.3f} against colour segmentation over {len(ious)} objects; "
-              f"{out[mode]['drawn']:.0%} of prompted objects drawn", flush=True)
+              f"{out[mode]['drawn']:.0%} of prompted objects drawn\n  drawn by kind: {out[mode]['drawn_by_kind']}",
+              flush=True)
     return out
 
 
@@ -120,7 +132,7 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int) -> dict[
         for mode in MODES:
             placed = total = done = 0
             t0 = time.perf_counter()
-            for i in range(tasks // len(MODES)):
+            for i in range(tasks):
                 scene = world_scene(None, mode, UNSEEN + 10_000 + i)
                 robot = SimRobot(f"bench{i}", scene=scene, connect=router, mode=mode, seed=i, rate_hz=4.0,
                                  on_event=lambda line: None)
@@ -131,8 +143,8 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int) -> dict[
                 placed, total, done = placed + ok, total + n, done + int(result.done)
                 print(f"  {mode} task {i}: {result.final_state}, {ok}/{n} within tolerance, "
                       f"{len(result.plans)} plans", flush=True)
-            out[mode] = {"tasks": tasks // len(MODES), "objects": total, "within_tolerance": placed / max(total, 1),
-                         "tasks_done": done, "s_per_task": (time.perf_counter() - t0) / max(tasks // len(MODES), 1)}
+            out[mode] = {"tasks": tasks, "objects": total, "within_tolerance": placed / max(total, 1),
+                         "tasks_done": done, "s_per_task": (time.perf_counter() - t0) / max(tasks, 1)}
             print(f"e2e {mode}: {placed}/{total} objects within tolerance ({placed / max(total, 1):.0%}), "
                   f"{done} tasks done", flush=True)
     finally:
@@ -149,7 +161,7 @@ def main() -> None:
     ap.add_argument("--model", default="toy")
     ap.add_argument("--scenes", type=int, default=100, help="unseen scenes per view for the real side")
     ap.add_argument("--goals", type=int, default=50, help="generated goals per view")
-    ap.add_argument("--tasks", type=int, default=30, help="end-to-end tasks, split between the views")
+    ap.add_argument("--tasks", type=int, default=30, help="end-to-end tasks per view")
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--iterations", type=int, default=3, help="re-observations per task")
     ap.add_argument("--base-port", type=int, default=18100)

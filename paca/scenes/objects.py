@@ -48,7 +48,7 @@ class SceneObject:
     theta: float
     primitives: tuple[Primitive, ...]
     colour: tuple[int, int, int]
-    symmetric: bool = False
+    symmetric: bool = False  # round: every turn about z looks the same (a box that repeats after half a turn is not)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -206,7 +206,7 @@ def _stapler(c, j):
 
 
 def _keyboard(c, j):
-    return (_box((0, 0, 0.012), (0.3 * j, 0.11 * j, 0.024), c),), True
+    return (_box((0, 0, 0.012), (0.3 * j, 0.11 * j, 0.024), c),), False
 
 
 def _mouse(c, j):
