@@ -3,7 +3,8 @@
 Four stages on toy-world scenes (`paca.train.data`), each a standard diffusers module saved with
 `save_pretrained`, so `PACA_MODEL=toy` loads it through the same `from_pretrained` code as SD 1.5:
 
-1. VAE (16/32/64 channels, factor 4: a 64 px image is a 16x16x4 latent), on images and depth maps.
+1. VAE (16/32/64 channels, factor 4: a 64 px image is a 16x16x4 latent), on images and depth maps,
+   with an L1 loss weighted towards object pixels (see `train_vae`).
 2. Text encoder (2 layers, 64 wide) and UNet (32/64/64, cross-attention at 16x16 and 8x8) jointly,
    on the denoising loss plus a binary cross-entropy between each object token's cross-attention
    probabilities and the object's mask (see `AttentionTerm`).
@@ -48,14 +49,15 @@ log = logging.getLogger(__name__)
 LAYER_FACTORS = (1,)
 ATTENTION_WEIGHT = 1.0
 ATTENTION_MAX_T = 800
+OBJECT_WEIGHT = 4.0  # objects cover about a tenth of a toy image; weighted so, they carry a third of the VAE loss
 
 
 @dataclass(frozen=True)
 class Schedule:
     pairs: int = 2000
-    vae_steps: int = 500
+    vae_steps: int = 1500
     vae_batch: int = 16
-    unet_steps: int = 3600
+    unet_steps: int = 3200
     unet_batch: int = 32
     control_steps: int = 500
     control_batch: int = 16
@@ -203,38 +205,65 @@ class LossLog:
                         self.file.flush()
             yield step, record
 
+    def write(self, stage: str, **values: float) -> None:
+        log.info("%s: %s", stage, ", ".join(f"{k} {v:.3f}" for k, v in values.items()))
+        if self.file:
+            self.file.write(json.dumps({"stage": stage, **values}) + "\n")
+            self.file.flush()
+
     def close(self) -> None:
         if self.file:
             self.file.close()
 
 
 def train_vae(data: ToyData, s: Schedule, rng: np.random.Generator, logs: LossLog, progress: bool) -> AutoencoderKL:
+    """L1 with object pixels weighted 1 + OBJECT_WEIGHT, so the table's grain does not win the capacity.
+
+    Every later stage sees the world through this VAE: the UNet draws only what it decodes and
+    inversion attends only to what it encodes. With plain MSE over 500 steps the wood grain (most of
+    each image) was kept and a fork decoded as a faint smear, so goals came out washed and thin
+    objects had no latent to attend to. L1 keeps edges sharper than MSE at the same step count.
+    """
     vae = toy_vae().train()
+    held = max(1, min(64, len(data) // 10))  # the last pairs: a check on layouts the VAE never saw
     images = _to_unit(data.images.reshape(-1, *data.images.shape[2:]))
     depths = data.depth.reshape(-1, *data.depth.shape[2:])
+    objects = torch.from_numpy(data.masks.any(axis=2).reshape(-1, 1, *data.masks.shape[-2:])).float()
+    train_n = len(images) - 2 * held
     opt, sched = _optimise(vae.parameters(), s.lr, s.vae_steps)
     for _, record in logs.steps("vae", s.vae_steps, progress):
-        idx = rng.integers(len(images), size=s.vae_batch)
+        idx = rng.integers(train_n, size=s.vae_batch)
         x = images[idx].clone()
         # A quarter of each batch is a depth map drawn as grey: the depth model decodes through this VAE.
         for j in range(s.vae_batch // 4):
             x[j] = torch.from_numpy(relative_depth(depths[idx[j]]))[None].expand(3, -1, -1)
         post = vae.encode(x).latent_dist
         rec = vae.decode(post.sample()).sample
-        mse = F.mse_loss(rec, x)
-        loss = mse + 1e-6 * post.kl().mean()
+        weight = 1.0 + OBJECT_WEIGHT * objects[idx]
+        l1 = ((rec - x).abs() * weight).sum() / (weight.sum() * 3)
+        loss = l1 + 1e-6 * post.kl().mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(vae.parameters(), 1.0)
         opt.step()
         sched.step()
-        record(mse=mse.item())
+        record(l1=l1.item())
     vae.eval()
     with torch.no_grad():
-        sample = torch.cat([vae.encode(images[i:i + 64]).latent_dist.mean for i in range(0, min(len(images), 512), 64)])
+        sample = torch.cat([vae.encode(images[i:i + 64]).latent_dist.mean for i in range(0, min(train_n, 512), 64)])
+        check = images[train_n:]
+        rec = vae.decode(vae.encode(check).latent_dist.mean).sample.clamp(-1, 1)
+        logs.write("vae_check", psnr=_psnr(rec, check), object_psnr=_psnr(rec, check, objects[train_n:]))
     # As SD does: scale latents to unit variance, so the noise schedule means the same here.
     vae.register_to_config(scaling_factor=float(1.0 / sample.std()))
     return vae
+
+
+def _psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    """PSNR in dB of images in [-1, 1], over the pixels of `mask` when given."""
+    err = (a - b).pow(2).mean(dim=1, keepdim=True) / 4.0
+    mse = float(err.mean() if mask is None else (err * mask).sum() / mask.sum().clamp_min(1))
+    return 10.0 * math.log10(1.0 / max(mse, 1e-12))
 
 
 @torch.no_grad()
