@@ -5,7 +5,9 @@
 2. Goal side: goals from `POST /v1/generate`; IoU of the region masks with a colour segmentation
    of the generated image (every kind's colours are known in the toy world).
 3. End to end: `paca serve all` and simulated robots over zenoh, task after task; the share of
-   objects that the last re-observation finds within tolerance of the imagined goal.
+   the table's objects that the last re-observation finds within tolerance of the imagined goal
+   (each judged by the plan entry whose pick position is on it, so a spurious extra instance of a
+   word neither counts nor hides an object).
 
     python bench/toy.py                     # 100 scenes and 50 goals per view, 30 tasks per view
     python bench/toy.py --markdown          # also the table for bench/RESULTS.md
@@ -137,9 +139,8 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int) -> dict[
                 robot = SimRobot(f"bench{i}", scene=scene, connect=router, mode=mode, seed=i, rate_hz=4.0,
                                  on_event=lambda line: None)
                 result = robot.run(600)
-                last = result.plans[-1] if result.plans else None
                 n = len(scene.objects)
-                ok = sum(1 for o in last.objects if o.within_tolerance) if last else 0
+                ok = sum(result.objects_in_place())
                 placed, total, done = placed + ok, total + n, done + int(result.done)
                 print(f"  {mode} task {i}: {result.final_state}, {ok}/{n} within tolerance, "
                       f"{len(result.plans)} plans", flush=True)

@@ -15,7 +15,7 @@ import numpy as np
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.goal import GoalResult, generate_goal
-from paca.matching import MatchResult, Unmatched, match
+from paca.matching import NO_REAL_INSTANCE, MatchResult, Unmatched, match
 from paca.models import Models
 from paca.real import RealResult, invert_real
 
@@ -39,8 +39,10 @@ def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance) -> boo
     return moved <= limit and abs(math.degrees(delta.get("theta", 0.0))) <= tol.rotation_deg
 
 
-def is_done(flags: list[bool], unmatched: int) -> bool:
-    return bool(flags) and all(flags) and unmatched == 0
+def is_done(flags: list[bool], unmatched_reasons: list[str]) -> bool:
+    """Every real object matched and in place. A goal instance with no real counterpart (the goal drew
+    two oranges for one) does not block: no robot can supply the object it shows."""
+    return bool(flags) and all(flags) and all(r == NO_REAL_INSTANCE for r in unmatched_reasons)
 
 
 def refused(objects: list[str], mode: str, detail: str) -> MatchResult:
@@ -93,5 +95,5 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
     t3 = time.perf_counter()
     within = [within_tolerance(m.delta, m.units, tolerance) for m in result.objects]
     return Rearrangement(goal=goal, real=real, match=result, within=within,
-                         done=is_done(within, len(result.unmatched)),
+                         done=is_done(within, [u.reason for u in result.unmatched]),
                          timings={"generate": t1 - t0, "invert": t2 - t1, "match": t3 - t2, "total": t3 - t0})

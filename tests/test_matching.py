@@ -258,6 +258,20 @@ def test_three_real_apples_two_goal() -> None:
     assert [u.reason for u in res.unmatched] == [NO_REAL_INSTANCE]
 
 
+def test_an_object_in_place_keeps_its_goal_instance() -> None:
+    """The goal shows two oranges for one: the real orange standing on one of them stays paired with it,
+    though the other is closer in size (shape alone would send it across the table)."""
+    cam = top_down_camera(256)
+    real = render_scene([_scene_object("orange", 0, 1.0, -0.15, 0.1, 0.0)], cam)
+    goal = render_scene([_scene_object("orange", 0, 1.0, 0.15, -0.1, 0.0),  # the real one's size, elsewhere
+                         _scene_object("orange", 1, 1.2, -0.15, 0.1, 0.0)], cam)  # bigger, where the real one is
+    res = match(oracle(goal), oracle(real))
+    (m,) = res.objects
+    assert goal.masks["orange"][1][round(m.place_pixel[1]), round(m.place_pixel[0])]  # the bigger one, in place
+    assert math.hypot(m.delta["x"], m.delta["y"]) < 3.0
+    assert [u.reason for u in res.unmatched] == [NO_REAL_INSTANCE]
+
+
 def test_unmatched_reasons_for_missing_and_empty_words() -> None:
     cam = top_down_camera(128)
     real, goal, _ = make_goal_pair(["apple", "orange", "plate"], camera=cam, seed=2)

@@ -33,5 +33,7 @@ def test_tolerance_and_done():
     assert not within_tolerance({"x": 0.015, "y": 0.015, "z": 0.0, "theta": 0.0}, "m", tol)  # 2.1 cm
     assert not within_tolerance({"x": 0.0, "y": 0.0, "z": 0.0, "theta": math.radians(11)}, "m", tol)
     assert within_tolerance({"x": 3.0, "y": 4.0, "theta": 0.0}, "px", tol)
-    assert is_done([True, True], 0) and not is_done([True, False], 0) and not is_done([True], 1)
-    assert not is_done([], 0)
+    assert is_done([True, True], []) and not is_done([True, False], [])
+    assert not is_done([True], ["no_goal_instance"]) and not is_done([True], ["word_not_in_goal"])
+    assert is_done([True], ["no_real_instance"])  # the goal drew one orange more than the table has
+    assert not is_done([], [])

@@ -14,10 +14,13 @@ from paca.scenes import (
     Primitive,
     SceneObject,
     apply_camera_transform,
+    instance_at,
     make_goal_pair,
     make_scene,
     move_instance,
+    objects_in_place,
     oblique_camera,
+    pick_and_place,
     render_scene,
     top_down_camera,
 )
@@ -184,3 +187,27 @@ def test_noise_holes_and_bounds() -> None:
             edge |= (cv2.dilate(m8, np.ones((3, 3), np.uint8)) - cv2.erode(m8, np.ones((3, 3), np.uint8))) > 0
     assert holes[edge].mean() > 5 * holes[~edge].mean()
 
+
+
+def test_a_pick_takes_the_object_under_it_once() -> None:
+    """The sim's gripper: the object of the word at the pick position, nothing when none is there."""
+    cam = top_down_camera(128)
+    scene = make_scene(["apple", "orange"], camera=cam, seed=0, poses=[(-0.1, 0.0, 0.0), (0.12, 0.05, 0.0)])
+    apple, orange = scene.objects
+
+    def at(x: float, y: float) -> np.ndarray:
+        return (cam.camera_from_table @ np.array([x, y, 0.03, 1.0]))[:3]
+
+    assert instance_at(scene, "apple", at(-0.09, 0.01)) == apple.instance
+    with pytest.raises(KeyError, match="no 'apple' at the pick position"):
+        instance_at(scene, "apple", at(orange.x, orange.y))  # an apple region spilling onto the orange
+    shift = np.eye(4)
+    shift[:3, 3] = cam.camera_from_table[:3, :3] @ np.array([0.0, -0.1, 0.0])  # 10 cm along -y on the table
+    taken: set = set()
+    moved, first = pick_and_place(scene, "apple", at(-0.1, 0.0), shift, taken)
+    again, second = pick_and_place(moved, "apple", at(-0.1, -0.1), shift, taken)  # where it now stands
+    assert first == apple.instance and second is None and again is moved
+    assert moved.objects[0].y == pytest.approx(-0.1, abs=1e-9) and moved.objects[0].x == pytest.approx(-0.1)
+    # Judged per object: the spurious entry on the orange judges nothing; the orange has no entry of its own.
+    entries = [("apple", at(-0.1, 0.0), True), ("apple", at(orange.x, orange.y), False)]
+    assert objects_in_place(scene, entries) == [True, False]

@@ -4,14 +4,16 @@
 the capture or the matcher from passing unnoticed.
 """
 
+import contextlib
+
 import numpy as np
 import pytest
 
 from paca.goal import generate_goal
 from paca.models import ModelSpec, load_models
 from paca.real import invert_real
-from paca.rearrange import TRANSLATION_M, rearrange
-from paca.scenes import apply_camera_transform
+from paca.rearrange import rearrange
+from paca.scenes import objects_in_place, pick_and_place
 from paca.scenes.world import colour_segmentation, iou, world_prompt, world_scene
 
 UNSEEN = 2**31 + 900  # training draws its layout seeds below 2**31
@@ -54,9 +56,12 @@ def test_executing_the_plan_brings_the_objects_to_their_goal_positions(toy):
     first = {m.word: np.hypot(m.delta["x"], m.delta["y"]) for m in plan.match.objects}
     assert set(first) == set(scene.words) and max(first.values()) > 0.05, first
     for _ in range(2):
-        for m in plan.match.objects:
-            scene = apply_camera_transform(scene, m.word, m.instance, np.asarray(m.transform))
+        taken: set = set()
+        for m in plan.match.objects:  # as the sim robot does
+            with contextlib.suppress(KeyError):  # a spurious instance: nothing of its word at its pick position
+                scene, _ = pick_and_place(scene, m.word, m.pick.position, np.asarray(m.transform), taken)
         plan = rearrange(toy, prompt, scene.rgb, goal=plan.goal, **kw)
-    left = {m.word: np.hypot(m.delta["x"], m.delta["y"]) for m in plan.match.objects}
-    # Positions only: a round object's turn is not observable from its outline (see bench/RESULTS.md).
-    assert set(left) == set(scene.words) and max(left.values()) <= TRANSLATION_M, left
+    entries = [(m.word, m.pick.position, ok) for m, ok in zip(plan.match.objects, plan.within, strict=True)]
+    report = [(m.word, m.instance, {k: round(v, 3) for k, v in m.delta.items()}) for m in plan.match.objects]
+    # Within 2 cm and 10 degrees, as re-observation judges it (round objects report no turn).
+    assert all(objects_in_place(scene, entries)), report

@@ -19,6 +19,9 @@ WEIGHTS = {
     "core_offset": 2.0,
 }
 HEIGHT_FLOOR = 0.01  # metres added to both heights: depth noise on a 1 cm tall pen is not a size difference
+# A real instance whose region overlaps a goal instance's this much (IoU; same camera) is in place there.
+IN_PLACE_IOU = 0.5
+IN_PLACE_BONUS = 1.0  # more than the shape terms of two look-alike instances differ by
 
 
 def _shape_cost(a: Instance, b: Instance, scale: float = 1.0, core: bool = True) -> float:
@@ -77,14 +80,34 @@ def descriptor_cost(real: Instance, goal: Instance, diagonal: float, travel_weig
     return cost
 
 
+def in_place_bonus(real: Instance, goal: Instance) -> float:
+    """Keeps an object that already stands on a goal instance paired with it, where the goal has more.
+
+    In the closed loop the goal stays fixed while the object moves onto it. Where the goal shows more
+    instances than the table holds (two oranges drawn for one), any of them is a fine place, and shape
+    alone can pair the placed orange with the other goal orange on the next look and send it away
+    again; an object in place stays. With as many instances on both sides, shape and size still say
+    which is which (a small apple standing where the goal wants the big one is not in place).
+    """
+    union = np.logical_or(real.region, goal.region).sum()
+    overlap = np.logical_and(real.region, goal.region).sum() / union if union else 0.0
+    return IN_PLACE_BONUS if overlap >= IN_PLACE_IOU else 0.0
+
+
 def assign(
     real: list[Instance], goal: list[Instance], shape: tuple[int, int], travel_weight: float = 0.05
 ) -> tuple[list[tuple[int, int, float]], list[int], list[int]]:
-    """Minimum-cost one-to-one pairs (real, goal, cost), then the unpaired real and goal indices."""
+    """Minimum-cost one-to-one pairs (real, goal, cost), then the unpaired real and goal indices.
+
+    The cost is `descriptor_cost`, less `in_place_bonus` where the goal has more instances than the
+    table (so it can be negative for an object in place).
+    """
     if not real or not goal:
         return [], list(range(len(real))), list(range(len(goal)))
     diagonal = math.hypot(*shape)
-    cost = np.array([[descriptor_cost(r, g, diagonal, travel_weight) for g in goal] for r in real])
+    surplus = len(goal) > len(real)
+    cost = np.array([[descriptor_cost(r, g, diagonal, travel_weight) - (in_place_bonus(r, g) if surplus else 0.0)
+                      for g in goal] for r in real])
     rows, cols = linear_sum_assignment(cost)
     pairs = [(int(i), int(j), float(cost[i, j])) for i, j in zip(rows, cols, strict=True)]
     used_r, used_g = set(rows.tolist()), set(cols.tolist())

@@ -352,6 +352,64 @@ def place_instance(scene: Scene, word: str, instance: int, x: float, y: float, t
     return replace(out, extra=dict(scene.extra))
 
 
+GRIP_REACH_M = 0.01  # how far outside an object's footprint a pick position still takes it
+
+
+def instance_at(scene: Scene, word: str, point: np.ndarray) -> int:
+    """The instance of `word` a gripper sent to a camera-frame point takes: the nearest whose footprint
+    (plus GRIP_REACH_M) holds the point on the table.
+
+    A plan names its instances in the matcher's order, which need not be the scene's, and a region
+    can hold a second, spurious instance (an apple's attention spilling onto the orange beside it);
+    the pick position says which object is meant, or that no object of that word is there (KeyError).
+    """
+    on_table = scene.camera.table_from_camera @ np.append(np.asarray(point, dtype=np.float64)[:3], 1.0)
+    best, best_d = None, math.inf
+    for obj in scene.objects:
+        if obj.word != word:
+            continue
+        d = math.hypot(on_table[0] - obj.x, on_table[1] - obj.y)
+        if d <= obj.radius + GRIP_REACH_M and d < best_d:
+            best, best_d = obj.instance, d
+    if best is None:
+        raise KeyError(f"no {word!r} at the pick position ({on_table[0]:+.3f}, {on_table[1]:+.3f}) m on the table")
+    return best
+
+
+def pick_and_place(scene: Scene, word: str, pick: np.ndarray, camera_transform: np.ndarray,
+                   taken: set[tuple[str, int]]) -> tuple[Scene, int | None]:
+    """One plan entry executed: take the `word` at the pick position and move it by the plan's transform.
+
+    Returns the instance moved, or None when that object was taken already this round (the matcher
+    saw it as two instances); `taken` collects what was moved.
+    """
+    target = instance_at(scene, word, pick)
+    if (word, target) in taken:
+        return scene, None
+    taken.add((word, target))
+    return apply_camera_transform(scene, word, target, camera_transform), target
+
+
+def objects_in_place(scene: Scene, entries: Sequence[tuple[str, np.ndarray, bool]]) -> list[bool]:
+    """Per scene object: does the plan entry picking it (nearest pick of its word) say it is in place?
+
+    `entries` are (word, pick position, within tolerance) of a re-observation's plan. An object no
+    entry picks is not in place; an entry that picks nothing (a spurious instance) judges nothing.
+    """
+    best: dict[int, tuple[float, bool]] = {}
+    for word, pick, ok in entries:
+        try:
+            i = scene.find(word, instance_at(scene, word, pick))
+        except KeyError:
+            continue
+        obj = scene.objects[i]
+        on_table = scene.camera.table_from_camera @ np.append(np.asarray(pick, dtype=np.float64)[:3], 1.0)
+        d = math.hypot(on_table[0] - obj.x, on_table[1] - obj.y)
+        if i not in best or d < best[i][0]:
+            best[i] = (d, ok)
+    return [best[i][1] if i in best else False for i in range(len(scene.objects))]
+
+
 def apply_camera_transform(scene: Scene, word: str, instance: int, camera_transform: np.ndarray) -> Scene:
     """Move an instance by a 4x4 camera-frame transform (a plan's output), keeping only its planar part."""
     i = scene.find(word, instance)

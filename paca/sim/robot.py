@@ -16,10 +16,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import zenoh
 
 from paca.attention.tokens import split_objects
-from paca.scenes import Scene, apply_camera_transform
+from paca.scenes import Scene, objects_in_place, pick_and_place
 from paca.scenes.world import SIZE, world_prompt, world_scene
 from proto import convert
 from proto import paca_pb2 as pb
@@ -39,6 +40,15 @@ class SimResult:
     moves: int = 0  # object moves executed
     frames: int = 0  # frames sent
     elapsed_s: float = 0.0
+    judged: Scene | None = None  # the table as the latest plan saw it, before that plan was executed
+
+    def objects_in_place(self) -> list[bool]:
+        """Per object of the table the latest plan judged: is it within tolerance of its goal?"""
+        if not self.plans or self.judged is None:
+            return []
+        entries = [(o.word, np.array([o.pick.position.x, o.pick.position.y, o.pick.position.z]), o.within_tolerance)
+                   for o in self.plans[-1].objects]
+        return objects_in_place(self.judged, entries)
 
     @property
     def finished(self) -> bool:
@@ -171,6 +181,7 @@ class SimRobot:
                       f"{', done' if plan.done else ''}")
         if plan.task_id == self.task.task_id:
             with self._arm:  # a frame sent after this line shows the plan executed
+                self.result.judged = self.scene  # plans are executed in order, so this is the table it saw
                 self._plans.put(plan)
             if plan.done:
                 with self._lock:
@@ -240,6 +251,7 @@ class SimRobot:
 
     def _execute(self, plan: pb.Plan) -> None:
         """Move each object the plan says is not in place; pixel-unit plans are not executable."""
+        moved: set[tuple[str, int]] = set()
         for obj in plan.objects:
             if obj.within_tolerance:
                 continue
@@ -247,7 +259,11 @@ class SimRobot:
                 self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: plan in {obj.units!r}, not executed")
                 continue
             try:
-                self.scene = apply_camera_transform(self.scene, obj.word, obj.instance, convert.transform_matrix(obj))
+                pick = np.array([obj.pick.position.x, obj.pick.position.y, obj.pick.position.z])
+                self.scene, target = pick_and_place(self.scene, obj.word, pick, convert.transform_matrix(obj), moved)
+                if target is None:
+                    self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: already moved, skipped")
+                    continue
             except (KeyError, ValueError) as exc:
                 self.on_event(f"{self.robot_id}: cannot move {obj.word} {obj.instance}: {exc}")
                 continue

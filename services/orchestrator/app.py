@@ -185,8 +185,8 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol))
              for o in m.objects]
     timings["total"] = time.perf_counter() - t0
-    return RearrangeResponse(objects=plans, unmatched=m.unmatched,
-                             done=is_done([p.within_tolerance for p in plans], len(m.unmatched)), goal=goal,
+    done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
+    return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal,
                              real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
                              psnr=inv.psnr, depth_alignment=m.depth_alignment,
                              timings=timings, warnings=warnings)
