@@ -33,6 +33,7 @@ from paca.matching import (
     split_merged,
 )
 from paca.matching.assign import WEIGHTS, assign
+from paca.matching.spatial import MAX_FOOTPRINT_SIDE, _footprints
 from paca.scenes import (
     COLOURS,
     PlanarMove,
@@ -349,6 +350,30 @@ def test_6dof_recovers_3d_transforms(oblique_pair) -> None:
         n = res.table_plane[0]
         np.testing.assert_allclose(m.transform[:3, :3] @ n, n, atol=1e-9)
         assert m.fitness > 0.5 and m.rmse < 0.008
+
+
+@pytest.mark.parametrize("bad", ["inverted", "other view"])
+def test_6dof_refuses_a_goal_depth_from_another_view(oblique_pair, bad) -> None:
+    """A goal whose table does not recede like the real one (a top-down-looking goal, say) gives no metric poses."""
+    real, goal, _ = oblique_pair
+    rel = relative_depth(goal.depth_clean)
+    if bad == "inverted":
+        goal_depth, expect = 1.0 - rel, "scale"
+    else:
+        ripple = 0.3 * np.sin(np.arange(256) / 3.0)[None, :]  # no affine map of this is the real table
+        goal_depth, expect = rel + ripple, "fits"
+    with pytest.raises(InputError, match=expect) as err:
+        match(oracle(goal), oracle(real), mode="6dof", real_depth=real.depth, goal_depth=goal_depth,
+              intrinsics=real.intrinsics)
+    assert err.value.field == "goal.depth"
+
+
+def test_footprint_raster_stays_bounded() -> None:
+    """Points metres apart (a goal depth scaled wrong) get coarser cells, not a raster of gigabytes."""
+    plane = TablePlane(np.array([0.0, 0.0, -1.0]), 0.5, 100)
+    cloud = np.array([[0.0, 0.0, 0.5], [30.0, 20.0, 0.5]])
+    (mask,), _, cell = _footprints([cloud], plane, 0.0015)
+    assert max(mask.shape) <= 1.01 * MAX_FOOTPRINT_SIDE and cell > 0.01 and mask.sum() >= 2
 
 
 def test_6dof_depth_missing_and_affine_goal(oblique_pair) -> None:

@@ -55,6 +55,7 @@ class MatchConfig:
     max_points: int = 2000
     table_margin_px: int = 3
     depth_threshold: float = 0.005
+    min_table_fit: float = 0.2  # share of table pixels the aligned goal depth must fit within depth_threshold
     plane_threshold: float = 0.004
     min_depth_points: int = 30
     voxel: float = 0.002
@@ -273,6 +274,15 @@ def match(
             )
         except ValueError as exc:
             raise InputError("goal.depth", f"cannot align to real.depth: {exc}") from None
+        # A goal seen from another view than the real camera fits no affine map of its depth: metric
+        # poses from it would be metres off (and their footprints rasters of metres at millimetre cells).
+        fit = alignment.inliers / max(alignment.total, 1)
+        if goal_depth_kind == "relative" and alignment.scale <= 0:
+            raise InputError("goal.depth", f"aligns to real.depth only with scale {alignment.scale:.3g} <= 0: "
+                                           "the goal's table does not recede as the real one does")
+        if fit < cfg.min_table_fit:
+            raise InputError("goal.depth", f"fits real.depth on {fit:.0%} of the table (need "
+                                           f"{cfg.min_table_fit:.0%}): the goal is not seen from the real camera")
         result.depth_alignment = alignment
         aligned_goal = alignment.scale * depth_g + alignment.shift
 

@@ -243,15 +243,22 @@ def _cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
     return pcd.voxel_down_sample(voxel) if voxel > 0 else pcd
 
 
-def _footprints(clouds: list[np.ndarray], plane: TablePlane, cell: float) -> tuple[list[np.ndarray], np.ndarray]:
+MAX_FOOTPRINT_SIDE = 2048  # cells; a wider cloud gets coarser cells, never a raster of gigabytes
+
+
+def _footprints(clouds: list[np.ndarray], plane: TablePlane, cell: float) -> tuple[list[np.ndarray], np.ndarray, float]:
     """Rasterise clouds seen from above (projected on the table plane) onto one shared grid.
 
     Seen from above, an upright object's top face and sides fall on its footprint whatever the
-    camera's view, so footprints compare across views where raw visible surfaces do not.
+    camera's view, so footprints compare across views where raw visible surfaces do not. Returns
+    the masks, the grid's origin and its cell (coarser than asked if the clouds span more than
+    MAX_FOOTPRINT_SIDE cells).
     """
     e1, e2 = plane.basis()
     flat = [np.stack([c @ e1, c @ e2], axis=1) for c in clouds]
     every = np.concatenate([f for f in flat if len(f)])
+    span = float(np.ptp(every, axis=0).max()) + 2 * (4 * cell + 0.02)
+    cell = max(cell, span / MAX_FOOTPRINT_SIDE)
     pad = 4 * cell + 0.02
     lo = every.min(axis=0) - pad
     size = np.ceil((every.max(axis=0) + pad - lo) / cell).astype(int) + 1
@@ -264,7 +271,7 @@ def _footprints(clouds: list[np.ndarray], plane: TablePlane, cell: float) -> tup
             m[idx[:, 1], idx[:, 0]] = 1
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kernel)
         masks.append(m.astype(bool))
-    return masks, lo
+    return masks, lo, cell
 
 
 def footprint(
@@ -283,7 +290,7 @@ def footprint(
         return None
     dense = lift_mask_dense(inst.region, depth, k, cell)
     core = lift_mask_dense(inst.core, depth, k, cell) if inst.core.any() else np.empty((0, 3))
-    (m_region, m_core), _ = _footprints([dense, core], plane, cell)
+    (m_region, m_core), _, cell = _footprints([dense, core], plane, cell)
     heights = pts @ plane.normal + plane.offset
     shape = describe(inst.word, inst.index, m_region, m_core & m_region)
     return Footprint(shape, cell, float(np.quantile(heights, 0.95)))
@@ -336,7 +343,7 @@ def register(
     ]
     fr = real if real_footprint is None else real_footprint
     fg = goal if goal_footprint is None else goal_footprint
-    (m_r, m_g, c_r, c_g), lo = _footprints([fr, fg, *cores], plane, cell)
+    (m_r, m_g, c_r, c_g), lo, cell = _footprints([fr, fg, *cores], plane, cell)
     fit2 = fit_planar(describe("real", 0, m_r, c_r), describe("goal", 0, m_g, c_g))
     r2 = fit2.rotation
     t2 = lo + fit2.translation * cell - r2 @ lo
