@@ -12,6 +12,7 @@ import pytest
 from paca.errors import InputError
 from paca.matching import (
     DEPTH_MISSING,
+    DEPTH_UNALIGNED,
     EMPTY_REPRESENTATION,
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -353,19 +354,21 @@ def test_6dof_recovers_3d_transforms(oblique_pair) -> None:
 
 
 @pytest.mark.parametrize("bad", ["inverted", "other view"])
-def test_6dof_refuses_a_goal_depth_from_another_view(oblique_pair, bad) -> None:
-    """A goal whose table does not recede like the real one (a top-down-looking goal, say) gives no metric poses."""
+def test_6dof_goal_depth_from_another_view_gives_no_poses(oblique_pair, bad) -> None:
+    """A goal whose table does not recede like the real one (a top-down-looking goal, say): valid input,
+    no usable geometry, so every real object is unmatched with the reason, instead of poses metres off."""
     real, goal, _ = oblique_pair
     rel = relative_depth(goal.depth_clean)
     if bad == "inverted":
         goal_depth, expect = 1.0 - rel, "scale"
     else:
         ripple = 0.3 * np.sin(np.arange(256) / 3.0)[None, :]  # no affine map of this is the real table
-        goal_depth, expect = rel + ripple, "fits"
-    with pytest.raises(InputError, match=expect) as err:
-        match(oracle(goal), oracle(real), mode="6dof", real_depth=real.depth, goal_depth=goal_depth,
-              intrinsics=real.intrinsics)
-    assert err.value.field == "goal.depth"
+        goal_depth, expect = rel + ripple, "not seen from the real camera"
+    res = match(oracle(goal), oracle(real), mode="6dof", real_depth=real.depth, goal_depth=goal_depth,
+                intrinsics=real.intrinsics)
+    assert not res.objects and res.depth_alignment is not None
+    assert {u.word for u in res.unmatched} == set(real.words)
+    assert all(u.reason == DEPTH_UNALIGNED and expect in u.detail and u.side == "real" for u in res.unmatched)
 
 
 def test_footprint_raster_stays_bounded() -> None:

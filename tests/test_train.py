@@ -23,8 +23,12 @@ def test_short_training_saves_weights_that_load_through_from_pretrained(tmp_path
     meta = json.loads((out / "paca.json").read_text())
     assert meta["schedule"] == "short" and meta["size"] == 64 and meta["layer_factors"] == [1]
     log = [json.loads(line) for line in (out / "training.jsonl").read_text().splitlines()]
-    assert {r["stage"] for r in log} == {"vae", "unet+text", "controlnet", "depth"}
-    assert all(math.isfinite(r["mse"]) for r in log) and all("attention" in r for r in log if r["stage"] == "unet+text")
+    assert {r["stage"] for r in log} == {"vae", "vae_check", "unet+text", "controlnet", "depth"}
+    losses = {"vae": "l1", "unet+text": "mse", "controlnet": "mse", "depth": "mse"}
+    assert all(math.isfinite(r[losses[r["stage"]]]) for r in log if r["stage"] in losses)
+    assert all("attention" in r for r in log if r["stage"] == "unet+text")
+    (check,) = [r for r in log if r["stage"] == "vae_check"]  # PSNR of held-out images, whole and on objects
+    assert 0.0 < check["object_psnr"] < 100.0 and 0.0 < check["psnr"] < 100.0
 
     models = load_models(ModelSpec(model=str(out), device="cpu"))
     assert models.info["controlnet"] == str(out / "controlnet") and models.info["depth"] == str(out / "depth")

@@ -30,6 +30,7 @@ from paca.matching.spatial import (
 )
 from paca.matching.types import (
     DEPTH_MISSING,
+    DEPTH_UNALIGNED,
     EMPTY_REPRESENTATION,
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -46,6 +47,7 @@ from paca.matching.types import (
 
 __all__ = [
     "DEPTH_MISSING",
+    "DEPTH_UNALIGNED",
     "EMPTY_REPRESENTATION",
     "MODES",
     "NO_GOAL_INSTANCE",

@@ -28,6 +28,7 @@ from paca.matching.spatial import (
 )
 from paca.matching.types import (
     DEPTH_MISSING,
+    DEPTH_UNALIGNED,
     EMPTY_REPRESENTATION,
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -274,16 +275,21 @@ def match(
             )
         except ValueError as exc:
             raise InputError("goal.depth", f"cannot align to real.depth: {exc}") from None
+        result.depth_alignment = alignment
         # A goal seen from another view than the real camera fits no affine map of its depth: metric
         # poses from it would be metres off (and their footprints rasters of metres at millimetre cells).
+        # Valid input, no usable geometry: every real object is reported unmatched, not refused.
         fit = alignment.inliers / max(alignment.total, 1)
+        unfit = None
         if goal_depth_kind == "relative" and alignment.scale <= 0:
-            raise InputError("goal.depth", f"aligns to real.depth only with scale {alignment.scale:.3g} <= 0: "
-                                           "the goal's table does not recede as the real one does")
-        if fit < cfg.min_table_fit:
-            raise InputError("goal.depth", f"fits real.depth on {fit:.0%} of the table (need "
-                                           f"{cfg.min_table_fit:.0%}): the goal is not seen from the real camera")
-        result.depth_alignment = alignment
+            unfit = (f"goal depth aligns to the real depth only with scale {alignment.scale:.3g} <= 0: "
+                     "the goal's table does not recede as the real one does")
+        elif fit < cfg.min_table_fit:
+            unfit = (f"goal depth fits the real depth on {fit:.0%} of the table (need {cfg.min_table_fit:.0%}): "
+                     "the goal is not seen from the real camera")
+        if unfit:
+            result.unmatched = [Unmatched(w, "real", None, DEPTH_UNALIGNED, unfit) for w in reps_r]
+            return result
         aligned_goal = alignment.scale * depth_g + alignment.shift
 
     # Same-word objects touching in the image form one component: where the other side shows more

@@ -10,6 +10,7 @@ NO_GOAL_INSTANCE = "no_goal_instance"
 NO_REAL_INSTANCE = "no_real_instance"
 EMPTY_REPRESENTATION = "empty_representation"
 DEPTH_MISSING = "depth_missing"
+DEPTH_UNALIGNED = "depth_unaligned"  # the goal's depth fits the real table under no affine map
 WORD_NOT_IN_GOAL = "word_not_in_goal"
 WORD_NOT_IN_REAL = "word_not_in_real"
 REASONS: tuple[str, ...] = (
@@ -17,6 +18,7 @@ REASONS: tuple[str, ...] = (
     NO_REAL_INSTANCE,
     EMPTY_REPRESENTATION,
     DEPTH_MISSING,
+    DEPTH_UNALIGNED,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
 )
