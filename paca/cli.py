@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("demo", help="the whole stack and a simulated robot over zenoh; writes plan and pictures")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--in-process", action="store_true", help="the method without services, both modes")
-    d.add_argument("--mode", default="6dof", choices=["3dof", "6dof"])
+    d.add_argument("--mode", default="3dof", choices=["3dof", "6dof"],
+                   help="3dof by default: the toy model's 6-DoF goals do not fit the real camera yet")
     d.add_argument("--size", type=int, default=64, help="image side (the toy model's is 64)")
     d.add_argument("--steps", type=int, default=50)
     d.add_argument("--seed", type=int, default=0)

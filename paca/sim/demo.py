@@ -73,7 +73,7 @@ def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: 
     return plan
 
 
-def run_stack_demo(out_dir: str | Path, mode: str = "6dof", size: int = 64, steps: int = 50, seed: int = 0,
+def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, steps: int = 50, seed: int = 0,
                    iterations: int = 3, timeout_s: float = 600.0) -> int:
     from services.common.zenoh_router import RouterSettings
     from services.orchestrator.settings import OrchestratorSettings
