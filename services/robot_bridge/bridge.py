@@ -10,6 +10,7 @@ is retried with backoff, a refusal (4xx) ends the task. Everything runs on one a
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 import uuid
@@ -32,11 +33,21 @@ log = logging.getLogger("paca.robot_bridge")
 Publish = Callable[[str, bytes], None]
 
 
-class BridgeMetrics:
-    """The bridge's counters, in the service's registry (so /metrics shows them beside the HTTP ones)."""
+OTHER_ROBOTS = "_other"  # the robot label once max_robots ids have series of their own
 
-    def __init__(self, metrics: Metrics) -> None:
+
+class BridgeMetrics:
+    """The bridge's counters, in the service's registry (so /metrics shows them beside the HTTP ones).
+
+    Per-robot series exist for at most `max_robots` ids: a client sending under ever new robot ids
+    would otherwise grow /metrics (and the bridge's memory) without bound. When full, an id the
+    bridge no longer tracks gives up its series; if none can, the message counts as `_other`.
+    """
+
+    def __init__(self, metrics: Metrics, max_robots: int) -> None:
         reg = metrics.registry
+        self.max_robots = max_robots
+        self._labelled: set[str] = set()
         self.frames = Counter("paca_bridge_frames_total", "RGBD frames received", ["robot"], registry=reg)
         self.stale = Counter("paca_bridge_frames_stale_total", "frames replaced by a newer one before any use",
                              ["robot"], registry=reg)
@@ -53,6 +64,28 @@ class BridgeMetrics:
         self.robots = Gauge("paca_bridge_robots_present", "robots whose liveliness token is up", registry=reg)
         self.call_seconds = Histogram("paca_bridge_orchestrator_seconds", "orchestrator call latency",
                                       registry=reg, buckets=(0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600))
+
+    def robot(self, robot_id: str, tracked: dict) -> str:
+        """The label to count `robot_id` under; `tracked` are the robots the bridge holds state for."""
+        if robot_id in self._labelled:
+            return robot_id
+        if len(self._labelled) >= self.max_robots:
+            gone = next((r for r in self._labelled if r not in tracked), None)
+            if gone is None:
+                return OTHER_ROBOTS
+            self.forget(gone)
+        self._labelled.add(robot_id)
+        return robot_id
+
+    def forget(self, robot_id: str) -> None:
+        """Drop a robot's series (it left, or its id made room for another)."""
+        self._labelled.discard(robot_id)
+        for counter in (self.frames, self.stale, self.tasks, self.plans):
+            with contextlib.suppress(KeyError):
+                counter.remove(robot_id)
+        for channel in ("rgbd", "task"):
+            with contextlib.suppress(KeyError):
+                self.malformed.remove(robot_id, channel)
 
 
 class TaskFailed(Exception):
@@ -103,7 +136,7 @@ class Bridge:
                  publish: Publish | None = None) -> None:
         self.settings = settings
         self.http = http
-        self.metrics = BridgeMetrics(metrics)
+        self.metrics = BridgeMetrics(metrics, settings.max_robots)
         self.publish: Publish = publish or (lambda key, data: None)
         self.robots: dict[str, Robot] = {}
         self.slots = FairSlots(settings.max_inflight)
@@ -174,10 +207,14 @@ class Bridge:
         log.info("robot %s left (liveliness token gone)", robot_id)
         self._cancel(robot, "robot left: its liveliness token is gone")
         del self.robots[robot_id]
+        self.metrics.forget(robot_id)
         self.metrics.robots.set(sum(1 for r in self.robots.values() if r.present))
 
+    def _label(self, robot_id: str) -> str:
+        return self.metrics.robot(robot_id, self.robots)
+
     def on_frame(self, robot_id: str, payload: bytes) -> None:
-        self.metrics.frames.labels(robot_id).inc()
+        self.metrics.frames.labels(self._label(robot_id)).inc()
         try:
             frame = convert.parse_frame(payload)
             if frame.robot_id and frame.robot_id != robot_id:
@@ -189,20 +226,21 @@ class Bridge:
         if robot is None:
             return
         if robot.frame is not None and robot.frame_no > robot.used_no:
-            self.metrics.stale.labels(robot_id).inc()
+            self.metrics.stale.labels(self._label(robot_id)).inc()
         robot.frame, robot.frame_no = frame, robot.frame_no + 1
         robot.changed.set()
 
     def on_stale(self, robot_id: str, channel: str) -> None:
         """A message the transport dropped because a newer one of the same robot and channel came first."""
+        label = self._label(robot_id)
         if channel == "rgbd":
-            self.metrics.frames.labels(robot_id).inc()
-            self.metrics.stale.labels(robot_id).inc()
+            self.metrics.frames.labels(label).inc()
+            self.metrics.stale.labels(label).inc()
         else:
-            self.metrics.tasks.labels(robot_id).inc()
+            self.metrics.tasks.labels(label).inc()
 
     def on_task(self, robot_id: str, payload: bytes) -> None:
-        self.metrics.tasks.labels(robot_id).inc()
+        self.metrics.tasks.labels(self._label(robot_id)).inc()
         try:
             task = convert.parse_task(payload)
         except InputError as exc:
@@ -234,7 +272,7 @@ class Bridge:
         return robot
 
     def _malformed(self, robot_id: str, channel: str, exc: InputError, task_id: str = "") -> None:
-        self.metrics.malformed.labels(robot_id, channel).inc()
+        self.metrics.malformed.labels(self._label(robot_id), channel).inc()
         log.warning("robot %s: malformed %s message: %s", robot_id, channel, exc)
         robot = self.robots.get(robot_id)
         if channel == "rgbd":  # the robot's task, if any, goes on with its next frame
@@ -298,7 +336,7 @@ class Bridge:
                     http_frame = await asyncio.to_thread(convert.frame_to_http, frame)
                 except InputError as exc:
                     answered = number
-                    self.metrics.malformed.labels(robot.id, "rgbd").inc()
+                    self.metrics.malformed.labels(self._label(robot.id), "rgbd").inc()
                     self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
                                  "waiting for the next frame")
                     continue
@@ -308,7 +346,7 @@ class Bridge:
                                                   iteration=iteration)
                 answered = robot.frame_no
                 self._publish(robot.id, "plan", plan.SerializeToString())
-                self.metrics.plans.labels(robot.id).inc()
+                self.metrics.plans.labels(self._label(robot.id)).inc()
                 goal = resp.goal
                 moves = sum(1 for o in resp.objects if not o.within_tolerance)
                 summary = f"plan {iteration}: {moves} to move, {len(resp.objects) - moves} in place, " \
