@@ -50,9 +50,9 @@ def _region(rep: dict) -> np.ndarray:
     return codec.decode_mask(rep["region"], "region")
 
 
-def real_side(url: str, n: int, steps: int) -> dict[str, dict]:
+def real_side(url: str, n: int, steps: int, modes: tuple[str, ...] = MODES) -> dict[str, dict]:
     out = {}
-    for mode in MODES:
+    for mode in modes:
         ious, seg, t0 = [], [], time.perf_counter()
         kinds: dict[str, list[float]] = {}
         for i in range(n):
@@ -82,9 +82,9 @@ def _by_kind(values: dict[str, list[float]]) -> dict[str, float]:
     return {w: round(statistics.fmean(v), 3) for w, v in sorted(values.items())}
 
 
-def goal_side(url: str, n: int, steps: int) -> dict[str, dict]:
+def goal_side(url: str, n: int, steps: int, modes: tuple[str, ...] = MODES) -> dict[str, dict]:
     out = {}
-    for mode in MODES:
+    for mode in modes:
         ious, drawn = [], []
         kinds: dict[str, list[float]] = {}
         for i in range(n):
@@ -110,7 +110,8 @@ def goal_side(url: str, n: int, steps: int) -> dict[str, dict]:
     return out
 
 
-def end_to_end(tasks: int, steps: int, iterations: int, base_port: int) -> dict[str, dict]:
+def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
+               modes: tuple[str, ...] = MODES) -> dict[str, dict]:
     from paca.sim.robot import SimRobot
 
     ports = {k: base_port + i for i, k in enumerate(("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE"))}
@@ -131,7 +132,7 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int) -> dict[
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError("paca serve all did not become ready")
             time.sleep(0.5)
-        for mode in MODES:
+        for mode in modes:
             placed = total = done = 0
             t0 = time.perf_counter()
             for i in range(tasks):
@@ -167,8 +168,10 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=3, help="re-observations per task")
     ap.add_argument("--base-port", type=int, default=18100)
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: real, goal, e2e")
+    ap.add_argument("--modes", default=",".join(MODES), help="comma-separated views to measure")
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
+    modes = tuple(m for m in MODES if m in args.modes.split(","))
     skip = set(filter(None, args.skip.split(",")))
     results: dict[str, dict] = {}
     engine = Engine(ModelSpec(model=args.model, device="auto"), queue_size=4)
@@ -176,15 +179,15 @@ def main() -> None:
         if "real" not in skip:
             app = attention_app(AttentionSettings(model=args.model), engine)
             a = stack.enter_context(Server(app, args.base_port + 10))
-            results["real"] = real_side(a.url, args.scenes, args.steps)
+            results["real"] = real_side(a.url, args.scenes, args.steps, modes)
         if "goal" not in skip:
             app = generator_app(GeneratorSettings(model=args.model), engine)
             g = stack.enter_context(Server(app, args.base_port + 11))
-            results["goal"] = goal_side(g.url, args.goals, args.steps)
+            results["goal"] = goal_side(g.url, args.goals, args.steps, modes)
     if "e2e" not in skip:
         os.environ["PACA_MODEL"] = args.model
-        results["e2e"] = end_to_end(args.tasks, args.steps, args.iterations, args.base_port + 20)
-    if args.markdown:
+        results["e2e"] = end_to_end(args.tasks, args.steps, args.iterations, args.base_port + 20, modes)
+    if args.markdown and len(modes) == len(MODES):
         print("\n| measure | 3-DoF (top-down) | 6-DoF (oblique) |\n|---|---|---|")
         if "real" in results:
             r = results["real"]
