@@ -33,9 +33,14 @@ class Tolerance:
 
 
 def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance) -> bool:
-    """An object is at its goal when its remaining move is below both tolerances."""
+    """An object is at its goal when its remaining move on the table is below both tolerances.
+
+    The move along the table normal (`z`) does not count: an object resting on the table cannot be
+    moved along it, so what remains there is the goal depth's error (the place pose keeps it, for
+    the release height), and a robot judged by it would never see the object in place.
+    """
     limit = tol.translation_m if units == "m" else tol.translation_px
-    moved = math.hypot(delta.get("x", 0.0), delta.get("y", 0.0), delta.get("z", 0.0))
+    moved = math.hypot(delta.get("x", 0.0), delta.get("y", 0.0))
     return moved <= limit and abs(math.degrees(delta.get("theta", 0.0))) <= tol.rotation_deg
 
 

@@ -33,6 +33,9 @@ def test_tolerance_and_done():
     assert not within_tolerance({"x": 0.015, "y": 0.015, "z": 0.0, "theta": 0.0}, "m", tol)  # 2.1 cm
     assert not within_tolerance({"x": 0.0, "y": 0.0, "z": 0.0, "theta": math.radians(11)}, "m", tol)
     assert within_tolerance({"x": 3.0, "y": 4.0, "theta": 0.0}, "px", tol)
+    # The table-normal residual is the goal depth's error, not a move the robot can make.
+    assert within_tolerance({"x": 0.01, "y": 0.0, "z": 0.05, "theta": 0.0}, "m", tol)
+    assert not within_tolerance({"x": 0.021, "y": 0.0, "z": 0.0, "theta": 0.0}, "m", tol)
     assert is_done([True, True], []) and not is_done([True, False], [])
     assert not is_done([True], ["no_goal_instance"]) and not is_done([True], ["word_not_in_goal"])
     assert is_done([True], ["no_real_instance"])  # the goal drew one orange more than the table has
