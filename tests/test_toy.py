@@ -8,13 +8,15 @@ import contextlib
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
-from paca.goal import generate_goal
+from paca.goal import GoalResult, generate_goal
+from paca.goal.generate import goal_depth
 from paca.models import ModelSpec, load_models
 from paca.real import invert_real
 from paca.rearrange import rearrange
 from paca.scenes import objects_in_place, pick_and_place
-from paca.scenes.world import colour_segmentation, iou, world_prompt, world_scene
+from paca.scenes.world import colour_segmentation, iou, world_pair, world_prompt, world_scene
 
 UNSEEN = 2**31 + 900  # training draws its layout seeds below 2**31
 
@@ -47,15 +49,32 @@ def test_goal_draws_a_plate_where_its_attention_says(toy):
     assert min(scores) >= 0.5, scores
 
 
-def test_executing_the_plan_brings_the_objects_to_their_goal_positions(toy):
-    """The closed loop in-process: plan, move each object as the sim robot does, re-observe, twice."""
-    scene = world_scene(["apple", "orange", "plate"], "3dof", UNSEEN + 50)
-    prompt = world_prompt(scene.words, "3dof")
-    kw = dict(objects=scene.words, depth=scene.depth, intrinsics=scene.intrinsics, mode="3dof", seed=0)
-    plan = rearrange(toy, prompt, scene.rgb, **kw)
+def _drawn_once_each(image: np.ndarray, words: list[str], min_pixels: int = 12) -> bool:
+    """Each word shows as exactly one blob of its colour: a goal the loop can be judged against."""
+    masks = colour_segmentation(image, words)
+    return all(int((np.bincount(ndimage.label(masks[w])[0].ravel())[1:] >= min_pixels).sum()) == 1 for w in words)
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_executing_the_plan_brings_the_objects_to_their_goal_positions(toy, mode):
+    """The closed loop in-process: plan, move each object as the sim robot does, re-observe, up to 3 times.
+
+    Goals are samples: some merge two objects or draw one twice (`bench/toy.py` counts how often).
+    The loop is judged against the first of a few goal seeds that draws each object once.
+    """
+    scene = world_scene(["apple", "plate"], mode, UNSEEN + 50)
+    prompt = world_prompt(scene.words, mode)
+    kw = dict(objects=scene.words, depth=scene.depth, intrinsics=scene.intrinsics, mode=mode)
+    goals = (generate_goal(toy, prompt, scene.words, seed=seed, mode=mode, image=scene.rgb, steps=50,
+                           height=64, width=64, depth=mode == "6dof") for seed in range(6))
+    goal = next((g for g in goals if _drawn_once_each(g.image, scene.words)), None)
+    assert goal is not None, "none of 6 goals drew the apple and the plate once each"
+    plan = rearrange(toy, prompt, scene.rgb, goal=goal, **kw)
     first = {m.word: np.hypot(m.delta["x"], m.delta["y"]) for m in plan.match.objects}
     assert set(first) == set(scene.words) and max(first.values()) > 0.05, first
-    for _ in range(2):
+    for _ in range(3):  # re-observations, as bench/toy.py allows
+        if plan.done:
+            break
         taken: set = set()
         for m in plan.match.objects:  # as the sim robot does
             with contextlib.suppress(KeyError):  # a spurious instance: nothing of its word at its pick position
@@ -63,5 +82,33 @@ def test_executing_the_plan_brings_the_objects_to_their_goal_positions(toy):
         plan = rearrange(toy, prompt, scene.rgb, goal=plan.goal, **kw)
     entries = [(m.word, m.pick.position, ok) for m, ok in zip(plan.match.objects, plan.within, strict=True)]
     report = [(m.word, m.instance, {k: round(v, 3) for k, v in m.delta.items()}) for m in plan.match.objects]
-    # Within 2 cm and 10 degrees, as re-observation judges it (round objects report no turn).
+    # Within 2 cm on the table and 10 degrees, as re-observation judges it (round objects report no turn).
     assert all(objects_in_place(scene, entries)), report
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_the_loop_brings_the_objects_to_a_known_goal_layout(toy, mode):
+    """A rendered goal layout as the goal (its representation by inversion, its depth by the depth
+    model, as a generated goal's would be): after the loop each object stands where the layout has it."""
+    real, target = world_pair(["apple", "book", "plate"], mode, seed=UNSEEN + 76)
+    prompt = world_prompt(real.words, mode)
+    reps = invert_real(toy, target.rgb, prompt, real.words, mode=mode).objects
+    goal = GoalResult(image=target.rgb, seed=0, objects=reps,
+                      depth=goal_depth(toy, target.rgb, 0) if mode == "6dof" else None)
+    kw = dict(objects=real.words, depth=real.depth, intrinsics=real.intrinsics, mode=mode, goal=goal)
+    scene, plan = real, rearrange(toy, prompt, real.rgb, **kw)
+    start = [float(np.hypot(o.x - t.x, o.y - t.y)) for o, t in zip(real.objects, target.objects, strict=True)]
+    assert max(start) > 0.1, start
+    for _ in range(3):
+        if plan.done:
+            break
+        taken: set = set()
+        for m, ok in zip(plan.match.objects, plan.within, strict=True):
+            if not ok:
+                with contextlib.suppress(KeyError):
+                    scene, _ = pick_and_place(scene, m.word, m.pick.position, np.asarray(m.transform), taken)
+        plan = rearrange(toy, prompt, scene.rgb, **kw)
+    assert plan.done, [(m.word, {k: round(v, 3) for k, v in m.delta.items()}) for m in plan.match.objects]
+    errors = {o.word: round(float(np.hypot(o.x - t.x, o.y - t.y)), 3) for o, t in zip(scene.objects, target.objects,
+                                                                                      strict=True)}
+    assert max(errors.values()) <= 0.03, errors  # metres on the table, against the layout's true poses

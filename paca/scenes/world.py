@@ -2,8 +2,11 @@
 
 The `toy` model draws 64 px tables, so its cameras stand closer than the matcher benchmark's
 (0.45 m instead of 0.6 m) to keep a fork more than one pixel wide, and a scene holds at most three
-objects so that a random layout fits. The simulated robot and the toy benchmarks use the same
-functions, so what the robot shows is what the model saw in training.
+objects so that a random layout fits. The oblique camera looks at a small table whose far edge and
+corners are in view: those are the lines the 6-DoF line ControlNet takes the perspective from (a
+table wider than the view leaves it only object outlines, which move between layouts). The
+simulated robot and the toy benchmarks use the same functions, so what the robot shows is what the
+model saw in training.
 """
 
 from __future__ import annotations
@@ -22,12 +25,18 @@ DISTANCE_M = 0.45
 TILT_DEG = 45.0
 MAX_OBJECTS = 3
 MARGIN_PX = 1.0
+TABLE_M = {"3dof": (1.6, 1.6), "6dof": (0.6, 0.5)}  # the top-down camera sees table only
 VIEW_WORDS = "top-down"  # the paper's 3-DoF prompts end so; the toy model learned it means "seen from above"
 
 
 def world_camera(mode: str, size: int = SIZE, tilt_deg: float = TILT_DEG) -> Camera:
     return oblique_camera(size, tilt_deg=tilt_deg, distance=DISTANCE_M) if mode == "6dof" else \
         top_down_camera(size, height=DISTANCE_M)
+
+
+def world_table(mode: str) -> tuple[float, float]:
+    """The table's (x, y) size in metres under the mode's camera."""
+    return TABLE_M["6dof" if mode == "6dof" else "3dof"]
 
 
 def world_prompt(words: Sequence[str], mode: str) -> str:
@@ -47,6 +56,7 @@ def sample_words(rng: np.random.Generator, max_objects: int = MAX_OBJECTS) -> li
 def world_scene(objects: str | Sequence[str] | None, mode: str, seed: int, size: int = SIZE, **kwargs) -> Scene:
     """A scene of the toy world; `objects` None draws them from the seed (others if they do not fit)."""
     camera = world_camera(mode, size)
+    kwargs.setdefault("table_size", world_table(mode))
     if objects is not None:
         return make_scene(objects, camera=camera, seed=seed, margin_px=MARGIN_PX, **kwargs)
     rng = np.random.default_rng([seed, 5])
@@ -63,7 +73,7 @@ def world_pair(objects: Sequence[str], mode: str, seed: int, size: int = SIZE,
                tilt_deg: float = TILT_DEG) -> tuple[Scene, Scene]:
     """(real, goal): the same objects in two random layouts, seen by the same camera."""
     real, goal, _ = make_goal_pair(list(objects), camera=world_camera(mode, size, tilt_deg), seed=seed,
-                                   margin_px=MARGIN_PX)
+                                   margin_px=MARGIN_PX, table_size=world_table(mode))
     return real, goal
 
 

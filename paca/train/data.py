@@ -18,7 +18,9 @@ from paca.scenes.world import MAX_OBJECTS, SIZE, TILT_DEG, VIEW_WORDS, sample_wo
 
 OBLIQUE_SHARE = 0.5
 TILT_JITTER_DEG = 10.0  # the ControlNet learns the view from lines, not one fixed tilt
-VIEW_WORD_SHARE = 0.5  # top-down captions that say so; the rest leave the view open, as a bare prompt does
+# Every top-down caption names its view, as every 3-DoF prompt does (`world_prompt`), so a caption
+# without it means the oblique view; the line ControlNet then sets the tilt and the table's edges.
+VIEW_WORD_SHARE = 1.0
 EMPTY_CAPTION_SHARE = 0.1  # the unconditional branch of classifier-free guidance
 
 

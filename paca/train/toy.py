@@ -59,7 +59,7 @@ class Schedule:
     vae_batch: int = 16
     unet_steps: int = 3200
     unet_batch: int = 32
-    control_steps: int = 500
+    control_steps: int = 1000
     control_batch: int = 16
     depth_steps: int = 500
     depth_batch: int = 16
@@ -320,9 +320,11 @@ def train_controlnet(data: ToyData, latents: torch.Tensor, unet: UNet2DCondition
     text_encoder.requires_grad_(False)
     lines = torch.from_numpy(data.lines).float().movedim(-1, 1) / 255.0  # the pipeline's control image range
     noise_sched = sd_scheduler()
+    # Only 6-DoF goals are drawn under lines; top-down outlines would teach it to ignore them.
+    oblique = np.flatnonzero(data.oblique) if data.oblique.any() else np.arange(len(data))
     opt, sched = _optimise(controlnet.parameters(), s.lr * 0.5, s.control_steps)
     for _, record in logs.steps("controlnet", s.control_steps, progress):
-        idx = rng.integers(len(data), size=s.control_batch)
+        idx = rng.choice(oblique, size=s.control_batch)
         z0 = latents[idx, 1]  # the goal layout, under the real layout's lines
         with torch.no_grad():
             emb = _embed(tokenizer, text_encoder, _captions(data, idx, rng))
