@@ -203,7 +203,7 @@ class Frame(BaseModel):
 class Tolerance(BaseModel):
     """When a re-observed object counts as at its goal."""
 
-    translation_m: float = Field(0.02, gt=0, description="metres, with depth")
+    translation_m: float = Field(0.02, gt=0, description="metres on the table (not along its normal), with depth")
     translation_px: float = Field(6.0, gt=0, description="pixels, 3dof without depth")
     rotation_deg: float = Field(10.0, gt=0)
 
