@@ -18,6 +18,7 @@ from paca.matching import (
     NO_REAL_INSTANCE,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
+    MatchConfig,
     MatchResult,
     ObjectMatch,
     TablePlane,
@@ -46,7 +47,7 @@ from paca.scenes import (
     top_down_camera,
 )
 from paca.scenes.objects import BUILDERS
-from paca.scenes.world import world_camera
+from paca.scenes.world import MARGIN_PX, world_camera, world_table
 
 
 def oracle(scene: Scene, erode: int = 3, drop: dict[str, list[int]] | None = None) -> dict[str, dict]:
@@ -377,6 +378,21 @@ def test_footprint_raster_stays_bounded() -> None:
     cloud = np.array([[0.0, 0.0, 0.5], [30.0, 20.0, 0.5]])
     (mask,), _, cell = _footprints([cloud], plane, 0.0015)
     assert max(mask.shape) <= 1.01 * MAX_FOOTPRINT_SIDE and cell > 0.01 and mask.sum() >= 2
+
+
+def test_6dof_matches_a_pen_smaller_than_the_depth_minimum() -> None:
+    """A pen 21 pixels in a 64 px frame has fewer depth pixels than `min_depth_points` (30), all of them valid:
+    half its pixels suffice, and its move is recovered to a centimetre."""
+    real, goal, truth = make_goal_pair(["pen", "book"], camera=world_camera("6dof"), seed=2, margin_px=MARGIN_PX,
+                                       table_size=world_table("6dof"), min_visible=0.98)
+    assert int(real.masks["pen"][0].sum()) < MatchConfig().min_depth_points
+    res = match(oracle(goal, erode=1), oracle(real, erode=1), mode="6dof", real_depth=real.depth,
+                goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics)
+    assert res.unmatched == []
+    (pen,) = [m for m in res.objects if m.word == "pen"]
+    gt = next(t for t in truth if t.word == "pen")
+    p = np.r_[np.asarray(pen.pick.position), 1.0]
+    assert np.linalg.norm((pen.transform @ p)[:3] - (gt.camera_transform @ p)[:3]) < 0.012
 
 
 def test_6dof_depth_missing_and_affine_goal(oblique_pair) -> None:

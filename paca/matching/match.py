@@ -58,7 +58,11 @@ class MatchConfig:
     depth_threshold: float = 0.005
     min_table_fit: float = 0.2  # share of table pixels the aligned goal depth must fit within depth_threshold
     plane_threshold: float = 0.004
+    # Depth an instance needs for a metric fit: min_depth_points, or half its pixels if it has fewer (a pen is
+    # about 20 pixels in a 64 px frame, and sensors drop depth at edges, which is all of a pen), at least the floor.
     min_depth_points: int = 30
+    min_depth_share: float = 0.5
+    min_depth_floor: int = 8
     voxel: float = 0.002
     footprint_cell: float = 0.0015
     split_jump: float = 0.01
@@ -309,7 +313,8 @@ def match(
         for insts, depth in ((inst_r, depth_r), (inst_g, aligned_goal)):
             for word_insts in insts.values():
                 for inst in word_insts:
-                    inst.footprint = footprint(inst, depth, geo.k, geo.plane, cfg.footprint_cell, cfg.min_depth_points)
+                    inst.footprint = footprint(inst, depth, geo.k, geo.plane, cfg.footprint_cell,
+                                                   depth_points_needed(inst, cfg))
 
     for word in list(dict.fromkeys(list(reps_r) + list(reps_g))):
         if word not in reps_g:
@@ -398,26 +403,32 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
     )
 
 
+def depth_points_needed(inst: Instance, cfg: MatchConfig) -> int:
+    """How many of the instance's pixels must have depth for its 6-DoF fit (see MatchConfig)."""
+    share = math.ceil(cfg.min_depth_share * int(inst.region.sum()))
+    return max(cfg.min_depth_floor, min(cfg.min_depth_points, share))
+
+
 def _match_6dof(
     r: Instance, g: Instance, cost: float, geo: _Geometry, goal_depth: np.ndarray, cfg: MatchConfig
 ) -> ObjectMatch | Unmatched:
     src = lift_mask(r.region, geo.depth, geo.k)
-    if len(src) < cfg.min_depth_points:
+    if len(src) < (need := depth_points_needed(r, cfg)):
         return Unmatched(
             r.word,
             "real",
             r.index,
             DEPTH_MISSING,
-            f"{len(src)} region pixels with real depth, need {cfg.min_depth_points}",
+            f"{len(src)} region pixels with real depth, need {need}",
         )
     dst = lift_mask(g.region, goal_depth, geo.k)
-    if len(dst) < cfg.min_depth_points:
+    if len(dst) < (need := depth_points_needed(g, cfg)):
         return Unmatched(
             r.word,
             "real",
             r.index,
             DEPTH_MISSING,
-            f"goal instance {g.index} has {len(dst)} pixels with positive aligned depth",
+            f"goal instance {g.index} has {len(dst)} pixels with positive aligned depth, need {need}",
         )
     extent = float(np.linalg.norm(np.ptp(src, axis=0)))
     cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
