@@ -211,3 +211,16 @@ def test_a_pick_takes_the_object_under_it_once() -> None:
     # Judged per object: the spurious entry on the orange judges nothing; the orange has no entry of its own.
     entries = [("apple", at(-0.1, 0.0), True), ("apple", at(orange.x, orange.y), False)]
     assert objects_in_place(scene, entries) == [True, False]
+
+
+def test_named_objects_whose_seed_cannot_lay_them_out_get_the_next_layout():
+    """Seed 4 cannot fit an apple, an orange and a plate in the toy top-down view; the demo still gets a table."""
+    from paca.scenes.world import LAYOUT_STRIDE, world_camera, world_scene
+
+    words = ["apple", "orange", "plate"]
+    with pytest.raises(ValueError, match="without overlap"):
+        make_scene(words, camera=world_camera("3dof"), seed=4, margin_px=1.0, table_size=(1.6, 1.6))
+    scene = world_scene(words, "3dof", 4)
+    assert scene.seed == 4 + LAYOUT_STRIDE and scene.words == words
+    assert all(int(np.sum(scene.masks[w][0])) > 20 for w in words)
+    assert world_scene(words, "3dof", 5).seed == 5  # a seed that fits keeps its own layout

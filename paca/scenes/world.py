@@ -26,6 +26,8 @@ TILT_DEG = 45.0
 MAX_OBJECTS = 3
 MARGIN_PX = 1.0
 TABLE_M = {"3dof": (1.6, 1.6), "6dof": (0.6, 0.5)}  # the top-down camera sees table only
+LAYOUT_ATTEMPTS = 20
+LAYOUT_STRIDE = 7919  # a prime: the retried seeds of one scene do not land on a neighbour's
 VIEW_WORDS = "top-down"  # the paper's 3-DoF prompts end so; the toy model learned it means "seen from above"
 
 
@@ -54,17 +56,22 @@ def sample_words(rng: np.random.Generator, max_objects: int = MAX_OBJECTS) -> li
 
 
 def world_scene(objects: str | Sequence[str] | None, mode: str, seed: int, size: int = SIZE, **kwargs) -> Scene:
-    """A scene of the toy world; `objects` None draws them from the seed (others if they do not fit)."""
+    """A scene of the toy world; `objects` None draws them from the seed (others if they do not fit).
+
+    Named objects that the seed's layout cannot fit in view are laid out from the next seeds (seed +
+    k * LAYOUT_STRIDE): a robot or demo asked for "apple, orange, plate" gets a table, not an error.
+    """
     camera = world_camera(mode, size)
     kwargs.setdefault("table_size", world_table(mode))
-    if objects is not None:
-        return make_scene(objects, camera=camera, seed=seed, margin_px=MARGIN_PX, **kwargs)
     rng = np.random.default_rng([seed, 5])
-    for attempt in range(20):
+    for attempt in range(LAYOUT_ATTEMPTS):
         try:
+            if objects is not None:
+                return make_scene(objects, camera=camera, seed=seed + attempt * LAYOUT_STRIDE, margin_px=MARGIN_PX,
+                                  **kwargs)
             return make_scene(sample_words(rng), camera=camera, seed=seed, margin_px=MARGIN_PX, **kwargs)
         except ValueError:
-            if attempt == 19:
+            if attempt == LAYOUT_ATTEMPTS - 1:
                 raise
     raise AssertionError("unreachable")
 
