@@ -7,12 +7,15 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 import paca.models
+from paca.attention.representation import TAU_REGION
 from paca.goal import generate_goal
 from paca.models import ModelSpec, load_models
 from paca.real import invert_real
 from paca.scenes.world import world_scene
+from paca.train.toy import attention_target
 
 
 def test_short_training_saves_weights_that_load_through_from_pretrained(tmp_path):
@@ -53,3 +56,15 @@ def test_a_folder_without_its_own_parts_falls_back_to_the_public_checkpoints(tmp
     assert spec.controlnet_source() == paca.models.DEFAULT_CONTROLNET
     assert spec.depth_source() == paca.models.DEFAULT_DEPTH
     assert ModelSpec(model="toy").depth_source() == str(paca.models.TOY / "depth")
+
+
+def test_the_attention_target_puts_the_region_threshold_on_an_objects_edge():
+    """A cell half covered is trained to read tau1, a full one 1, an empty one 0 (cells of 4 px here)."""
+    masks = torch.zeros(1, 2, 64, 64)
+    masks[0, 0, :2, :] = 1.0  # the top half of every cell in the first row
+    masks[0, 1, 8:16, 8:16] = 1.0  # two cells by two, whole
+    target = attention_target(masks, 16)
+    assert target[0, 0, 0].tolist() == pytest.approx([TAU_REGION] * 16, abs=1e-6)
+    assert target[0, 0, 1:].abs().max().item() == 0.0
+    assert target[0, 1, 2:4, 2:4].flatten().tolist() == pytest.approx([1.0] * 4)
+    assert target[0, 1].sum().item() == pytest.approx(4.0)

@@ -109,7 +109,8 @@ ISOTROPIC = 0.8  # elongation sqrt(l2/l1) above which an outline's principal axi
 # Above this both outlines may be round: perspective stretches a cylinder's outline to 0.65-0.75 near
 # the image edge, so elongation alone cannot tell an apple from a book (0.7); the residual test in
 # `fit_planar` does, since a box's corners show a turn of a few degrees.
-ROUND = 0.6# How much better (outline residual, px) a turn must fit two round outlines than no turn to be believed.
+ROUND = 0.6
+# How much better (outline residual, px) a turn must fit two round outlines than no turn to be believed.
 TURN_EVIDENCE_PX = 0.25
 TURN_EVIDENCE_SHARE = 0.1
 

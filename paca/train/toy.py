@@ -37,6 +37,7 @@ from diffusers.models.attention_processor import Attention
 from tqdm import tqdm
 from transformers import CLIPTextModel, CLIPTokenizer
 
+from paca.attention.representation import TAU_REGION
 from paca.attention.tokens import map_words_to_tokens
 from paca.models.presets import sd_scheduler, text_config
 from paca.models.tokenizer import build_tokenizer
@@ -49,6 +50,11 @@ log = logging.getLogger(__name__)
 LAYER_FACTORS = (1,)
 ATTENTION_WEIGHT = 1.0
 ATTENTION_MAX_T = 800
+# PACA reads a region as M(w, T/2) >= tau1 = 0.3. Trained to the plain share of a cell an object covers, a map
+# crosses 0.3 where a cell is a third covered, so regions came out about a pixel wider than the object all
+# round (cutlery and pens, one or two pixels wide, scored IoU 0.2-0.3). Raised to this power, the share is
+# 0.3 where a cell is half covered: tau1 then falls on the object's edge.
+ATTENTION_TARGET_POWER = math.log(TAU_REGION) / math.log(0.5)
 OBJECT_WEIGHT = 4.0  # objects cover about a tenth of a toy image; weighted so, they carry a third of the VAE loss
 
 
@@ -119,6 +125,11 @@ class RecordingAttention:
         return attn.to_out[1](attn.to_out[0](out))
 
 
+def attention_target(masks: torch.Tensor, side: int, power: float = ATTENTION_TARGET_POWER) -> torch.Tensor:
+    """(B, K, side, side): the share of each attention cell an object covers, raised to `power`."""
+    return F.adaptive_avg_pool2d(masks, side).pow(power)
+
+
 class AttentionTerm:
     """BCE between each object token's cross-attention probabilities and its mask.
 
@@ -163,7 +174,7 @@ class AttentionTerm:
         total, layers = masks.new_zeros(()), 0
         for probs in self.recorder.probs:
             side = math.isqrt(probs.shape[1])
-            target = F.adaptive_avg_pool2d(masks, side).flatten(2)  # (B, K, Q): share of the cell covered
+            target = attention_target(masks, side).flatten(2)  # (B, K, Q)
             word = torch.einsum("bqs,bks->bkq", probs, weights).clamp(1e-6, 1 - 1e-6)
             bce = F.binary_cross_entropy(word, target, reduction="none").mean(dim=-1)
             total = total + (bce * use).sum() / use.sum().clamp_min(1)
