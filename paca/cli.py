@@ -159,9 +159,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="3dof by default, where the toy model ends the most tasks in place")
     d.add_argument("--size", type=int, default=64, help="image side (the toy model's is 64)")
     d.add_argument("--steps", type=int, default=50)
-    # Goals are samples and the toy model misses some (at seed 0 it merges the apple into the orange):
-    # the default is a seed whose goal draws all three objects; bench/toy.py counts how often they are.
-    d.add_argument("--seed", type=int, default=6, help="scene and goal seed")
+    # Goals are samples and the toy model misses some (seed 0's task ends INCOMPLETE): the default is a
+    # seed whose goal draws all three objects and whose task ends DONE in both modes; bench/toy.py counts
+    # how often goals draw their objects.
+    d.add_argument("--seed", type=int, default=5, help="scene and goal seed")
     d.add_argument("--iterations", type=int, default=3, help="re-observations before the bridge gives up")
     d.add_argument("--timeout", type=float, default=600.0, help="seconds the robot waits for its task to end")
     d.set_defaults(func=_demo)
