@@ -16,6 +16,7 @@ from paca.matching import (
     EMPTY_REPRESENTATION,
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
+    OFF_TABLE,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
     MatchConfig,
@@ -24,6 +25,8 @@ from paca.matching import (
     TablePlane,
     align_depth,
     angle_about,
+    describe,
+    fit_planar,
     fit_table_plane,
     match,
     matrix_from_quaternion,
@@ -178,6 +181,28 @@ def test_3dof_180_degree_ambiguity() -> None:
 ROUND_POSES = [(-0.16, -0.16, 0.4), (0.16, -0.16, 1.0), (-0.16, 0.14, -2.0)]
 ROUND_MOVES = [PlanarMove(0.12, 0.04, math.radians(70.0)), PlanarMove(0.02, 0.12, math.radians(-130.0)),
                PlanarMove(0.3, 0.0, math.radians(35.0))]
+
+
+def _bar(angle_deg: float, knob: int, size: int = 96) -> np.ndarray:
+    """A 50 x 12 px bar turned by angle_deg about the image centre, with a round knob of radius `knob` on one end."""
+    m = np.zeros((size, size), np.uint8)
+    cv2.fillPoly(m, [cv2.boxPoints(((48, 48), (50, 12), angle_deg)).astype(np.int32)], 1)
+    if knob:
+        a = math.radians(angle_deg)
+        cv2.circle(m, (round(48 + 22 * math.cos(a)), round(48 + 22 * math.sin(a))), knob, 1, -1)
+    return m.astype(bool)
+
+
+@pytest.mark.parametrize(("knob", "share", "turn_deg"),
+                         [(0, 0.0, 10), (0, 0.1, 10), (7, 0.0, -170), (7, 0.1, -170), (7, 0.3, 10), (10, 0.3, -170)])
+def test_twin_share_asks_the_smaller_of_two_turns_that_fit_alike(knob, share, turn_deg) -> None:
+    """The goal bar is the real one turned by 190 degrees. A bare bar fits the 10-degree twin as well, and
+    that smaller turn is asked; a small knob on one end fits 18% better at -170 degrees, which twin_share
+    0.1 believes and 0.3 does not; a large knob is believed at 0.3."""
+    empty = np.zeros((96, 96), bool)
+    fit = fit_planar(describe("x", 0, _bar(0, knob), empty), describe("x", 0, _bar(190, knob), empty),
+                     twin_share=share)
+    assert abs(math.degrees(wrap(fit.theta - math.radians(turn_deg)))) < 1.5, math.degrees(fit.theta)
 
 
 @pytest.mark.parametrize("mode", ["3dof", "6dof"])
@@ -393,6 +418,53 @@ def test_6dof_matches_a_pen_smaller_than_the_depth_minimum() -> None:
     gt = next(t for t in truth if t.word == "pen")
     p = np.r_[np.asarray(pen.pick.position), 1.0]
     assert np.linalg.norm((pen.transform @ p)[:3] - (gt.camera_transform @ p)[:3]) < 0.012
+
+
+def _moved(rep: dict, rows: int, cols: int = 0) -> dict:
+    """The representation shifted in the image (the goal drew the object elsewhere)."""
+    return {k: np.roll(v, (rows, cols), axis=(0, 1)) for k, v in rep.items()}
+
+
+def test_6dof_goal_beyond_the_table_edge_is_off_table() -> None:
+    """A goal apple drawn where the oblique real view sees past the table (no depth) gets no place pose;
+    the book, on the table in both, still gets its move."""
+    real, goal, _ = make_goal_pair(["apple", "book"], camera=world_camera("6dof"), seed=2, margin_px=MARGIN_PX,
+                                   table_size=world_table("6dof"), min_visible=0.98)
+    g = oracle(goal, erode=1)
+    rows = np.nonzero(g["apple"]["region"].any(axis=1))[0]
+    beyond = int(np.nonzero((real.depth > 0).any(axis=1))[0][0])  # the first row that shows the table
+    assert beyond > rows.max() - rows.min() + 1
+    g["apple"] = _moved(g["apple"], -int(rows.min()))  # now entirely in the rows beyond the far edge
+    res = match(g, oracle(real, erode=1), mode="6dof", real_depth=real.depth,
+                goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics)
+    assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("apple", "real", OFF_TABLE)]
+    assert "100%" in res.unmatched[0].detail
+    assert [m.word for m in res.objects] == ["book"]
+
+
+def test_3dof_goal_over_a_drop_is_off_table_and_does_not_take_the_pairing(dining_pair) -> None:
+    """With metric depth, a goal instance over a drop (the floor 0.5 m below) is no place: the real plate
+    pairs with the goal plate on the table; the one over the drop is an extra goal instance, not its goal."""
+    real, goal, _ = dining_pair
+    g, r = oracle(goal), oracle(real)
+    plate = g["plate"]["region"]
+    rows, cols = np.nonzero(plate)
+    depth = real.depth.copy()
+    # A second goal plate, moved right: the real view shows the floor there.
+    shift = int(cols.max() - cols.min()) + 4
+    second = _moved(g["plate"], 0, shift)
+    assert not (second["region"] & plate).any() and not (second["region"] & r["plate"]["region"]).any()
+    depth[second["region"]] += 0.5
+    g["plate"] = {k: g["plate"][k] | second[k] for k in ("region", "core")}
+    res = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics)
+    assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "goal", NO_REAL_INSTANCE)]
+    (m,) = [m for m in res.objects if m.word == "plate"]
+    assert np.hypot(*(np.array(m.place_pixel) - [cols.mean(), rows.mean()])) < 1.0
+    # Without the plate on the table, the real plate has nowhere to go.
+    g["plate"] = second
+    res = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics)
+    assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "real", OFF_TABLE)]
+    assert {m.word for m in res.objects} == {"fork", "knife", "spoon"}
 
 
 def test_6dof_depth_missing_and_affine_goal(oblique_pair) -> None:

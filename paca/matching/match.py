@@ -32,6 +32,7 @@ from paca.matching.types import (
     EMPTY_REPRESENTATION,
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
+    OFF_TABLE,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
     DepthAlignment,
@@ -66,6 +67,12 @@ class MatchConfig:
     voxel: float = 0.002
     footprint_cell: float = 0.0015
     split_jump: float = 0.01
+    # A goal instance is placeable when real depth under at least support_share of its pixels is no more than
+    # support_drop below the table plane: beyond the table's edge a sensor sees the floor, or nothing.
+    # 6-DoF: footprint fits within this share of the best residual are one reading; the smallest turn is asked.
+    twin_share: float = 0.1
+    support_share: float = 0.5
+    support_drop: float = 0.03
     seed: int = 0
 
 
@@ -167,6 +174,12 @@ class _Geometry:
         """The plane through the instance's visible top: the table plane raised by its median height."""
         h = float(np.median(points @ self.plane.normal + self.plane.offset)) if len(points) else 0.0
         return TablePlane(self.plane.normal, self.plane.offset - h, 0)
+
+    def support(self, inst: Instance, drop: float) -> float:
+        """Share of the instance's pixels where the real view shows the table, or an object on it."""
+        pts = lift_mask(inst.region, self.depth, self.k)
+        held = int(np.count_nonzero(pts @ self.plane.normal + self.plane.offset >= -drop))
+        return held / max(int(inst.region.sum()), 1)
 
 
 def _planar_to_metric(fit: PlanarFit, inst: Instance, geo: _Geometry, points: np.ndarray) -> np.ndarray:
@@ -335,12 +348,23 @@ def match(
                         word, side, None, EMPTY_REPRESENTATION, f"no region component of at least {cfg.min_area} px"
                     )
                 )
+        # Goal instances where the real table is not are no place to send an object: pair the rest first.
+        held = {g.index: 1.0 if geo is None else geo.support(g, cfg.support_drop) for g in gs}
+        off = [g for g in gs if held[g.index] < cfg.support_share]
+        gs = [g for g in gs if held[g.index] >= cfg.support_share]
         pairs, lone_r, lone_g = assign(rs, gs, hw, cfg.travel_weight)
+        for i in lone_r:
+            if off:
+                g = off.pop(0)
+                result.unmatched.append(Unmatched(word, "real", rs[i].index, OFF_TABLE, (
+                    f"goal instance {g.index} lies where the real view shows no table under "
+                    f"{1 - held[g.index]:.0%} of it")))
+            else:
+                result.unmatched.append(Unmatched(word, "real", rs[i].index, NO_GOAL_INSTANCE,
+                                                  "more real than goal instances"))
         result.unmatched += [
-            Unmatched(word, "real", i, NO_GOAL_INSTANCE, "more real than goal instances") for i in lone_r
-        ]
-        result.unmatched += [
-            Unmatched(word, "goal", j, NO_REAL_INSTANCE, "more goal than real instances") for j in lone_g
+            Unmatched(word, "goal", g.index, NO_REAL_INSTANCE, "more goal than real instances")
+            for g in [gs[j] for j in lone_g] + off
         ]
         for i, j, cost in pairs:
             if mode == "3dof":
@@ -442,6 +466,7 @@ def _match_6dof(
         goal_core=lift_mask_dense(g.core, goal_depth, geo.k, cell),
         real_footprint=lift_mask_dense(r.region, geo.depth, geo.k, cell),
         goal_footprint=lift_mask_dense(g.region, goal_depth, geo.k, cell),
+        twin_share=cfg.twin_share,
     )
     t = fit.transform
     pick = src.mean(axis=0)

@@ -134,7 +134,8 @@ def candidate_angles(real_angle: float, goal_angle: float, elongation: float,
 
 
 def fit_planar(
-    real: Instance, goal: Instance, core_weight: float = 0.5, tolerance: float = 2.0, max_points: int = 2000
+    real: Instance, goal: Instance, core_weight: float = 0.5, tolerance: float = 2.0, max_points: int = 2000,
+    twin_share: float = 0.0,
 ) -> PlanarFit:
     """Planar transform real -> goal: centroid + principal axis start, ICP refinement, best of the twins.
 
@@ -156,14 +157,17 @@ def fit_planar(
             score += core_weight * chamfer(src_c @ r.T + t, dst_c, cap=0.25 * scale)
         return score
 
-    best: PlanarFit | None = None
+    fits = []
     for theta0 in candidate_angles(real.angle, goal.angle, max(real.elongation, goal.elongation)):
         r0 = rot2(theta0)
         r, t = icp_2d(sets, r0, goal.centroid - r0 @ real.centroid)
-        score = scored(r, t)
-        if best is None or score < best.score - 1e-9:
-            best = PlanarFit(r, t, math.atan2(r[1, 0], r[0, 0]), score, 0.0, 0.0)
-    assert best is not None
+        fits.append(PlanarFit(r, t, math.atan2(r[1, 0], r[0, 0]), scored(r, t), 0.0, 0.0))
+    best = min(fits, key=lambda f: f.score)
+    if twin_share > 0:
+        # Fits this close are the same evidence: ask for the smallest turn, so that re-observing an object
+        # whose two ends the representations cannot tell apart does not turn it by a half-turn each time.
+        alike = [f for f in fits if f.score <= best.score * (1 + twin_share)]
+        best = min(alike, key=lambda f: abs(f.theta))
     if not turn_observable(real, goal):
         r, t = icp_2d(sets, np.eye(2), goal.centroid - real.centroid, turn=False)
         score = scored(r, t)

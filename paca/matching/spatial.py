@@ -316,6 +316,7 @@ def register(
     max_corr: float | None = None,
     iterations: int = 60,
     cell: float | None = None,
+    twin_share: float = 0.0,
 ) -> SpatialFit:
     """Real -> goal cloud transform, a turn about the table normal plus a translation.
 
@@ -344,7 +345,7 @@ def register(
     fr = real if real_footprint is None else real_footprint
     fg = goal if goal_footprint is None else goal_footprint
     (m_r, m_g, c_r, c_g), lo, cell = _footprints([fr, fg, *cores], plane, cell)
-    fit2 = fit_planar(describe("real", 0, m_r, c_r), describe("goal", 0, m_g, c_g))
+    fit2 = fit_planar(describe("real", 0, m_r, c_r), describe("goal", 0, m_g, c_g), twin_share=twin_share)
     r2 = fit2.rotation
     t2 = lo + fit2.translation * cell - r2 @ lo
     heights_r, heights_g = real @ n, goal @ n

@@ -13,6 +13,7 @@ DEPTH_MISSING = "depth_missing"
 DEPTH_UNALIGNED = "depth_unaligned"  # the goal's depth fits the real table under no affine map
 WORD_NOT_IN_GOAL = "word_not_in_goal"
 WORD_NOT_IN_REAL = "word_not_in_real"
+OFF_TABLE = "off_table"  # the goal puts the object where the real view shows nothing to rest it on
 REASONS: tuple[str, ...] = (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -21,6 +22,7 @@ REASONS: tuple[str, ...] = (
     DEPTH_UNALIGNED,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
+    OFF_TABLE,
 )
 
 
