@@ -141,6 +141,7 @@ services:
       PACA_ZENOH_CONNECT: tcp/zenoh:7447  # comma-separated endpoints
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
+      PACA_GOAL_ATTEMPTS:
     expose:
       - "8004"
     healthcheck:

@@ -73,7 +73,9 @@ def main() -> None:
     cam = top_down_camera(args.size) if args.mode == "3dof" else oblique_camera(args.size, tilt_deg=45)
     scene = make_scene(["apple", "orange", "plate"], camera=cam, seed=0)
     fx, fy, cx, cy = scene.intrinsics
-    body = dict(prompt=PROMPT, mode=args.mode, steps=args.steps, seed=0,
+    # One goal per plan on both paths: the tiny preset draws noise, which would make every plan try
+    # goal_attempts goals and measure that instead of what the services add.
+    body = dict(prompt=PROMPT, mode=args.mode, steps=args.steps, seed=0, goal_attempts=1,
                 frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
                            intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy)))
     p = args.base_port
@@ -91,7 +93,7 @@ def main() -> None:
             # the same work the services do, decoding included
             rgb = codec.decode_rgb(body["frame"]["color"])
             out = rearrange(models, PROMPT, rgb, depth=depth, intrinsics=scene.intrinsics, mode=args.mode,
-                            steps=args.steps)
+                            steps=args.steps, goal_attempts=1)
             return out.timings
 
         def over_http() -> dict:
@@ -137,7 +139,7 @@ def bridge_throughput(orchestrator: str, args, port: int) -> dict[int, tuple[int
     try:
         for n in (int(v) for v in args.robots.split(",")):
             settings = BridgeSettings(orchestrator_url=orchestrator, zenoh_connect=endpoint, steps=args.steps,
-                                      max_iterations=10**6, port=port + 1)
+                                      max_iterations=10**6, goal_attempts=1, port=port + 1)
             with Server(bridge_app(settings), port + 1):
                 robots = [SimRobot(f"bench{i}", connect=endpoint, mode=args.mode, seed=i, size=args.size,
                                    rate_hz=2.0).start() for i in range(n)]

@@ -8,6 +8,8 @@ import logging
 import sys
 from pathlib import Path
 
+from paca.limits import GOAL_ATTEMPTS
+
 SERVICES = ("generator", "attention", "matcher", "orchestrator", "robot-bridge")
 
 
@@ -121,11 +123,11 @@ def _rearrange(args: argparse.Namespace) -> int:
         depth = codec.decode_depth_mm(b64(args.depth), "--depth") if args.depth else None
         models = load_models(ModelServiceSettings().model_spec(), depth=args.mode == "6dof")
         out = rearrange(models, args.prompt, rgb, depth=depth, intrinsics=k, mode=args.mode, seed=args.seed,
-                        steps=args.steps)
+                        steps=args.steps, goal_attempts=args.goal_attempts)
     except InputError as exc:
         print(f"paca rearrange: {exc}", file=sys.stderr)
         return 2
-    plan = out.match.to_dict() | {"done": out.done, "timings": out.timings}
+    plan = out.match.to_dict() | {"done": out.done, "goal_seed": out.goal.seed, "timings": out.timings}
     text = json.dumps(plan, indent=2)
     if args.out:
         Path(args.out).write_text(text)
@@ -179,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--mode", default="3dof", choices=["3dof", "6dof"])
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--steps", type=int, default=50)
+    r.add_argument("--goal-attempts", type=int, default=GOAL_ATTEMPTS,
+                   help="goals from seed, seed + 1, ... until one places every object (1: the first goal)")
     r.add_argument("--out", help="write the plan here (and the goal next to it)")
     r.set_defaults(func=_rearrange)
     t = sub.add_parser("train-toy", help="train the embedded toy model from scratch (save_pretrained folders)")

@@ -7,6 +7,7 @@ from paca.errors import InputError
 MODES = ("3dof", "6dof")
 MIN_STEPS, MAX_STEPS = 2, 200
 MAX_SIDE = 1024  # default; services may lower it
+GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS = 3, 8  # goals generated (seeds s, s+1, ...) until one places every object
 
 
 def check_mode(mode: str) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +16,17 @@ import numpy as np
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.goal import GoalResult, generate_goal
-from paca.matching import NO_REAL_INSTANCE, MatchResult, Unmatched, match
+from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS
+from paca.matching import (
+    DEPTH_UNALIGNED,
+    NO_GOAL_INSTANCE,
+    NO_REAL_INSTANCE,
+    OFF_TABLE,
+    WORD_NOT_IN_GOAL,
+    MatchResult,
+    Unmatched,
+    match,
+)
 from paca.models import Models
 from paca.real import RealResult, invert_real
 
@@ -50,6 +61,29 @@ def is_done(flags: list[bool], unmatched_reasons: list[str]) -> bool:
     return bool(flags) and all(flags) and all(r == NO_REAL_INSTANCE for r in unmatched_reasons)
 
 
+# What a goal image gets wrong, as the matcher sees it: a real object it gives no place (left out, merged
+# with another, drawn beyond the table, seen from another view), not a fault of the real frame.
+GOAL_FAULTS = (NO_GOAL_INSTANCE, OFF_TABLE, DEPTH_UNALIGNED, WORD_NOT_IN_GOAL)
+
+
+def goal_score(unmatched: Sequence, objects: int) -> tuple[int, int]:
+    """Lower is better: real objects the goal gives no place, then goal instances no real object takes.
+
+    Text-to-image models leave objects out, draw them twice, or put them past the table's edge; another
+    seed usually draws a goal the robot can reach. `unmatched` holds entries with `side` and `reason`
+    (the matcher's or the HTTP model's); a match refused outright is worse than any result.
+    """
+    if any(u.reason == MATCH_REFUSED for u in unmatched):
+        return (objects + 1, 0)
+    faults = sum(u.side == "real" and u.reason in GOAL_FAULTS for u in unmatched)
+    return (faults, sum(u.reason == NO_REAL_INSTANCE for u in unmatched))
+
+
+def check_goal_attempts(value: int) -> None:
+    if not 1 <= value <= MAX_GOAL_ATTEMPTS:
+        raise InputError("goal_attempts", f"must be between 1 and {MAX_GOAL_ATTEMPTS}, got {value}")
+
+
 def refused(objects: list[str], mode: str, detail: str) -> MatchResult:
     return MatchResult(mode=mode, unmatched=[Unmatched(w, "real", None, MATCH_REFUSED, detail) for w in objects])
 
@@ -79,26 +113,49 @@ class Rearrangement:
 def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str] | None = None,
               depth: np.ndarray | None = None, intrinsics: tuple[float, float, float, float] | None = None,
               mode: str = "3dof", seed: int = 0, steps: int = 50, goal: GoalResult | None = None,
-              tolerance: Tolerance = Tolerance()) -> Rearrangement:
-    """One plan for one frame; pass the previous `goal` to re-observe without regenerating."""
+              tolerance: Tolerance = Tolerance(), goal_attempts: int = GOAL_ATTEMPTS) -> Rearrangement:
+    """One plan for one frame; pass the previous `goal` to re-observe without regenerating.
+
+    A new goal is generated from `seed`, then `seed + 1`, ... (at most `goal_attempts` goals) until
+    one gives every real object a place; the best of them is kept (see `goal_score`).
+    """
     objects = objects or split_objects(prompt)
     if mode == "6dof" and (depth is None or intrinsics is None):
         raise InputError("depth" if depth is None else "intrinsics", "is required for mode '6dof'")
     if depth is not None and intrinsics is None:
         raise InputError("intrinsics", "is required to use depth")
+    check_goal_attempts(goal_attempts)
     t0 = time.perf_counter()
-    if goal is None:
-        goal = generate_goal(models, prompt, objects, seed=seed, mode=mode, image=rgb, steps=steps,
-                             height=rgb.shape[0], width=rgb.shape[1], depth=mode == "6dof")
-    t1 = time.perf_counter()
     real = invert_real(models, rgb, prompt, objects, mode=mode, steps=steps)
-    t2 = time.perf_counter()
-    side = {"goal": goal.objects, "real": real.objects}
-    reps = {s: {w: {"region": r.region, "core": r.core} for w, r in v.items()} for s, v in side.items()}
-    result = match_or_refuse(reps["goal"], reps["real"], objects, mode=mode, real_depth=depth,
-                             goal_depth=goal.depth, intrinsics=intrinsics)
-    t3 = time.perf_counter()
+    timings = {"invert": time.perf_counter() - t0, "generate": 0.0, "match": 0.0}
+    real_reps = {w: {"region": r.region, "core": r.core} for w, r in real.objects.items()}
+
+    def matched(g: GoalResult) -> MatchResult:
+        s = time.perf_counter()
+        reps = {w: {"region": r.region, "core": r.core} for w, r in g.objects.items()}
+        out = match_or_refuse(reps, real_reps, objects, mode=mode, real_depth=depth, goal_depth=g.depth,
+                              intrinsics=intrinsics)
+        timings["match"] += time.perf_counter() - s
+        return out
+
+    if goal is not None:
+        result = matched(goal)
+    else:
+        best: tuple[tuple[int, int], GoalResult, MatchResult] | None = None
+        for k in range(goal_attempts):
+            s = time.perf_counter()
+            g = generate_goal(models, prompt, objects, seed=(seed + k) % 2**63, mode=mode, image=rgb, steps=steps,
+                              height=rgb.shape[0], width=rgb.shape[1], depth=mode == "6dof")
+            timings["generate"] += time.perf_counter() - s
+            m = matched(g)
+            score = goal_score(m.unmatched, len(objects))
+            if best is None or score < best[0]:
+                best = (score, g, m)
+            if score == (0, 0):
+                break
+        assert best is not None
+        _, goal, result = best
     within = [within_tolerance(m.delta, m.units, tolerance) for m in result.objects]
+    timings["total"] = time.perf_counter() - t0
     return Rearrangement(goal=goal, real=real, match=result, within=within,
-                         done=is_done(within, [u.reason for u in result.unmatched]),
-                         timings={"generate": t1 - t0, "invert": t2 - t1, "match": t3 - t2, "total": t3 - t0})
+                         done=is_done(within, [u.reason for u in result.unmatched]), timings=timings)

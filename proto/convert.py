@@ -25,6 +25,7 @@ from PIL import Image
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
+from paca.limits import GOAL_ATTEMPTS
 from paca.matching.poses import quaternion_from_matrix
 from proto import paca_pb2 as pb
 from proto.http import Frame, Goal, Intrinsics, ObjectPlanOut, RearrangeRequest, RearrangeResponse, Tolerance
@@ -244,9 +245,9 @@ def task_fields(task: pb.Task) -> dict:
 
 
 def rearrange_request(task: pb.Task, frame: Frame, *, goal: Goal | None = None, steps: int = 50,
-                      tolerance: Tolerance | None = None) -> RearrangeRequest:
+                      tolerance: Tolerance | None = None, goal_attempts: int = GOAL_ATTEMPTS) -> RearrangeRequest:
     return RearrangeRequest(**task_fields(task), steps=steps, frame=frame, goal=goal,
-                            tolerance=tolerance or Tolerance())
+                            tolerance=tolerance or Tolerance(), goal_attempts=goal_attempts)
 
 
 # -- HTTP -> Plan --------------------------------------------------------------------------------------

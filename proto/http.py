@@ -14,7 +14,7 @@ from pydantic import BaseModel, Field
 
 from paca import codec
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
-from paca.limits import MAX_STEPS, MIN_STEPS
+from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
 
 Mode = Literal["3dof", "6dof"]
 MAX_PROMPT_CHARS = 1000  # far above 77 CLIP tokens; keeps tokenising a hostile prompt cheap
@@ -229,6 +229,9 @@ class RearrangeRequest(BaseModel):
     steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS)
     frame: Frame
     goal: Goal | None = Field(None, description="re-observe against this kept goal instead of generating one")
+    goal_attempts: int = Field(GOAL_ATTEMPTS, ge=1, le=MAX_GOAL_ATTEMPTS, description=(
+        "goals generated from seed, seed + 1, ... until one gives every real object a place on the table; "
+        "the best is kept (1: the first goal, whatever it draws)"))
     tolerance: Tolerance = Tolerance()
 
 
@@ -241,6 +244,7 @@ class RearrangeResponse(BaseModel):
     unmatched: list[UnmatchedOut]
     done: bool = Field(description="every object was found and is within tolerance of its goal")
     goal: Goal
+    goals_generated: int = Field(0, description="goals generated for this plan (0 when re-observing a kept goal)")
     real_representations: dict[str, RepresentationIn] = Field(
         default_factory=dict, description="the real frame's representation per object (as the goal's)")
     reconstruction: str | None = None

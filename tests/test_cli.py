@@ -65,8 +65,9 @@ def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
     k = ",".join(map(str, scene.intrinsics))
     assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth.png"),
                  "--intrinsics", k, "--prompt", "apple, plate", "--steps", "4",
-                 "--out", str(tmp_path / "plan.json")]) == 0
+                 "--goal-attempts", "1", "--out", str(tmp_path / "plan.json")]) == 0
     plan = json.loads((tmp_path / "plan.json").read_text())
+    assert plan["goal_seed"] == 0
     assert {o["word"] for o in plan["objects"]} | {u["word"] for u in plan["unmatched"]} == {"apple", "plate"}
     assert (tmp_path / "plan.goal.png").exists()
     assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--prompt", "apple", "--intrinsics", "1,2"]) == 2
@@ -75,3 +76,6 @@ def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
     assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth8.png"),
                  "--intrinsics", k, "--prompt", "apple"]) == 2
     assert "16-bit" in capsys.readouterr().err
+    assert main(["rearrange", "--rgb", str(tmp_path / "rgb.png"), "--prompt", "apple", "--steps", "4",
+                 "--goal-attempts", "0"]) == 2
+    assert "goal_attempts" in capsys.readouterr().err

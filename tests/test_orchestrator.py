@@ -8,7 +8,9 @@ import pytest
 
 from paca import codec
 from paca.models import ModelSpec
+from paca.rearrange import goal_score
 from paca.scenes import make_scene, oblique_camera, top_down_camera
+from proto.http import UnmatchedOut
 from services.attention.app import create_app as attention_app
 from services.attention.settings import AttentionSettings
 from services.common.engine import Engine
@@ -86,6 +88,8 @@ def test_plan_then_reobserve_against_the_kept_goal(orch, mode, caplog):
         (lambda b: b.update(objects=["banana"]), ["objects", 0]),
         (lambda b: b.update(mode="4dof"), ["mode"]),
         (lambda b: b.update(steps=1), ["steps"]),
+        (lambda b: b.update(goal_attempts=0), ["goal_attempts"]),
+        (lambda b: b.update(goal_attempts=9), ["goal_attempts"]),
     ],
 )
 def test_bad_input_is_422_naming_the_field(orch, patch, loc):
@@ -94,6 +98,26 @@ def test_bad_input_is_422_naming_the_field(orch, patch, loc):
     r = httpx.post(orch + "/v1/rearrange", json=body, timeout=60)
     assert r.status_code == 422, r.text
     assert any(d["loc"][1:] == loc for d in r.json()["detail"]), r.json()
+
+
+def test_a_new_goal_is_the_best_of_its_seeds(orch):
+    """goal_attempts=3 keeps the first goal that gives every object a place, else the best of three, as
+    each seed's goal alone scores it; re-observing a kept goal generates none."""
+    body = dict(prompt=PROMPT, steps=4, seed=11, frame=frame())
+    alone = [httpx.post(orch + "/v1/rearrange", json=body | dict(seed=11 + k, goal_attempts=1), timeout=120).json()
+             for k in range(3)]
+    assert [p["goals_generated"] for p in alone] == [1, 1, 1] and [p["goal"]["seed"] for p in alone] == [11, 12, 13]
+    scores = [goal_score([UnmatchedOut(**u) for u in p["unmatched"]], 3) for p in alone]
+    tried = next((k + 1 for k, sc in enumerate(scores) if sc == (0, 0)), 3)
+    best = min(range(tried), key=lambda k: scores[k])
+    r = httpx.post(orch + "/v1/rearrange", json=body | dict(goal_attempts=3), timeout=120)
+    assert r.status_code == 200, r.text
+    plan = r.json()
+    assert plan["goals_generated"] == tried and plan["goal"]["seed"] == 11 + best
+    assert plan["goal"] == alone[best]["goal"] and plan["unmatched"] == alone[best]["unmatched"]
+    assert sum("generating one from seed" in w for w in plan["warnings"]) == tried - 1
+    again = httpx.post(orch + "/v1/rearrange", json=body | dict(goal=plan["goal"]), timeout=120).json()
+    assert again["goals_generated"] == 0 and again["goal"] == plan["goal"]
 
 
 def test_reobservation_is_checked_against_the_kept_goal(orch):

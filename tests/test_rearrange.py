@@ -1,6 +1,10 @@
 import math
 
-from paca.rearrange import MATCH_REFUSED, Tolerance, is_done, rearrange, within_tolerance
+import pytest
+
+from paca.errors import InputError
+from paca.matching import DEPTH_MISSING, NO_GOAL_INSTANCE, NO_REAL_INSTANCE, OFF_TABLE, Unmatched
+from paca.rearrange import MATCH_REFUSED, Tolerance, goal_score, is_done, rearrange, refused, within_tolerance
 from paca.scenes import make_scene, top_down_camera
 
 
@@ -40,3 +44,33 @@ def test_tolerance_and_done():
     assert not is_done([True], ["no_goal_instance"]) and not is_done([True], ["word_not_in_goal"])
     assert is_done([True], ["no_real_instance"])  # the goal drew one orange more than the table has
     assert not is_done([], [])
+
+
+def test_goal_score_counts_what_the_goal_gets_wrong():
+    """Real objects the goal gives no place count first; extra goal instances break ties; the real frame's
+    own faults (no depth under an object) do not count against the goal."""
+    u = [Unmatched("apple", "real", 0, OFF_TABLE), Unmatched("plate", "real", 0, NO_GOAL_INSTANCE),
+         Unmatched("orange", "goal", 1, NO_REAL_INSTANCE), Unmatched("cup", "real", 0, DEPTH_MISSING)]
+    assert goal_score(u, 4) == (2, 1)
+    assert goal_score(u[2:], 4) == (0, 1) < goal_score(u[:1], 4) == (1, 0)
+    assert goal_score([], 4) == (0, 0)
+    assert goal_score(refused(["apple", "plate"], "3dof", "no table left").unmatched, 2) == (3, 0)
+
+
+def test_a_new_goal_is_the_best_of_its_seeds(tiny):
+    """With goal_attempts=3 the plan keeps the first seed's goal that places everything, else the best
+    of the three, as each seed's goal alone scores it."""
+    scene = make_scene(["apple", "orange", "plate"], camera=top_down_camera(64), seed=2)
+    kw = dict(depth=scene.depth, intrinsics=scene.intrinsics, steps=4, seed=5)
+    alone = [rearrange(tiny, "apple, orange, plate", scene.rgb, **(kw | {"seed": 5 + k}), goal_attempts=1)
+             for k in range(3)]
+    scores = [goal_score(p.match.unmatched, 3) for p in alone]
+    assert [p.goal.seed for p in alone] == [5, 6, 7]
+    tried = next((k + 1 for k, s in enumerate(scores) if s == (0, 0)), 3)
+    best = min(range(tried), key=lambda k: scores[k])
+    plan = rearrange(tiny, "apple, orange, plate", scene.rgb, **kw, goal_attempts=3)
+    assert plan.goal.seed == 5 + best
+    assert goal_score(plan.match.unmatched, 3) == scores[best]
+    with pytest.raises(InputError) as err:
+        rearrange(tiny, "apple", scene.rgb, goal_attempts=0)
+    assert err.value.field == "goal_attempts"

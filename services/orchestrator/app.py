@@ -23,12 +23,13 @@ from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.limits import check_side
-from paca.rearrange import Tolerance, is_done, refused, within_tolerance
+from paca.rearrange import Tolerance, goal_score, is_done, refused, within_tolerance
 from proto.http import (
     GenerateRequest,
     GoalSide,
     InvertRequest,
     MatchRequest,
+    MatchResponse,
     ObjectPlanOut,
     RealSide,
     RearrangeRequest,
@@ -142,10 +143,27 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
 
     async def timed(name: str, coro):
         s = time.perf_counter()
-        out = await coro
-        timings[name] = time.perf_counter() - s
-        return out
+        try:
+            return await coro
+        finally:
+            timings[name] = timings.get(name, 0.0) + time.perf_counter() - s
 
+    async def match_goal(g: GoalHandle) -> tuple[MatchResponse | None, list[UnmatchedOut], str | None]:
+        """The matcher's plan; or None, its refusal of the representations as unmatched objects, and why."""
+        match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics,
+                                 real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
+                                 goal=GoalSide(objects=g.representations, depth=g.depth, depth_kind="relative"))
+        try:
+            m = await timed("match", clients.matcher.match(match_req, rid))
+        except DependencyRejected as exc:
+            if req.goal is not None and any(e.get("loc", [])[1:2] == ["goal"] for e in exc.errors):
+                raise _goal_rejected(exc) from None
+            # The client's frame was checked above, so the matcher refused the representations themselves.
+            unmatched = [UnmatchedOut(**u.to_dict()) for u in refused(objects, mode, exc.detail).unmatched]
+            return None, unmatched, exc.detail
+        return m, m.unmatched, None
+
+    goals = 0
     if goal is None:
         gen_req = GenerateRequest(prompt=prompt, objects=objects, seed=req.seed, mode=mode, steps=req.steps,
                                   image=req.frame.color if mode == "6dof" else None, height=h, width=w,
@@ -158,35 +176,40 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
         except* DependencyError as group:
             raise group.exceptions[0] from None
         gen, inv = gen_task.result(), inv_task.result()
-        goal = GoalHandle(prompt=prompt, objects=objects, mode=mode, seed=gen.seed, image=gen.image,
-                          representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map)
-        warnings += gen.warnings
+        goals, best_score = 1, (len(objects) + 2, 0)  # worse than any score
+        while True:
+            candidate = GoalHandle(prompt=prompt, objects=objects, mode=mode, seed=gen.seed, image=gen.image,
+                                   representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map)
+            plan = await match_goal(candidate)
+            score = goal_score(plan[1], len(objects))
+            if score < best_score:
+                goal, kept, best_score, gen_warnings = candidate, plan, score, gen.warnings
+            if best_score == (0, 0) or goals >= req.goal_attempts:
+                break
+            # Another seed usually draws a goal that gives every object a place (see paca.rearrange.goal_score).
+            seed = (req.seed + goals) % 2**63
+            warnings.append(f"goal from seed {candidate.seed} leaves {score[0]} object(s) without a place and "
+                            f"draws {score[1]} extra; generating one from seed {seed}")
+            gen = await timed("generate", clients.generator.generate(gen_req.model_copy(update={"seed": seed}), rid))
+            goals += 1
+        warnings += gen_warnings
+        m, unmatched, refusal = kept
     else:
         inv = await timed("invert", clients.attention.invert(inv_req, rid))
+        m, unmatched, refusal = await match_goal(goal)
     warnings += inv.warnings
-    match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics,
-                             real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
-                             goal=GoalSide(objects=goal.representations, depth=goal.depth, depth_kind="relative"))
     tol = Tolerance(**req.tolerance.model_dump())
-    t_match = time.perf_counter()
-    try:
-        m = await timed("match", clients.matcher.match(match_req, rid))
-    except DependencyRejected as exc:
-        if req.goal is not None and any(e.get("loc", [])[1:2] == ["goal"] for e in exc.errors):
-            raise _goal_rejected(exc) from None
-        # The client's frame was checked above, so the matcher refused the representations themselves.
-        timings["match"] = time.perf_counter() - t_match
+    if m is None:
         timings["total"] = time.perf_counter() - t0
-        unmatched = [UnmatchedOut(**u.to_dict()) for u in refused(objects, mode, exc.detail).unmatched]
-        return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal,
+        return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal, goals_generated=goals,
                                  real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
                                  psnr=inv.psnr, timings=timings,
-                                 warnings=[*warnings, f"matcher refused the representations: {exc.detail}"])
+                                 warnings=[*warnings, f"matcher refused the representations: {refusal}"])
     plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol))
              for o in m.objects]
     timings["total"] = time.perf_counter() - t0
     done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
-    return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal,
+    return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal, goals_generated=goals,
                              real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
                              psnr=inv.psnr, depth_alignment=m.depth_alignment,
                              timings=timings, warnings=warnings)

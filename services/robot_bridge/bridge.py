@@ -340,7 +340,8 @@ class Bridge:
                     self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
                                  "waiting for the next frame")
                     continue
-                body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps)
+                body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps,
+                                                 goal_attempts=s.goal_attempts)
                 resp = await self._call(robot, task, body.model_dump_json(exclude_none=True), iteration, frame)
                 plan = convert.plan_from_response(resp, task_id=task.task_id, robot_id=robot.id, frame=frame,
                                                   iteration=iteration)

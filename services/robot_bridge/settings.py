@@ -4,7 +4,7 @@ from typing import Literal
 
 from pydantic import AliasChoices, Field
 
-from paca.limits import MAX_STEPS, MIN_STEPS
+from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
 
@@ -25,6 +25,8 @@ class BridgeSettings(ServiceSettings):
                                                "(the robot is still acting on it)")
     max_robots: int = Field(256, ge=1, description="robots tracked at once; more are refused")
     steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS, description="DDIM steps asked of the orchestrator")
+    goal_attempts: int = Field(GOAL_ATTEMPTS, ge=1, le=MAX_GOAL_ATTEMPTS,
+                               description="goals the orchestrator may generate for a task's first plan")
     request_timeout_s: float = Field(600.0, gt=0, description="one orchestrator call")
     connect_timeout_s: float = Field(5.0, gt=0)
     retry_initial_s: float = Field(0.5, gt=0, description="first wait after an orchestrator outage")
