@@ -50,7 +50,7 @@ from paca.scenes import (
     top_down_camera,
 )
 from paca.scenes.objects import BUILDERS
-from paca.scenes.world import MARGIN_PX, world_camera, world_table
+from paca.scenes.world import MARGIN_PX, world_camera, world_pair, world_table
 
 
 def oracle(scene: Scene, erode: int = 3, drop: dict[str, list[int]] | None = None) -> dict[str, dict]:
@@ -440,6 +440,17 @@ def test_6dof_goal_beyond_the_table_edge_is_off_table() -> None:
     assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("apple", "real", OFF_TABLE)]
     assert "100%" in res.unmatched[0].detail
     assert [m.word for m in res.objects] == ["book"]
+
+
+def test_6dof_goal_at_the_far_edge_whose_top_shows_past_it_is_on_the_table() -> None:
+    """Seen obliquely, an orange standing at the table's far edge shows three quarters of its pixels
+    past the edge. Its footprint, from its depth, is on the table: it gets its place."""
+    real, goal = world_pair(["apple", "orange"], "6dof", seed=2**31 + 5043)
+    (orange,) = goal.masks["orange"]
+    assert (real.depth[orange] > 0).mean() < 0.3
+    res = match(oracle(goal, erode=1), oracle(real, erode=1), mode="6dof", real_depth=real.depth,
+                goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics)
+    assert res.unmatched == [] and sorted(m.word for m in res.objects) == ["apple", "orange"]
 
 
 def test_3dof_goal_over_a_drop_is_off_table_and_does_not_take_the_pairing(dining_pair) -> None:

@@ -19,10 +19,12 @@ from paca.matching.spatial import (
     TablePlane,
     align_depth,
     angle_about,
+    backproject,
     fit_table_plane,
     footprint,
     lift_mask,
     lift_mask_dense,
+    project,
     ray_plane,
     register,
 )
@@ -67,8 +69,9 @@ class MatchConfig:
     voxel: float = 0.002
     footprint_cell: float = 0.0015
     split_jump: float = 0.01
-    # A goal instance is placeable when real depth under at least support_share of its pixels is no more than
-    # support_drop below the table plane: beyond the table's edge a sensor sees the floor, or nothing.
+    # A goal instance is placeable when the real view shows the table (or an object on it: depth no more than
+    # support_drop below the table plane) under at least support_share of its footprint; beyond the table's
+    # edge a sensor sees the floor, or nothing.
     # 6-DoF: footprint fits within this share of the best residual are one reading; the smallest turn is asked.
     twin_share: float = 0.1
     support_share: float = 0.5
@@ -175,11 +178,31 @@ class _Geometry:
         h = float(np.median(points @ self.plane.normal + self.plane.offset)) if len(points) else 0.0
         return TablePlane(self.plane.normal, self.plane.offset - h, 0)
 
-    def support(self, inst: Instance, drop: float) -> float:
-        """Share of the instance's pixels where the real view shows the table, or an object on it."""
-        pts = lift_mask(inst.region, self.depth, self.k)
-        held = int(np.count_nonzero(pts @ self.plane.normal + self.plane.offset >= -drop))
-        return held / max(int(inst.region.sum()), 1)
+    def support(self, inst: Instance, depth: np.ndarray | None, drop: float) -> float:
+        """Share of the instance's footprint where the real view shows the table, or an object on it.
+
+        With the instance's own depth (a 6-DoF goal's, aligned), its points are dropped onto the table
+        plane and looked up in the real view: seen obliquely, an object standing at the table's far edge
+        shows its top past the edge, so its pixels alone would call it off the table. Without, as from
+        above, its pixels are its footprint. Points outside the real image are not judged.
+        """
+        n, offset = self.plane.normal, self.plane.offset
+        if depth is None:
+            pts = lift_mask(inst.region, self.depth, self.k)
+            return int(np.count_nonzero(pts @ n + offset >= -drop)) / max(int(inst.region.sum()), 1)
+        pts = lift_mask(inst.region, depth, self.k)
+        base = pts - np.outer(pts @ n + offset, n)
+        base = base[base[:, 2] > 0]
+        h, w = self.depth.shape
+        u, v = project(base, self.k)
+        ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+        inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        if not inside.any():
+            return 1.0  # nothing to judge by: too little depth is depth_missing's to report
+        ui, vi = ui[inside], vi[inside]
+        z = self.depth[vi, ui]
+        seen = backproject(ui.astype(np.float64), vi.astype(np.float64), z, self.k)
+        return int(np.count_nonzero((z > 0) & (seen @ n + offset >= -drop))) / len(z)
 
 
 def _planar_to_metric(fit: PlanarFit, inst: Instance, geo: _Geometry, points: np.ndarray) -> np.ndarray:
@@ -349,7 +372,7 @@ def match(
                     )
                 )
         # Goal instances where the real table is not are no place to send an object: pair the rest first.
-        held = {g.index: 1.0 if geo is None else geo.support(g, cfg.support_drop) for g in gs}
+        held = {g.index: 1.0 if geo is None else geo.support(g, aligned_goal, cfg.support_drop) for g in gs}
         off = [g for g in gs if held[g.index] < cfg.support_share]
         gs = [g for g in gs if held[g.index] >= cfg.support_share]
         pairs, lone_r, lone_g = assign(rs, gs, hw, cfg.travel_weight)

@@ -20,6 +20,12 @@ def backproject(u: np.ndarray, v: np.ndarray, z: np.ndarray, k: Intrinsics) -> n
     return np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z], axis=1)
 
 
+def project(points: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (u, v) of (N, 3) camera-frame points in front of the camera (z > 0)."""
+    z = points[:, 2]
+    return points[:, 0] / z * k.fx + k.cx, points[:, 1] / z * k.fy + k.cy
+
+
 def lift_mask(mask: np.ndarray, depth: np.ndarray, k: Intrinsics) -> np.ndarray:
     """Points of the mask pixels that have a depth reading (> 0 and finite)."""
     sel = mask & np.isfinite(depth) & (depth > 0)
