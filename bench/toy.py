@@ -10,6 +10,7 @@
    word neither counts nor hides an object).
 
     python bench/toy.py                     # 100 scenes and 50 goals per view, 30 tasks per view
+    python bench/toy.py --iterations 3      # tasks end after 3 re-observations (the bridge allows 10)
     python bench/toy.py --markdown          # also the table for bench/RESULTS.md
 
 Scene seeds start at 2**31: training draws its layouts below that, so none of these were seen.
@@ -41,6 +42,7 @@ from services.attention.settings import AttentionSettings
 from services.common.engine import Engine
 from services.generator.app import create_app as generator_app
 from services.generator.settings import GeneratorSettings
+from services.robot_bridge.settings import BridgeSettings
 
 UNSEEN = 2**31
 MODES = ("3dof", "6dof")
@@ -165,7 +167,8 @@ def main() -> None:
     ap.add_argument("--goals", type=int, default=50, help="generated goals per view")
     ap.add_argument("--tasks", type=int, default=30, help="end-to-end tasks per view")
     ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--iterations", type=int, default=3, help="re-observations per task")
+    ap.add_argument("--iterations", type=int, default=BridgeSettings().max_iterations,
+                    help="re-observations per task (default: the robot bridge's, PACA_MAX_ITERATIONS)")
     ap.add_argument("--base-port", type=int, default=18100)
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: real, goal, e2e")
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated views to measure")
@@ -202,7 +205,8 @@ def main() -> None:
             print(f"| goal: prompted objects drawn | {g['3dof']['drawn']:.0%} | {g['6dof']['drawn']:.0%} |")
         if "e2e" in results:
             e = results["e2e"]
-            print(f"| e2e: objects within tolerance ({e['3dof']['tasks']} + {e['6dof']['tasks']} tasks) | "
+            print(f"| e2e: objects within tolerance ({e['3dof']['tasks']} + {e['6dof']['tasks']} tasks, "
+                  f"{args.iterations} re-observations) | "
                   f"{e['3dof']['within_tolerance']:.0%} ({e['3dof']['objects']}) | "
                   f"{e['6dof']['within_tolerance']:.0%} ({e['6dof']['objects']}) |")
             print(f"| e2e: tasks done | {e['3dof']['tasks_done']}/{e['3dof']['tasks']} | "
