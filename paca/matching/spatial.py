@@ -42,8 +42,16 @@ def lift_mask_dense(
     neighbours on the same surface (depth jump below max_jump) makes a hole-free footprint.
     """
     sel = mask & np.isfinite(depth) & (depth > 0)
+    rows, cols = np.flatnonzero(sel.any(axis=1)), np.flatnonzero(sel.any(axis=0))
+    if not len(rows):
+        return np.empty((0, 3))
+    # Only the mask's bounding box: the cost follows the object, not the frame's resolution.
+    # Pixels far finer than `spacing` (a 4K frame) add no coverage: every `step`-th is still under half of it.
+    step = max(1, int(spacing * min(k.fx, k.fy) / (2.0 * float(np.median(depth[sel])))))
+    box = (slice(rows[0], rows[-1] + 1, step), slice(cols[0], cols[-1] + 1, step))
+    sel, depth = sel[box], depth[box]
     h, w = sel.shape
-    vv, uu = np.mgrid[0:h, 0:w]
+    vv, uu = np.mgrid[box]
     z = np.where(sel, depth, 0.0).astype(np.float64)
     xyz = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=-1)
     out = [xyz[sel]]
