@@ -121,13 +121,16 @@ def _rearrange(args: argparse.Namespace) -> int:
         # the services' decoders, with their checks: a depth that is not 16-bit millimetres is refused
         rgb = codec.decode_rgb(b64(args.rgb), "--rgb")
         depth = codec.decode_depth_mm(b64(args.depth), "--depth") if args.depth else None
-        models = load_models(ModelServiceSettings().model_spec(), depth=args.mode == "6dof")
+        settings = ModelServiceSettings()
+        models = load_models(settings.model_spec(), depth=args.mode == "6dof")
         out = rearrange(models, args.prompt, rgb, depth=depth, intrinsics=k, mode=args.mode, seed=args.seed,
-                        steps=args.steps, goal_attempts=args.goal_attempts)
+                        steps=args.steps, goal_attempts=args.goal_attempts,
+                        work_size=args.work_size or settings.work_size, fit=args.fit or settings.fit)
     except InputError as exc:
         print(f"paca rearrange: {exc}", file=sys.stderr)
         return 2
-    plan = out.match.to_dict() | {"done": out.done, "goal_seed": out.goal.seed, "timings": out.timings}
+    plan = out.match.to_dict() | {"done": out.done, "goal_seed": out.goal.seed, "timings": out.timings,
+                                  "framing": out.real.framing.to_dict() if out.real.framing else None}
     text = json.dumps(plan, indent=2)
     if args.out:
         Path(args.out).write_text(text)
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     add_arguments(sim)
     sim.set_defaults(func=run_sim_robot)
     r = sub.add_parser("rearrange", help="plan one frame in-process: pick and place poses as JSON")
-    r.add_argument("--rgb", required=True, help="PNG or JPEG; sides multiples of 8")
+    r.add_argument("--rgb", required=True, help="PNG or JPEG, any size (16 to 4096 px a side)")
     r.add_argument("--depth", help="16-bit PNG in millimetres")
     r.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels")
     r.add_argument("--prompt", required=True)
@@ -184,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--steps", type=int, default=50)
     r.add_argument("--goal-attempts", type=int, default=GOAL_ATTEMPTS,
                    help="goals from seed, seed + 1, ... until one places every object (1: the first goal)")
+    r.add_argument("--work-size", type=int, help="side the model runs at (default: PACA_WORK_SIZE, else native)")
+    r.add_argument("--fit", choices=["crop", "pad"], help="how the frame becomes the working square "
+                                                         "(default: PACA_FIT, else crop)")
     r.add_argument("--out", help="write the plan here (and the goal next to it)")
     r.set_defaults(func=_rearrange)
     t = sub.add_parser("train-toy", help="train the embedded toy model from scratch (save_pretrained folders)")

@@ -92,6 +92,20 @@ def decode_map(data: str, field: str) -> np.ndarray:
     return decode_gray(data, field).astype(np.float32) / 65535.0
 
 
+def encode_relative_depth(depth: np.ndarray) -> str:
+    """Relative depth in [0, 1] as value / 65535; 0 is no value (NaN), so a value rounds to at least 1."""
+    depth = np.asarray(depth, dtype=np.float64)
+    values = np.clip(np.round(np.clip(np.nan_to_num(depth, nan=0.0), 0.0, 1.0) * 65535.0), 1, 65535)
+    return encode_u16(np.where(np.isnan(depth), 0, values))
+
+
+def decode_relative_depth(data: str, field: str) -> np.ndarray:
+    raw = decode_gray(data, field)
+    if raw.dtype != np.uint16:
+        raise InputError(field, "must be a 16-bit PNG (value / 65535, 0 = no value)")
+    return np.where(raw == 0, np.nan, raw.astype(np.float32) / 65535.0).astype(np.float32)
+
+
 def encode_depth_mm(depth_m: np.ndarray) -> str:
     depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     return encode_u16(np.clip(np.round(depth * 1000.0), 0, 65535))

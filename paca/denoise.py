@@ -16,6 +16,7 @@ from paca.attention import AttentionStore, capture_cross_attention, map_words_to
 from paca.attention.capture import default_record_steps
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation, joint_representation
 from paca.errors import InputError
+from paca.framing import Framing
 from paca.limits import check_record_steps
 from paca.models import Models
 
@@ -85,3 +86,15 @@ def denoise_with_capture(
         for i, w in enumerate(words)
     }
     return image, reps
+
+
+def frame_representations(reps: dict[str, Representation], framing: Framing,
+                          capture: CaptureOptions | None = None) -> dict[str, Representation]:
+    """Representations on the frame's pixels: the maps interpolated there, then thresholded again.
+
+    Thresholding the interpolated maps, not resizing the masks, gives regions as smooth as the maps
+    at any frame size; pixels the model did not see read 0.
+    """
+    capture = capture or CaptureOptions()
+    return {w: joint_representation(framing.to_frame(r.mid), framing.to_frame(r.final), capture.tau_region,
+                                    capture.tau_core) for w, r in reps.items()}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from paca.errors import InputError
 
 MODES = ("3dof", "6dof")
@@ -25,6 +27,15 @@ def check_side(value: int, field: str, multiple: int = 8, max_side: int = MAX_SI
         raise InputError(field, f"must be a positive multiple of {multiple}, got {value}")
     if value > max_side:
         raise InputError(field, f"must be at most {max_side}, got {value}")
+
+
+def check_work_size(models, work_size: int | None, max_side: int = MAX_SIDE) -> int:
+    """The side the model runs at: `work_size`, or the model's native size when None."""
+    if work_size is None:
+        return models.native_size
+    multiple = math.lcm(8, models.vae_scale_factor)  # diffusers' pipelines ask for multiples of 8 on top
+    check_side(work_size, "work_size", multiple, max_side)
+    return work_size
 
 
 def check_record_steps(record_steps: tuple[int, ...], steps: int) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
+from paca.framing import FIT
 from paca.goal import GoalResult, generate_goal
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS
 from paca.matching import (
@@ -113,8 +114,12 @@ class Rearrangement:
 def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str] | None = None,
               depth: np.ndarray | None = None, intrinsics: tuple[float, float, float, float] | None = None,
               mode: str = "3dof", seed: int = 0, steps: int = 50, goal: GoalResult | None = None,
-              tolerance: Tolerance = Tolerance(), goal_attempts: int = GOAL_ATTEMPTS) -> Rearrangement:
-    """One plan for one frame; pass the previous `goal` to re-observe without regenerating.
+              tolerance: Tolerance = Tolerance(), goal_attempts: int = GOAL_ATTEMPTS, work_size: int | None = None,
+              fit: str = FIT) -> Rearrangement:
+    """One plan for one frame of any size; pass the previous `goal` to re-observe without regenerating.
+
+    The model runs at `work_size` (default: its native size) on the frame fitted by `fit` (see
+    `paca.framing`); masks, depth and poses are on the frame's own pixels, with its intrinsics.
 
     A new goal is generated from `seed`, then `seed + 1`, ... (at most `goal_attempts` goals) until
     one gives every real object a place; the best of them is kept (see `goal_score`).
@@ -125,8 +130,11 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
     if depth is not None and intrinsics is None:
         raise InputError("intrinsics", "is required to use depth")
     check_goal_attempts(goal_attempts)
+    if goal is not None and goal.image.shape[:2] != rgb.shape[:2]:
+        raise InputError("rgb", f"is {rgb.shape[1]}x{rgb.shape[0]}, the kept goal's frame "
+                                f"{goal.image.shape[1]}x{goal.image.shape[0]}: re-observe with the same camera")
     t0 = time.perf_counter()
-    real = invert_real(models, rgb, prompt, objects, mode=mode, steps=steps)
+    real = invert_real(models, rgb, prompt, objects, mode=mode, steps=steps, work_size=work_size, fit=fit)
     timings = {"invert": time.perf_counter() - t0, "generate": 0.0, "match": 0.0}
     real_reps = {w: {"region": r.region, "core": r.core} for w, r in real.objects.items()}
 
@@ -145,7 +153,7 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
         for k in range(goal_attempts):
             s = time.perf_counter()
             g = generate_goal(models, prompt, objects, seed=(seed + k) % 2**63, mode=mode, image=rgb, steps=steps,
-                              height=rgb.shape[0], width=rgb.shape[1], depth=mode == "6dof")
+                              depth=mode == "6dof", work_size=work_size, fit=fit)
             timings["generate"] += time.perf_counter() - s
             m = matched(g)
             score = goal_score(m.unmatched, len(objects))

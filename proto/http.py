@@ -14,6 +14,7 @@ from pydantic import BaseModel, Field
 
 from paca import codec
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
+from paca.framing import MAX_FRAME_SIDE, MIN_FRAME_SIDE, Framing
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
 
 Mode = Literal["3dof", "6dof"]
@@ -31,7 +32,36 @@ class RepresentationOut(BaseModel):
     maps: Maps | None = None
 
 
-class CaptureFields(BaseModel):
+Fit = Literal["crop", "pad"]
+
+
+class WorkFields(BaseModel):
+    """How a frame of any size meets the model (see `paca.framing`)."""
+
+    work_size: int | None = Field(None, gt=0, description=(
+        "side of the square the model runs at; default: the service's PACA_WORK_SIZE, else the model's native "
+        "size (512 for SD 1.5, 64 for toy)"))
+    fit: Fit | None = Field(None, description=(
+        "how the frame becomes that square: 'crop' (its centre square) or 'pad' (all of it, with bars); "
+        "default: the service's PACA_FIT, else 'crop'"))
+
+
+class FramingOut(BaseModel):
+    """Which part of the frame the model saw, and at what size. Every mask, map, depth and image of the
+    response is on the frame's own pixels; pixels outside `seen` were not seen (masks 0, depth no value)."""
+
+    frame: list[int] = Field(description="[width, height] of the frame")
+    work: list[int] = Field(description="[width, height] the model ran at")
+    fit: Fit
+    seen: list[int] = Field(description="[x0, y0, x1, y1] of the frame pixels the model saw (x1, y1 exclusive)")
+    scale: float = Field(description="working pixels per frame pixel")
+
+
+def framing_out(framing: Framing | None) -> FramingOut | None:
+    return None if framing is None else FramingOut(**framing.to_dict())
+
+
+class CaptureFields(WorkFields):
     steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS, description="DDIM steps T")
     return_maps: bool = False
     tau_region: float = Field(TAU_REGION, ge=0.0, le=1.0)
@@ -43,10 +73,12 @@ class GenerateRequest(CaptureFields):
     objects: list[str] | None = Field(None, description="object words; default: the prompt's comma-separated words")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     mode: Mode = "3dof"
-    image: str | None = Field(None, description="real RGB as base64 PNG or JPEG; required for 6dof")
+    image: str | None = Field(None, description="real RGB as base64 PNG or JPEG, any size; required for 6dof")
     guidance_scale: float = Field(7.5, ge=0.0, le=50.0)
-    height: int | None = Field(None, gt=0, multiple_of=8, description="default: the model's native size")
-    width: int | None = Field(None, gt=0, multiple_of=8, description="default: the model's native size")
+    height: int | None = Field(None, ge=MIN_FRAME_SIDE, le=MAX_FRAME_SIDE, description=(
+        "height of the frame the goal is for; default: the image's, else the working size"))
+    width: int | None = Field(None, ge=MIN_FRAME_SIDE, le=MAX_FRAME_SIDE, description=(
+        "width of the frame the goal is for; default: the image's, else the working size"))
     return_depth: bool = False
 
 
@@ -55,13 +87,15 @@ class GenerateResponse(BaseModel):
     seed: int
     line_map: str | None
     objects: dict[str, RepresentationOut]
-    depth: str | None = Field(None, description="goal depth, relative [0, 1] as a 16-bit PNG (value / 65535)")
+    depth: str | None = Field(None, description=(
+        "goal depth, relative [0, 1] as a 16-bit PNG (value / 65535; 0 = no value, outside `framing.seen`)"))
+    framing: FramingOut | None = None
     timings: dict[str, float]
     warnings: list[str] = []
 
 
 class InvertRequest(CaptureFields):
-    image: str = Field(description="real RGB as base64 PNG or JPEG; sides multiples of 8")
+    image: str = Field(description="real RGB as base64 PNG or JPEG, any size from 16 to 4096 px a side")
     prompt: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS)
     objects: list[str] | None = None
     mode: Mode = "3dof"
@@ -70,8 +104,9 @@ class InvertRequest(CaptureFields):
 class InvertResponse(BaseModel):
     reconstruction: str
     objects: dict[str, RepresentationOut]
-    psnr: float | None = Field(description="reconstruction against the input, dB; null if identical")
+    psnr: float | None = Field(description="reconstruction against what the model saw, dB; null if identical")
     line_map: str | None = None
+    framing: FramingOut | None = None
     timings: dict[str, float]
     warnings: list[str] = []
 
@@ -112,7 +147,8 @@ class RealSide(BaseModel):
 
 class GoalSide(BaseModel):
     objects: dict[str, RepresentationIn]
-    depth: str | None = Field(None, description="16-bit PNG: relative [0, 1] as value / 65535, or millimetres")
+    depth: str | None = Field(None, description=(
+        "16-bit PNG: relative [0, 1] as value / 65535 (0 = no value), or millimetres (0 = no reading)"))
     depth_kind: Literal["relative", "metric"] = "relative"
 
 
@@ -176,7 +212,9 @@ def decode_side(objects: dict[str, RepresentationIn], side: str) -> dict[str, di
 
 
 def decode_goal_depth(data: str, kind: str) -> np.ndarray:
-    return codec.decode_map(data, "goal.depth") if kind == "relative" else codec.decode_depth_mm(data, "goal.depth")
+    if kind == "relative":
+        return codec.decode_relative_depth(data, "goal.depth")
+    return codec.decode_depth_mm(data, "goal.depth")
 
 
 def match_response(result, timings: dict[str, float]) -> MatchResponse:
@@ -195,7 +233,7 @@ def match_response(result, timings: dict[str, float]) -> MatchResponse:
 class Frame(BaseModel):
     """One RGBD frame: the real scene the plan is for."""
 
-    color: str = Field(description="base64 PNG or JPEG RGB; sides multiples of 8")
+    color: str = Field(description="base64 PNG or JPEG RGB, any size from 16 to 4096 px a side")
     depth: str | None = Field(None, description="16-bit PNG in millimetres, 0 = no reading; required for 6dof")
     intrinsics: Intrinsics | None = Field(None, description="required for 6dof and for metres in 3dof")
 
@@ -217,11 +255,12 @@ class Goal(BaseModel):
     seed: int
     image: str = Field(description="the generated goal, base64 PNG")
     representations: dict[str, RepresentationIn]
-    depth: str | None = Field(None, description="relative goal depth, 16-bit PNG (value / 65535)")
+    depth: str | None = Field(None, description="relative goal depth, 16-bit PNG (value / 65535, 0 = no value)")
     line_map: str | None = None
+    framing: FramingOut | None = Field(None, description="how the goal was drawn for the frame")
 
 
-class RearrangeRequest(BaseModel):
+class RearrangeRequest(WorkFields):
     prompt: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS, examples=["apple, orange, plate"])
     objects: list[str] | None = None
     mode: Mode = "3dof"
@@ -250,5 +289,6 @@ class RearrangeResponse(BaseModel):
     reconstruction: str | None = None
     psnr: float | None = None
     depth_alignment: DepthAlignmentOut | None = None
+    framing: FramingOut | None = Field(None, description="which part of the frame the model saw, at what size")
     timings: dict[str, float] = Field(description="seconds per stage: generate, invert, match, total")
     warnings: list[str] = []

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import io
 import threading
 import time
 from contextlib import contextmanager
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 import uvicorn
 import zenoh
+from PIL import Image
 from prometheus_client.parser import text_string_to_metric_families
 
 from paca.models import ModelSpec
@@ -309,19 +311,40 @@ def test_the_bridge_waits_for_its_router_and_is_ready_once_it_is_up(orchestrator
 
 def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, router):
     with bridge(orchestrator, router) as url, listener(router, "status") as (session, seen):
-        frame = convert.make_frame(np.zeros((60, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
-        session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 60 px: not a multiple of 8
+        frame = convert.make_frame(np.zeros((8, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
+        session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 8 px high: too small to plan
         session.put(convert.robot_key("odd", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
         final = wait_for(lambda: [s for s in statuses(seen, "odd") if convert.is_final(s)], 30, "a final status")
         assert final[0].state == pb.STATE_ERROR and final[0].task_id == "t"
-        assert "refused the task (HTTP 422)" in final[0].message and "multiple of 8" in final[0].message
+        assert "refused the task (HTTP 422)" in final[0].message
+        assert "frame.color.height" in final[0].message and "between 16 and 4096" in final[0].message
         assert metric(url, "paca_bridge_task_outcomes_total", state="ERROR") >= 1
 
 
 def test_sim_robot_command_runs_a_task_to_its_end(orchestrator, router, capsys):
     args = argparse.Namespace(id="cli", connect=router.endpoint, prompt=PROMPT, mode="3dof", seed=1, size=SIZE,
-                              rate=4.0, timeout=120.0)
+                              frame=None, rate=4.0, timeout=120.0)
     with bridge(orchestrator, router):
         assert run_sim_robot(args) == 0
     out = capsys.readouterr().out
     assert "cli: task cli-task sent" in out and "cli: plan 0" in out and "cli: INCOMPLETE" in out
+
+
+@pytest.mark.parametrize(("mode", "frame"), [("3dof", (100, 100)), ("3dof", (848, 480)), ("6dof", (1280, 720))])
+def test_a_real_cameras_frame_gets_plans_on_its_own_pixels(orchestrator, router, mode, frame):
+    w, h = frame
+    with bridge(orchestrator, router, max_iterations=1):
+        sim = SimRobot(f"cam{w}", connect=router.endpoint, prompt=PROMPT, mode=mode, seed=2, rate_hz=4.0, size=SIZE,
+                       frame=frame).start()
+        try:
+            res = sim.wait(180)
+        finally:
+            sim.stop()
+    assert res.final_state == "INCOMPLETE", res.statuses  # tiny model: never done, but planned
+    assert "ERROR" not in res.states, res.statuses
+    assert len(res.plans) == 2 and [p.iteration for p in res.plans] == [0, 1]
+    goal = Image.open(io.BytesIO(res.plans[0].goal_image.data))
+    assert goal.size == (w, h)
+    for p in res.plans:
+        for o in p.objects:  # picks are points of the frame's own camera, in front of it
+            assert o.pick.position.z > 0

@@ -71,7 +71,7 @@ def test_psnr_known_value():
 
 @pytest.mark.parametrize(
     ("kwargs", "field"),
-    [(dict(image=np.zeros((60, 64, 3), np.uint8)), "image.height"),
+    [(dict(image=np.zeros((8, 64, 3), np.uint8)), "image.height"), (dict(work_size=60), "work_size"),
      (dict(steps=1), "steps"), (dict(mode="2dof"), "mode"), (dict(objects=["fork"]), "objects[0]")],
 )
 def test_invert_argument_errors(tiny, kwargs, field):

@@ -56,7 +56,7 @@ def stack():
 @pytest.mark.parametrize("mode", ["3dof", "6dof"])
 def test_generate_and_invert(stack, mode):
     g, a, _ = stack
-    body = dict(prompt=PROMPT, seed=3, mode=mode, steps=6, height=128, width=128, return_maps=True,
+    body = dict(prompt=PROMPT, seed=3, mode=mode, steps=6, height=128, width=128, work_size=128, return_maps=True,
                 return_depth=True, image=png_b64(real_rgb()))
     r = httpx.post(g + "/v1/generate", json=body, timeout=120)
     assert r.status_code == 200, r.text
@@ -72,7 +72,7 @@ def test_generate_and_invert(stack, mode):
         assert mid.min() == 0.0 and mid.max() == 1.0
         near = np.abs(mid - 0.3) < 2e-5  # 16-bit quantisation may flip pixels at the threshold
         assert np.array_equal((region == 255)[~near], (mid >= 0.3)[~near])
-    depth = codec.decode_map(out["depth"], "depth")
+    depth = codec.decode_relative_depth(out["depth"], "depth")
     assert depth.shape == (128, 128) and 0.0 <= depth.min() <= depth.max() <= 1.0
     assert out["timings"]["generate"] > 0
 
@@ -105,8 +105,10 @@ GEN_OK = dict(prompt=PROMPT, steps=4, height=64, width=64)
     [
         (dict(mode="6dof", image=BAD_B64), "image"),
         (dict(mode="6dof", image=NOT_IMAGE), "image"),
-        (dict(height=100), "height"),
-        (dict(width=1024), "width"),  # over this service's max_side of 512
+        (dict(height=8), "height"),  # frames from 16 to 4096 px a side
+        (dict(width=5000), "width"),
+        (dict(work_size=100), "work_size"),  # not a multiple of 8
+        (dict(work_size=1024), "work_size"),  # over this service's max_side of 512
         (dict(mode="2dof"), "mode"),
         (dict(mode="6dof"), "image"),
         (dict(steps=1), "steps"),
@@ -130,8 +132,8 @@ def test_generate_bad_input_is_422_naming_the_field(stack, patch, field):
     [
         (dict(image=BAD_B64), "image"),
         (dict(image=NOT_IMAGE), "image"),
-        (dict(image=png_b64(real_rgb(100))), "image"),  # 100 is not a multiple of 8
-        (dict(image=png_b64(np.zeros((64, 1024, 3), np.uint8))), "image"),
+        (dict(image=png_b64(np.zeros((8, 64, 3), np.uint8))), "image"),  # frames from 16 to 4096 px a side
+        (dict(work_size=1024), "work_size"),  # over this service's max_side of 512
         (dict(mode="top"), "mode"),
         (dict(steps=0), "steps"),
         (dict(objects=["fork"]), "objects"),

@@ -11,10 +11,11 @@ from PIL import Image
 
 from paca.attention.representation import Representation
 from paca.attention.tokens import map_words_to_tokens
-from paca.denoise import CaptureOptions, denoise_with_capture, pipeline_for
+from paca.denoise import CaptureOptions, denoise_with_capture, frame_representations, pipeline_for
 from paca.errors import InputError
-from paca.goal.lines import LineMap, hough_line_map
-from paca.limits import check_mode, check_side, check_steps
+from paca.framing import FIT, Framing
+from paca.goal.lines import LineMap, framed_line_map
+from paca.limits import check_mode, check_steps, check_work_size
 from paca.models import Models, ensure_depth
 
 GUIDANCE_SCALE = 7.5
@@ -23,11 +24,14 @@ STEPS = 50
 
 @dataclass
 class GoalResult:
+    """Everything on the frame's pixels (see `paca.framing`); pixels the model did not see are 0 (NaN in depth)."""
+
     image: np.ndarray
     seed: int
     objects: dict[str, Representation]
     line_map: LineMap | None = None
     depth: np.ndarray | None = None  # relative depth in [0, 1] (Marigold), when asked
+    framing: Framing | None = None
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
@@ -42,17 +46,24 @@ def goal_depth(models: Models, image: np.ndarray, seed: int) -> np.ndarray:
 
 
 def check_goal_args(models: Models, prompt: str, objects: list[str], mode: str, image: np.ndarray | None,
-                    steps: int, guidance_scale: float, height: int, width: int, max_side: int) -> None:
+                    steps: int, guidance_scale: float, height: int | None, width: int | None, max_side: int,
+                    work_size: int | None = None, fit: str = FIT) -> Framing:
     """Every argument check of `generate_goal`, cheap enough to run before a request is queued."""
     check_mode(mode)
     check_steps(steps)
-    check_side(height, "height", models.vae_scale_factor, max_side)
-    check_side(width, "width", models.vae_scale_factor, max_side)
+    work = check_work_size(models, work_size, max_side)
     if guidance_scale < 0:
         raise InputError("guidance_scale", f"must be >= 0, got {guidance_scale}")
     if mode == "6dof" and image is None:
         raise InputError("image", "is required for mode '6dof' (the real RGB gives the line map)")
+    if image is not None:
+        for name, value, side in (("height", height, image.shape[0]), ("width", width, image.shape[1])):
+            if value is not None and value != side:
+                raise InputError(name, f"is {value}, but the image's {name} is {side}: leave it out")
+        height, width = image.shape[:2]
+    framing = Framing.of(height or work, width or work, work, fit, field="image" if image is not None else None)
     map_words_to_tokens(pipeline_for(models, mode).tokenizer, prompt, objects)
+    return framing
 
 
 def generate_goal(
@@ -65,20 +76,29 @@ def generate_goal(
     image: np.ndarray | None = None,
     steps: int = STEPS,
     guidance_scale: float = GUIDANCE_SCALE,
-    height: int = 512,
-    width: int = 512,
+    height: int | None = None,
+    width: int | None = None,
     depth: bool = False,
     capture: CaptureOptions | None = None,
     max_side: int = 1024,
+    work_size: int | None = None,
+    fit: str = FIT,
 ) -> GoalResult:
-    check_goal_args(models, prompt, objects, mode, image, steps, guidance_scale, height, width, max_side)
+    """The goal for a frame of `height` x `width` (default: `image`'s size, else the working size).
+
+    It is drawn at `work_size` (default: the model's native size) as the frame fitted by `fit`
+    would be seen, and returned on the frame's pixels, so its masks and depth overlay the frame.
+    """
+    framing = check_goal_args(models, prompt, objects, mode, image, steps, guidance_scale, height, width, max_side,
+                              work_size, fit)
+    side = framing.work
     timings: dict[str, float] = {}
     warnings: list[str] = []
     line_map = None
     control = None
     if mode == "6dof":
         t0 = time.perf_counter()
-        line_map = hough_line_map(image, height, width)
+        line_map = framed_line_map(framing.to_work(image), framing)
         timings["line_map"] = time.perf_counter() - t0
         if line_map.count == 0:
             warnings.append("no lines found in the real image: the line map is blank, so the goal's "
@@ -86,14 +106,19 @@ def generate_goal(
         control = Image.fromarray(line_map.image)
     t0 = time.perf_counter()
     goal, reps = denoise_with_capture(models, mode, prompt, objects, steps=steps,
-                                      guidance_scale=guidance_scale, height=height, width=width,
+                                      guidance_scale=guidance_scale, height=side, width=side,
                                       control=control, generator=torch.Generator("cpu").manual_seed(seed),
                                       capture=capture)
     timings["generate"] = time.perf_counter() - t0
-    result = GoalResult(image=goal, seed=seed, objects=reps, line_map=line_map, timings=timings,
-                        warnings=warnings)
+    depth_map = None
     if depth:
         t0 = time.perf_counter()
-        result.depth = goal_depth(models, goal, seed)
+        depth_map = goal_depth(models, goal, seed)
         timings["depth"] = time.perf_counter() - t0
-    return result
+    if not framing.identity:
+        goal = framing.to_frame(goal)
+        reps = frame_representations(reps, framing, capture)
+        line_map = line_map and line_map.to_frame(framing)
+        depth_map = None if depth_map is None else framing.to_frame(depth_map, fill=np.nan)
+    return GoalResult(image=goal, seed=seed, objects=reps, line_map=line_map, depth=depth_map, framing=framing,
+                      timings=timings, warnings=warnings)

@@ -6,10 +6,12 @@ generation size: the input the MLSD line ControlNet was trained on.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+
+from paca.framing import Framing
 
 
 @dataclass
@@ -20,6 +22,10 @@ class LineMap:
     @property
     def count(self) -> int:
         return len(self.segments)
+
+    def to_frame(self, framing: Framing) -> LineMap:
+        """The map on the frame's pixels (the segments stay at the working size they were found at)."""
+        return replace(self, image=framing.to_frame(self.image, nearest=True))
 
 
 def hough_line_map(rgb: np.ndarray, height: int, width: int, canny: tuple[int, int] = (50, 150),
@@ -35,4 +41,29 @@ def hough_line_map(rgb: np.ndarray, height: int, width: int, canny: tuple[int, i
     out = np.zeros((height, width, 3), dtype=np.uint8)
     for x1, y1, x2, y2 in segments:
         cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), (255, 255, 255), 1, cv2.LINE_8)
+    return LineMap(image=out, segments=segments)
+
+
+def framed_line_map(work_rgb: np.ndarray, framing: Framing) -> LineMap:
+    """The line map of the frame as the model sees it, at the working size.
+
+    A padded frame's bars meet the picture in straight edges that are no line of the scene: lines
+    that run along a bar's edge are dropped, so the condition shows only the camera's own lines.
+    """
+    side = framing.work
+    lines = hough_line_map(work_rgb, side, side)
+    if framing.fit != "pad" or framing.height == framing.width:
+        return lines
+    x0, y0, x1, y1 = framing.work_seen()
+    seg = lines.segments
+    xs, ys = seg[:, [0, 2]], seg[:, [1, 3]]
+
+    def along(values: np.ndarray, edge: int) -> np.ndarray:
+        return (np.abs(values - edge) <= 2).all(axis=1)
+
+    bar = along(ys, y0) | along(ys, y1 - 1) | along(xs, x0) | along(xs, x1 - 1)
+    segments = seg[~bar]
+    out = np.zeros_like(lines.image)
+    for a, b, c, d in segments:
+        cv2.line(out, (int(a), int(b)), (int(c), int(d)), (255, 255, 255), 1, cv2.LINE_8)
     return LineMap(image=out, segments=segments)

@@ -150,13 +150,14 @@ def _depth(value: Any, field: str, shape: tuple[int, int], metric: bool) -> np.n
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
         raise InputError(field, f"shape {arr.shape} differs from the masks' {shape}")
-    if not np.isfinite(arr).all():
+    if np.isinf(arr).any() or (metric and np.isnan(arr).any()):
         raise InputError(field, "contains NaN or infinity (use 0 for a missing reading)")
     if metric and (arr < 0).any():
         raise InputError(field, "negative depth")
     if metric and not (arr > 0).any():
         raise InputError(field, "all zero: no depth reading at all")
-    if not metric and float(np.ptp(arr)) == 0.0:
+    # Relative depth is NaN where the goal has no value (frame pixels the model did not see).
+    if not metric and (np.isnan(arr).all() or float(np.nanmax(arr) - np.nanmin(arr)) == 0.0):
         raise InputError(field, "constant: carries no relative depth")
     return arr
 

@@ -45,6 +45,7 @@ def sd_scheduler() -> DDIMScheduler:
 def _unet_kwargs(name: str) -> dict:
     if name == "tiny":
         return dict(
+            sample_size=8,  # 64 px: the size the tests run at
             block_out_channels=(32, 32, 64, 64),
             layers_per_block=1,
             norm_num_groups=8,

@@ -17,9 +17,10 @@ from PIL import Image
 from paca import deadline
 from paca.attention.representation import Representation
 from paca.attention.tokens import map_words_to_tokens
-from paca.denoise import CaptureOptions, denoise_with_capture, pipeline_for
-from paca.goal.lines import LineMap, hough_line_map
-from paca.limits import check_mode, check_side, check_steps
+from paca.denoise import CaptureOptions, denoise_with_capture, frame_representations, pipeline_for
+from paca.framing import FIT, Framing
+from paca.goal.lines import LineMap, framed_line_map
+from paca.limits import check_mode, check_steps, check_work_size
 from paca.models import Models
 
 GUIDANCE_OFF = 1.0  # diffusers skips classifier-free guidance at scale <= 1: conditional branch only
@@ -27,10 +28,13 @@ GUIDANCE_OFF = 1.0  # diffusers skips classifier-free guidance at scale <= 1: co
 
 @dataclass
 class RealResult:
+    """Everything on the frame's pixels; `psnr` compares the reconstruction with what the model saw."""
+
     reconstruction: np.ndarray
     objects: dict[str, Representation]
     psnr: float
     line_map: LineMap | None = None
+    framing: Framing | None = None
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
@@ -87,13 +91,14 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def check_invert_args(models: Models, image: np.ndarray, prompt: str, objects: list[str], mode: str,
-                      steps: int, max_side: int) -> None:
+                      steps: int, max_side: int, work_size: int | None = None, fit: str = FIT) -> Framing:
     """Every argument check of `invert_real`, cheap enough to run before a request is queued."""
     check_mode(mode)
     check_steps(steps)
-    check_side(image.shape[0], "image.height", models.vae_scale_factor, max_side)
-    check_side(image.shape[1], "image.width", models.vae_scale_factor, max_side)
+    work = check_work_size(models, work_size, max_side)
+    framing = Framing.of(image.shape[0], image.shape[1], work, fit, field="image")
     map_words_to_tokens(pipeline_for(models, mode).tokenizer, prompt, objects)
+    return framing
 
 
 def invert_real(
@@ -106,9 +111,13 @@ def invert_real(
     steps: int = 50,
     capture: CaptureOptions | None = None,
     max_side: int = 1024,
+    work_size: int | None = None,
+    fit: str = FIT,
 ) -> RealResult:
-    check_invert_args(models, image, prompt, objects, mode, steps, max_side)
-    height, width = image.shape[:2]
+    """Thread B for a frame of any size, run at `work_size` (default: the model's native size)."""
+    framing = check_invert_args(models, image, prompt, objects, mode, steps, max_side, work_size, fit)
+    frame, image = image, framing.to_work(image)
+    height = width = framing.work
     pipe = pipeline_for(models, mode)
     timings: dict[str, float] = {}
     warnings: list[str] = []
@@ -117,7 +126,7 @@ def invert_real(
     with torch.inference_mode():
         t0 = time.perf_counter()
         if mode == "6dof":
-            line_map = hough_line_map(image, height, width)
+            line_map = framed_line_map(image, framing)
             if line_map.count == 0:
                 warnings.append("no lines found in the real image: the ControlNet condition is blank")
             control_img = Image.fromarray(line_map.image)
@@ -133,5 +142,10 @@ def invert_real(
                                        height=height, width=width, control=control_img, latents=z_t,
                                        prompt_embeds=embeds, capture=capture)
     timings["reconstruct"] = time.perf_counter() - t0
-    return RealResult(reconstruction=recon, objects=reps, psnr=psnr(image, recon), line_map=line_map,
+    quality = psnr(image, recon)
+    if not framing.identity:
+        recon = np.where(framing.seen_mask()[..., None], framing.to_frame(recon), frame)
+        reps = frame_representations(reps, framing, capture)
+        line_map = line_map and line_map.to_frame(framing)
+    return RealResult(reconstruction=recon, objects=reps, psnr=quality, line_map=line_map, framing=framing,
                       timings=timings, warnings=warnings)

@@ -118,3 +118,16 @@ def oblique_camera(
     tgt = np.array([target[0], target[1], 0.0])
     pos = tgt + distance * np.array([0.0, -math.sin(tilt), math.cos(tilt)])
     return Camera(w, h, fx, fy, cx, cy, look_at(pos, tgt))
+
+
+def widened(camera: Camera, width: int, height: int) -> Camera:
+    """`camera` with a width x height sensor whose centre square sees what the square `camera` saw.
+
+    A real camera's frame (848x480, 1280x720) around the toy world's view: the same pose and field
+    of view across the shorter side, more of the table at the sides.
+    """
+    if camera.width != camera.height:
+        raise ValueError(f"camera must be square, got {camera.width}x{camera.height}")
+    s = min(width, height) / camera.width
+    return Camera(width, height, camera.fx * s, camera.fy * s, (width - 1) / 2.0, (height - 1) / 2.0,
+                  camera.table_from_camera)

@@ -15,10 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from paca.scenes.camera import Camera, oblique_camera, top_down_camera
+from paca.scenes.camera import Camera, oblique_camera, top_down_camera, widened
 from paca.scenes.objects import COLOURS, SETS, build_object
 from paca.scenes.render import BACKGROUND_COLOUR, TABLE_COLOUR
-from paca.scenes.scene import Scene, make_goal_pair, make_scene, prompt_for
+from paca.scenes.scene import Scene, make_goal_pair, make_scene, prompt_for, render_scene
 
 SIZE = 64
 DISTANCE_M = 0.45
@@ -55,12 +55,20 @@ def sample_words(rng: np.random.Generator, max_objects: int = MAX_OBJECTS) -> li
     return [members[i] for i in picked]
 
 
-def world_scene(objects: str | Sequence[str] | None, mode: str, seed: int, size: int = SIZE, **kwargs) -> Scene:
+def world_scene(objects: str | Sequence[str] | None, mode: str, seed: int, size: int = SIZE,
+                frame: tuple[int, int] | None = None, **kwargs) -> Scene:
     """A scene of the toy world; `objects` None draws them from the seed (others if they do not fit).
+
+    `frame` (width, height) renders the same table through a real camera's frame around the square
+    view (see `widened`): the layout is the square view's, so every object is in the centre square.
 
     Named objects that the seed's layout cannot fit in view are laid out from the next seeds (seed +
     k * LAYOUT_STRIDE): a robot or demo asked for "apple, orange, plate" gets a table, not an error.
     """
+    if frame is not None:
+        square = world_scene(objects, mode, seed, size, **kwargs)
+        return render_scene(square.objects, widened(square.camera, *frame), seed=square.seed, noise=square.noise,
+                            table_size=square.table_size)
     camera = world_camera(mode, size)
     kwargs.setdefault("table_size", world_table(mode))
     rng = np.random.default_rng([seed, 5])

@@ -13,6 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="scene layout and goal seed")
     parser.add_argument("--size", type=int, default=64, help="camera image side in pixels (multiple of 8; "
                         "the toy model's is 64)")
+    parser.add_argument("--frame", default=None, metavar="WxH", help="a real camera's frame around the square view "
+                        "(e.g. 848x480, 1280x720): the same table, the frame's own size and intrinsics")
     parser.add_argument("--rate", type=float, default=2.0, help="frames per second")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the task to end")
 
@@ -24,8 +26,17 @@ def run_sim_robot(args: argparse.Namespace) -> int:
     if args.size <= 0 or args.size % 8:
         print(f"--size must be a positive multiple of 8, got {args.size}")
         return 2
+    frame = None
+    if args.frame:
+        try:
+            frame = tuple(int(v) for v in args.frame.lower().split("x"))
+        except ValueError:
+            frame = ()
+        if len(frame) != 2 or min(frame) < 16:
+            print(f"--frame takes WIDTHxHEIGHT, each at least 16, got {args.frame!r}")
+            return 2
     robot = SimRobot(args.id, connect=args.connect, prompt=args.prompt, mode=args.mode, seed=args.seed,
-                     rate_hz=args.rate, size=args.size, on_event=lambda line: print(line, flush=True))
+                     rate_hz=args.rate, size=args.size, frame=frame, on_event=lambda line: print(line, flush=True))
     print(f"{args.id}: {robot.task.prompt!r} ({args.mode}, seed {args.seed}) via {args.connect}", flush=True)
     try:
         result = robot.run(args.timeout)

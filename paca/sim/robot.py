@@ -68,22 +68,24 @@ def sim_config(connect: str, retry_ms: int = 250) -> zenoh.Config:
 DEFAULT_OBJECTS = ["apple", "orange", "plate"]
 
 
-def default_scene(prompt: str | None, mode: str, seed: int, size: int) -> Scene:
-    """A messy table of the toy world: what the `toy` model was trained to see."""
-    return world_scene(split_objects(prompt) if prompt else DEFAULT_OBJECTS, mode, seed, size)
+def default_scene(prompt: str | None, mode: str, seed: int, size: int,
+                  frame: tuple[int, int] | None = None) -> Scene:
+    """A messy table of the toy world: what the `toy` model was trained to see (`frame`: a real camera's frame)."""
+    return world_scene(split_objects(prompt) if prompt else DEFAULT_OBJECTS, mode, seed, size, frame=frame)
 
 
 class SimRobot:
     def __init__(self, robot_id: str, scene: Scene | None = None, connect: str = "tcp/127.0.0.1:7447",
                  prompt: str | None = None, mode: str = "3dof", seed: int = 0, rate_hz: float = 2.0, *,
-                 objects: list[str] | None = None, size: int = SIZE, task_id: str | None = None,
+                 objects: list[str] | None = None, size: int = SIZE, frame: tuple[int, int] | None = None,
+                 task_id: str | None = None,
                  depth_encoding: str = "png", task_resend_s: float = 2.0,
                  on_event: Callable[[str], None] | None = None) -> None:
         convert.check_robot_id(robot_id)
         if rate_hz < 0:
             raise ValueError(f"rate_hz must be >= 0 (0: send no frames), got {rate_hz!r}")
         self.robot_id = robot_id
-        self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size)
+        self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size, frame)
         self.connect = connect
         # The prompt lists the objects; a 3-DoF task also asks for the top-down view, as the paper's prompts do.
         words = list(dict.fromkeys(objects or (split_objects(prompt) if prompt else self.scene.words)))

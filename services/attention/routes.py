@@ -8,7 +8,7 @@ from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
 from paca.real import RealResult, invert_real
 from paca.real.inversion import check_invert_args
-from proto.http import InvertRequest, InvertResponse, finite_or_none, representations_out
+from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
 
@@ -21,6 +21,7 @@ def _response(result: RealResult, req: InvertRequest) -> InvertResponse:
         objects=representations_out(result.objects, req.return_maps),
         psnr=finite_or_none(result.psnr),
         line_map=codec.encode_rgb(result.line_map.image) if result.line_map is not None else None,
+        framing=framing_out(result.framing),
         timings=result.timings,
         warnings=result.warnings,
     )
@@ -28,13 +29,15 @@ def _response(result: RealResult, req: InvertRequest) -> InvertResponse:
 
 @router.post("/invert")
 async def invert(req: InvertRequest, engine: EngineDep, settings: SettingsDep) -> InvertResponse:
-    """The real scene's representation: DDIM inversion, then reconstruction with capture."""
+    """The real scene's representation: DDIM inversion, then reconstruction with capture, at the working
+    size; the results are on the frame's pixels."""
     if engine.models is None:
         raise NotReady(engine.error or "models are still loading")
     image = await run_in_threadpool(codec.decode_rgb, req.image, "image")
     objects = req.objects or split_objects(req.prompt)
     args = dict(image=image, prompt=req.prompt, objects=objects, mode=req.mode, steps=req.steps,
-                max_side=settings.max_side)
+                max_side=settings.max_side, work_size=req.work_size or settings.work_size,
+                fit=req.fit or settings.fit)
     check_invert_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await engine.run(lambda m: invert_real(m, capture=capture, **args), settings.request_timeout_s)

@@ -8,7 +8,7 @@ from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
 from paca.goal import GoalResult, generate_goal
 from paca.goal.generate import check_goal_args
-from proto.http import GenerateRequest, GenerateResponse, representations_out
+from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
 
@@ -21,7 +21,8 @@ def _response(result: GoalResult, req: GenerateRequest) -> GenerateResponse:
         seed=result.seed,
         line_map=codec.encode_rgb(result.line_map.image) if result.line_map is not None else None,
         objects=representations_out(result.objects, req.return_maps),
-        depth=codec.encode_map(result.depth) if result.depth is not None else None,
+        depth=codec.encode_relative_depth(result.depth) if result.depth is not None else None,
+        framing=framing_out(result.framing),
         timings=result.timings,
         warnings=result.warnings,
     )
@@ -29,15 +30,15 @@ def _response(result: GoalResult, req: GenerateRequest) -> GenerateResponse:
 
 @router.post("/generate")
 async def generate(req: GenerateRequest, engine: EngineDep, settings: SettingsDep) -> GenerateResponse:
-    """The goal scene for a prompt (3dof) or a prompt and the real RGB's line map (6dof)."""
+    """The goal scene for a prompt (3dof) or a prompt and the real RGB's line map (6dof), drawn at the
+    working size; the results are on the frame's pixels."""
     if engine.models is None:
         raise NotReady(engine.error or "models are still loading")
     image = await run_in_threadpool(codec.decode_rgb, req.image, "image") if req.image else None
     objects = req.objects or split_objects(req.prompt)
     args = dict(prompt=req.prompt, objects=objects, mode=req.mode, image=image, steps=req.steps,
-                guidance_scale=req.guidance_scale, height=req.height or engine.models.native_size,
-                width=req.width or engine.models.native_size,
-                max_side=settings.max_side)
+                guidance_scale=req.guidance_scale, height=req.height, width=req.width, max_side=settings.max_side,
+                work_size=req.work_size or settings.work_size, fit=req.fit or settings.fit)
     check_goal_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await engine.run(

@@ -22,7 +22,7 @@ from starlette.concurrency import run_in_threadpool
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
-from paca.limits import check_side
+from paca.framing import check_frame_side
 from paca.rearrange import Tolerance, goal_score, is_done, refused, within_tolerance
 from proto.http import (
     GenerateRequest,
@@ -85,8 +85,12 @@ def _validate_frame(req: RearrangeRequest, mode: str) -> tuple[int, int]:
     """Everything about the client's frame the services would otherwise reject later, checked first."""
     rgb = codec.decode_rgb(req.frame.color, "frame.color")
     h, w = rgb.shape[:2]
-    check_side(h, "frame.color.height", max_side=10**6)
-    check_side(w, "frame.color.width", max_side=10**6)
+    check_frame_side(h, "frame.color.height")
+    check_frame_side(w, "frame.color.width")
+    kept = req.goal.framing if req.goal is not None else None
+    if kept is not None and kept.frame != [w, h]:
+        raise InputError("frame.color", f"is {w}x{h}, the kept goal's frame {kept.frame[0]}x{kept.frame[1]}: "
+                                        "re-observe with the same camera settings")
     if req.frame.depth is not None:
         depth = codec.decode_depth_mm(req.frame.depth, "frame.depth")
         if depth.shape != (h, w):
@@ -139,7 +143,9 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     objects = goal.objects if goal else (req.objects or split_objects(req.prompt))
     mode = goal.mode if goal else req.mode
     h, w = await run_in_threadpool(_validate_frame, req, mode)
-    inv_req = InvertRequest(image=req.frame.color, prompt=prompt, objects=objects, mode=mode, steps=req.steps)
+    work = dict(work_size=req.work_size, fit=req.fit)
+    inv_req = InvertRequest(image=req.frame.color, prompt=prompt, objects=objects, mode=mode, steps=req.steps,
+                            **work)
 
     async def timed(name: str, coro):
         s = time.perf_counter()
@@ -167,7 +173,7 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     if goal is None:
         gen_req = GenerateRequest(prompt=prompt, objects=objects, seed=req.seed, mode=mode, steps=req.steps,
                                   image=req.frame.color if mode == "6dof" else None, height=h, width=w,
-                                  return_depth=mode == "6dof")
+                                  return_depth=mode == "6dof", **work)
         # Generator and attention need only the request: run them at once, cancel both if one fails.
         try:
             async with asyncio.TaskGroup() as tg:
@@ -179,7 +185,8 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
         goals, best_score = 1, (len(objects) + 2, 0)  # worse than any score
         while True:
             candidate = GoalHandle(prompt=prompt, objects=objects, mode=mode, seed=gen.seed, image=gen.image,
-                                   representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map)
+                                   representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map,
+                                   framing=gen.framing)
             plan = await match_goal(candidate)
             score = goal_score(plan[1], len(objects))
             if score < best_score:
@@ -203,7 +210,7 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
         timings["total"] = time.perf_counter() - t0
         return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal, goals_generated=goals,
                                  real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
-                                 psnr=inv.psnr, timings=timings,
+                                 psnr=inv.psnr, framing=inv.framing, timings=timings,
                                  warnings=[*warnings, f"matcher refused the representations: {refusal}"])
     plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol))
              for o in m.objects]
@@ -211,7 +218,7 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
     return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal, goals_generated=goals,
                              real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
-                             psnr=inv.psnr, depth_alignment=m.depth_alignment,
+                             psnr=inv.psnr, depth_alignment=m.depth_alignment, framing=inv.framing,
                              timings=timings, warnings=warnings)
 
 
