@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 import pytest
+from scipy.spatial.transform import Rotation
 
 from paca.errors import InputError
 from paca.matching import (
@@ -29,7 +30,6 @@ from paca.matching import (
     fit_planar,
     fit_table_plane,
     match,
-    matrix_from_quaternion,
     quaternion_from_matrix,
     register,
     rigid_fit_2d,
@@ -51,6 +51,11 @@ from paca.scenes import (
 )
 from paca.scenes.objects import BUILDERS
 from paca.scenes.world import MARGIN_PX, world_camera, world_pair, world_table
+
+
+def matched(result, word: str, instance: int):
+    """The match of real instance `instance` of `word`, if any."""
+    return next((m for m in result.objects if m.word == word and m.instance == instance), None)
 
 
 def oracle(scene: Scene, erode: int = 3, drop: dict[str, list[int]] | None = None) -> dict[str, dict]:
@@ -152,7 +157,7 @@ def test_3dof_metric_with_depth(dining_pair) -> None:
             assert abs(math.degrees(wrap(m.delta["theta"] - gt.move.dtheta))) < 2.0
         assert abs(m.delta["z"]) < 1e-9
         # The quaternions are the grasp frame before and after the turn about the normal.
-        r_pick, r_place = matrix_from_quaternion(m.pick.orientation), matrix_from_quaternion(m.place.orientation)
+        r_pick, r_place = (Rotation.from_quat(q).as_matrix() for q in (m.pick.orientation, m.place.orientation))
         np.testing.assert_allclose(r_place, m.transform[:3, :3] @ r_pick, atol=1e-9)
         np.testing.assert_allclose(r_pick[:, 2], -n, atol=1e-9)
 
@@ -164,7 +169,7 @@ def test_3dof_180_degree_ambiguity() -> None:
         ["spoon", "keyboard"], camera=cam, seed=1, poses=[(-0.2, 0.15, 0.3), (0.05, -0.15, 0.0)], moves=moves
     )
     res = match(oracle(goal), oracle(real))
-    spoon, keyboard = res.get("spoon", 0), res.get("keyboard", 0)
+    spoon, keyboard = matched(res, "spoon", 0), matched(res, "keyboard", 0)
     # The spoon is asymmetric: the turn must not come out flipped by pi.
     assert abs(math.degrees(wrap(spoon.delta["theta"] - moves[0].dtheta))) < 2.0
     # The keyboard is a symmetric box: theta or theta - pi are both right, and the outline must overlay.
@@ -235,7 +240,7 @@ def test_shapes_that_show_a_turn_keep_it(word, size, turn_deg) -> None:
     cam = top_down_camera(size, height=0.35 if word == "mug" else 0.45)
     moves = [PlanarMove(0.08, 0.04, math.radians(turn_deg))]
     real, goal, _ = make_goal_pair([word], camera=cam, seed=2, poses=[(-0.05, -0.03, 0.2)], moves=moves)
-    m = match(oracle(goal, erode=3 if size > 64 else 1), oracle(real, erode=3 if size > 64 else 1)).get(word, 0)
+    m = matched(match(oracle(goal, erode=3 if size > 64 else 1), oracle(real, erode=3 if size > 64 else 1)), word, 0)
     err = abs(math.degrees(wrap(m.delta["theta"] - moves[0].dtheta)))
     if word == "book":
         err = min(err, 180.0 - err)  # a box: a half turn fits as well
@@ -612,8 +617,13 @@ def test_quaternion_round_trip() -> None:
         r = rotation_about(axis / np.linalg.norm(axis), float(rng.uniform(-np.pi, np.pi)))
         q = quaternion_from_matrix(r)
         assert q[3] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
-        np.testing.assert_allclose(matrix_from_quaternion(q), r, atol=1e-12)
+        np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), r, atol=1e-12)
     np.testing.assert_allclose(quaternion_from_matrix(np.eye(3)), [0, 0, 0, 1])
+    half = math.sqrt(0.5)  # a quarter turn about z, and about -x written as a turn of -pi/2
+    np.testing.assert_allclose(quaternion_from_matrix(rotation_about(np.array([0.0, 0.0, 1.0]), math.pi / 2)),
+                               [0, 0, half, half], atol=1e-12)
+    np.testing.assert_allclose(rotation_about(np.array([1.0, 0.0, 0.0]), -math.pi / 2),
+                               [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-12)
 
 
 def test_rigid_fit_2d_exact() -> None:

@@ -12,9 +12,9 @@ from paca.matching.instances import (
     split_instances,
     split_merged,
 )
-from paca.matching.match import MODES, MatchConfig, match, parse_intrinsics
+from paca.matching.match import MatchConfig, match, parse_intrinsics
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
-from paca.matching.poses import grasp_frame, matrix_from_quaternion, quaternion_from_matrix
+from paca.matching.poses import grasp_frame, quaternion_from_matrix
 from paca.matching.spatial import (
     SpatialFit,
     TablePlane,
@@ -50,7 +50,6 @@ __all__ = [
     "DEPTH_MISSING",
     "DEPTH_UNALIGNED",
     "EMPTY_REPRESENTATION",
-    "MODES",
     "NO_GOAL_INSTANCE",
     "NO_REAL_INSTANCE",
     "OFF_TABLE",
@@ -84,7 +83,6 @@ __all__ = [
     "icp_2d",
     "lift_mask",
     "match",
-    "matrix_from_quaternion",
     "merged_seeds",
     "parse_intrinsics",
     "principal_axes",

@@ -72,12 +72,6 @@ class Instance:
         vv, uu = np.nonzero(self.core)
         return np.stack([uu, vv], axis=1).astype(np.float64)
 
-    @property
-    def descriptor(self) -> np.ndarray:
-        """[log area, elongation, hu1, hu2, core fraction, |core offset| along, across the axis]."""
-        return np.concatenate(
-            [[math.log(self.area), self.elongation], self.hu[:2], [self.core_fraction], self.core_offset]
-        )
 
 
 def principal_extents(cov: np.ndarray) -> np.ndarray:

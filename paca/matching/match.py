@@ -11,41 +11,14 @@ import cv2
 import numpy as np
 
 from paca.errors import InputError
+from paca.limits import check_mode
+from paca.matching import spatial
+from paca.matching import types as reasons
 from paca.matching.assign import assign
-from paca.matching.instances import Instance, split_instances, split_merged
+from paca.matching.instances import Instance, principal_axes, split_instances, split_merged
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
-from paca.matching.spatial import (
-    TablePlane,
-    align_depth,
-    angle_about,
-    backproject,
-    fit_table_plane,
-    footprint,
-    lift_mask,
-    lift_mask_dense,
-    project,
-    ray_plane,
-    register,
-)
-from paca.matching.types import (
-    DEPTH_MISSING,
-    DEPTH_UNALIGNED,
-    EMPTY_REPRESENTATION,
-    NO_GOAL_INSTANCE,
-    NO_REAL_INSTANCE,
-    OFF_TABLE,
-    WORD_NOT_IN_GOAL,
-    WORD_NOT_IN_REAL,
-    DepthAlignment,
-    Intrinsics,
-    MatchResult,
-    ObjectMatch,
-    Pose,
-    Unmatched,
-)
-
-MODES = ("3dof", "6dof")
+from paca.matching.types import DepthAlignment, Intrinsics, MatchResult, ObjectMatch, Pose, Unmatched
 
 
 @dataclass(frozen=True)
@@ -168,16 +141,16 @@ class _Geometry:
     def __init__(self, k: Intrinsics, real_depth: np.ndarray, table_mask: np.ndarray, cfg: MatchConfig):
         self.k = k
         self.depth = real_depth
-        pts = lift_mask(table_mask, real_depth, k)
+        pts = spatial.lift_mask(table_mask, real_depth, k)
         try:
-            self.plane = fit_table_plane(pts, cfg.plane_threshold, seed=cfg.seed)
+            self.plane = spatial.fit_table_plane(pts, cfg.plane_threshold, seed=cfg.seed)
         except ValueError as exc:
             raise InputError("real.depth", f"cannot find the table plane: {exc}") from None
 
-    def height_plane(self, inst: Instance, points: np.ndarray) -> TablePlane:
+    def height_plane(self, inst: Instance, points: np.ndarray) -> spatial.TablePlane:
         """The plane through the instance's visible top: the table plane raised by its median height."""
         h = float(np.median(points @ self.plane.normal + self.plane.offset)) if len(points) else 0.0
-        return TablePlane(self.plane.normal, self.plane.offset - h, 0)
+        return spatial.TablePlane(self.plane.normal, self.plane.offset - h, 0)
 
     def support(self, inst: Instance, depth: np.ndarray | None, drop: float) -> float:
         """Share of the instance's footprint where the real view shows the table, or an object on it.
@@ -189,20 +162,20 @@ class _Geometry:
         """
         n, offset = self.plane.normal, self.plane.offset
         if depth is None:
-            pts = lift_mask(inst.region, self.depth, self.k)
+            pts = spatial.lift_mask(inst.region, self.depth, self.k)
             return int(np.count_nonzero(pts @ n + offset >= -drop)) / max(int(inst.region.sum()), 1)
-        pts = lift_mask(inst.region, depth, self.k)
+        pts = spatial.lift_mask(inst.region, depth, self.k)
         base = pts - np.outer(pts @ n + offset, n)
         base = base[base[:, 2] > 0]
         h, w = self.depth.shape
-        u, v = project(base, self.k)
+        u, v = spatial.project(base, self.k)
         ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
         inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
         if not inside.any():
             return 1.0  # nothing to judge by: too little depth is depth_missing's to report
         ui, vi = ui[inside], vi[inside]
         z = self.depth[vi, ui]
-        seen = backproject(ui.astype(np.float64), vi.astype(np.float64), z, self.k)
+        seen = spatial.backproject(ui.astype(np.float64), vi.astype(np.float64), z, self.k)
         return int(np.count_nonzero((z > 0) & (seen @ n + offset >= -drop))) / len(z)
 
 
@@ -216,23 +189,20 @@ def _planar_to_metric(fit: PlanarFit, inst: Instance, geo: _Geometry, points: np
     px = inst.pixels
     if len(px) > 3000:
         px = px[np.linspace(0, len(px) - 1, 3000).astype(int)]
-    src = ray_plane(px[:, 0], px[:, 1], geo.k, hp.normal, hp.offset)
+    src = spatial.ray_plane(px[:, 0], px[:, 1], geo.k, hp.normal, hp.offset)
     dst_px = fit.apply(px)
-    dst = ray_plane(dst_px[:, 0], dst_px[:, 1], geo.k, hp.normal, hp.offset)
+    dst = spatial.ray_plane(dst_px[:, 0], dst_px[:, 1], geo.k, hp.normal, hp.offset)
     rot = geo.plane.table_from_camera_rotation()
     r2, t2 = rigid_fit_2d((src @ rot.T)[:, :2], (dst @ rot.T)[:, :2])
     t_tab = np.eye(4)
     t_tab[:2, :2], t_tab[:2, 3] = r2, t2
-    out = np.eye(4)
-    out[:3, :3] = rot.T @ t_tab[:3, :3] @ rot
-    out[:3, 3] = rot.T @ t_tab[:3, 3]
-    return out
+    return geo.plane.to_camera(t_tab)
 
 
 def _delta(
     transform: np.ndarray, pick: np.ndarray, place: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None
 ) -> dict[str, float]:
-    theta = angle_about(transform[:3, :3], normal)
+    theta = spatial.angle_about(transform[:3, :3], normal)
     d = place - pick
     if rot_table is not None:
         d = rot_table @ d
@@ -260,8 +230,7 @@ def match(
     table normal. Bad input raises paca.errors.InputError naming the field.
     """
     cfg = config or MatchConfig()
-    if mode not in MODES:
-        raise InputError("mode", f"expected one of {', '.join(MODES)}, got {mode!r}")
+    check_mode(mode)
     if goal_depth_kind not in ("relative", "metric"):
         raise InputError("goal.depth_kind", f"expected 'relative' or 'metric', got {goal_depth_kind!r}")
     shape: list[tuple[int, int]] = []
@@ -306,7 +275,7 @@ def match(
     if mode == "6dof":
         assert depth_g is not None and depth_r is not None
         try:
-            alignment: DepthAlignment = align_depth(
+            alignment: DepthAlignment = spatial.align_depth(
                 depth_g,
                 depth_r,
                 table,
@@ -329,7 +298,7 @@ def match(
             unfit = (f"goal depth fits the real depth on {fit:.0%} of the table (need {cfg.min_table_fit:.0%}): "
                      "the goal is not seen from the real camera")
         if unfit:
-            result.unmatched = [Unmatched(w, "real", None, DEPTH_UNALIGNED, unfit) for w in reps_r]
+            result.unmatched = [Unmatched(w, "real", None, reasons.DEPTH_UNALIGNED, unfit) for w in reps_r]
             return result
         aligned_goal = alignment.scale * depth_g + alignment.shift
 
@@ -350,28 +319,23 @@ def match(
         for insts, depth in ((inst_r, depth_r), (inst_g, aligned_goal)):
             for word_insts in insts.values():
                 for inst in word_insts:
-                    inst.footprint = footprint(inst, depth, geo.k, geo.plane, cfg.footprint_cell,
+                    inst.footprint = spatial.footprint(inst, depth, geo.k, geo.plane, cfg.footprint_cell,
                                                    depth_points_needed(inst, cfg))
 
     for word in list(dict.fromkeys(list(reps_r) + list(reps_g))):
         if word not in reps_g:
-            result.unmatched += [
-                Unmatched(word, "real", i.index, WORD_NOT_IN_GOAL, "no goal representation") for i in inst_r[word]
-            ]
+            result.unmatched += [Unmatched(word, "real", i.index, reasons.WORD_NOT_IN_GOAL, "no goal representation")
+                                 for i in inst_r[word]]
             continue
         if word not in reps_r:
-            result.unmatched += [
-                Unmatched(word, "goal", i.index, WORD_NOT_IN_REAL, "no real representation") for i in inst_g[word]
-            ]
+            result.unmatched += [Unmatched(word, "goal", i.index, reasons.WORD_NOT_IN_REAL, "no real representation")
+                                 for i in inst_g[word]]
             continue
         rs, gs = inst_r[word], inst_g[word]
         for side, insts in (("real", rs), ("goal", gs)):
             if not insts:
-                result.unmatched.append(
-                    Unmatched(
-                        word, side, None, EMPTY_REPRESENTATION, f"no region component of at least {cfg.min_area} px"
-                    )
-                )
+                result.unmatched.append(Unmatched(word, side, None, reasons.EMPTY_REPRESENTATION,
+                                                  f"no region component of at least {cfg.min_area} px"))
         # Goal instances where the real table is not are no place to send an object: pair the rest first.
         held = {g.index: 1.0 if geo is None else geo.support(g, aligned_goal, cfg.support_drop) for g in gs}
         off = [g for g in gs if held[g.index] < cfg.support_share]
@@ -380,14 +344,14 @@ def match(
         for i in lone_r:
             if off:
                 g = off.pop(0)
-                result.unmatched.append(Unmatched(word, "real", rs[i].index, OFF_TABLE, (
+                result.unmatched.append(Unmatched(word, "real", rs[i].index, reasons.OFF_TABLE, (
                     f"goal instance {g.index} lies where the real view shows no table under "
                     f"{1 - held[g.index]:.0%} of it")))
             else:
-                result.unmatched.append(Unmatched(word, "real", rs[i].index, NO_GOAL_INSTANCE,
+                result.unmatched.append(Unmatched(word, "real", rs[i].index, reasons.NO_GOAL_INSTANCE,
                                                   "more real than goal instances"))
         result.unmatched += [
-            Unmatched(word, "goal", g.index, NO_REAL_INSTANCE, "more goal than real instances")
+            Unmatched(word, "goal", g.index, reasons.NO_REAL_INSTANCE, "more goal than real instances")
             for g in [gs[j] for j in lone_g] + off
         ]
         for i, j, cost in pairs:
@@ -403,6 +367,30 @@ def match(
     return result
 
 
+def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float], t: np.ndarray, pick: np.ndarray,
+                  frame: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None, units: str) -> ObjectMatch:
+    """Pick at `pick` with the grasp `frame`; the place is T x pick, the grasp turned with the object.
+
+    `fit` is the fit's (fitness, rmse).
+    """
+    place = t[:3, :3] @ pick + t[:3, 3]
+    return ObjectMatch(
+        word=r.word,
+        instance=r.index,
+        goal_instance=g.index,
+        pick=Pose(pick, quaternion_from_matrix(frame)),
+        place=Pose(place, quaternion_from_matrix(t[:3, :3] @ frame)),
+        transform=t,
+        delta=_delta(t, pick, place, normal, rot_table),
+        fitness=fit[0],
+        rmse=fit[1],
+        cost=cost,
+        units=units,
+        pick_pixel=(float(r.centroid[0]), float(r.centroid[1])),
+        place_pixel=(float(g.centroid[0]), float(g.centroid[1])),
+    )
+
+
 def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cfg: MatchConfig) -> ObjectMatch:
     fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points)
     axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
@@ -411,44 +399,24 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
         t = np.eye(4)
         t[:2, :2], t[:2, 3] = fit.rotation, fit.translation
         pick = np.array([r.centroid[0], r.centroid[1], 0.0])
-        place = t[:3, :3] @ pick + t[:3, 3]
         normal = np.array([0.0, 0.0, -1.0])
         frame = grasp_frame(normal, np.array([axis_img[0], axis_img[1], 0.0]))
-        delta = _delta(t, pick, place, normal, None)
-        units = "px"
-    else:
-        pts = lift_mask(r.region, geo.depth, geo.k)
-        if len(pts) < 3:
-            pts = ray_plane(r.pixels[:, 0], r.pixels[:, 1], geo.k, geo.plane.normal, geo.plane.offset)
-        t = _planar_to_metric(fit, r, geo, pts)
-        pick = pts.mean(axis=0)
-        place = t[:3, :3] @ pick + t[:3, 3]
-        normal = geo.plane.normal
-        a = ray_plane(
-            np.array([r.centroid[0], r.centroid[0] + axis_img[0]]),
-            np.array([r.centroid[1], r.centroid[1] + axis_img[1]]),
-            geo.k,
-            normal,
-            geo.plane.offset,
-        )
-        frame = grasp_frame(normal, a[1] - a[0])
-        delta = _delta(t, pick, place, normal, geo.plane.table_from_camera_rotation())
-        units = "m"
-    return ObjectMatch(
-        word=r.word,
-        instance=r.index,
-        goal_instance=g.index,
-        pick=Pose(pick, quaternion_from_matrix(frame)),
-        place=Pose(place, quaternion_from_matrix(t[:3, :3] @ frame)),
-        transform=t,
-        delta=delta,
-        fitness=fit.fitness,
-        rmse=fit.rmse,
-        cost=cost,
-        units=units,
-        pick_pixel=(float(r.centroid[0]), float(r.centroid[1])),
-        place_pixel=(float(g.centroid[0]), float(g.centroid[1])),
+        return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal, None, "px")
+    pts = spatial.lift_mask(r.region, geo.depth, geo.k)
+    if len(pts) < 3:
+        pts = spatial.ray_plane(r.pixels[:, 0], r.pixels[:, 1], geo.k, geo.plane.normal, geo.plane.offset)
+    t = _planar_to_metric(fit, r, geo, pts)
+    normal = geo.plane.normal
+    a = spatial.ray_plane(
+        np.array([r.centroid[0], r.centroid[0] + axis_img[0]]),
+        np.array([r.centroid[1], r.centroid[1] + axis_img[1]]),
+        geo.k,
+        normal,
+        geo.plane.offset,
     )
+    frame = grasp_frame(normal, a[1] - a[0])
+    return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pts.mean(axis=0), frame, normal,
+                         geo.plane.table_from_camera_rotation(), "m")
 
 
 def depth_points_needed(inst: Instance, cfg: MatchConfig) -> int:
@@ -460,60 +428,29 @@ def depth_points_needed(inst: Instance, cfg: MatchConfig) -> int:
 def _match_6dof(
     r: Instance, g: Instance, cost: float, geo: _Geometry, goal_depth: np.ndarray, cfg: MatchConfig
 ) -> ObjectMatch | Unmatched:
-    src = lift_mask(r.region, geo.depth, geo.k)
-    if len(src) < (need := depth_points_needed(r, cfg)):
-        return Unmatched(
-            r.word,
-            "real",
-            r.index,
-            DEPTH_MISSING,
-            f"{len(src)} region pixels with real depth, need {need}",
-        )
-    dst = lift_mask(g.region, goal_depth, geo.k)
-    if len(dst) < (need := depth_points_needed(g, cfg)):
-        return Unmatched(
-            r.word,
-            "real",
-            r.index,
-            DEPTH_MISSING,
-            f"goal instance {g.index} has {len(dst)} pixels with positive aligned depth, need {need}",
-        )
+    src = spatial.lift_mask(r.region, geo.depth, geo.k)
+    dst = spatial.lift_mask(g.region, goal_depth, geo.k)
+    for points, inst, what in ((src, r, f"{len(src)} region pixels with real depth"),
+                               (dst, g, f"goal instance {g.index} has {len(dst)} pixels with positive aligned depth")):
+        if len(points) < (need := depth_points_needed(inst, cfg)):
+            return Unmatched(r.word, "real", r.index, reasons.DEPTH_MISSING, f"{what}, need {need}")
     extent = float(np.linalg.norm(np.ptp(src, axis=0)))
     cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
-    fit = register(
+    fit = spatial.register(
         src,
         dst,
         geo.plane,
         voxel=cfg.voxel,
         cell=cell,
-        real_core=lift_mask_dense(r.core, geo.depth, geo.k, cell),
-        goal_core=lift_mask_dense(g.core, goal_depth, geo.k, cell),
-        real_footprint=lift_mask_dense(r.region, geo.depth, geo.k, cell),
-        goal_footprint=lift_mask_dense(g.region, goal_depth, geo.k, cell),
+        real_core=spatial.lift_mask_dense(r.core, geo.depth, geo.k, cell),
+        goal_core=spatial.lift_mask_dense(g.core, goal_depth, geo.k, cell),
+        real_footprint=spatial.lift_mask_dense(r.region, geo.depth, geo.k, cell),
+        goal_footprint=spatial.lift_mask_dense(g.region, goal_depth, geo.k, cell),
         twin_share=cfg.twin_share,
     )
-    t = fit.transform
-    pick = src.mean(axis=0)
-    place = t[:3, :3] @ pick + t[:3, 3]
     normal = geo.plane.normal
     e1, e2 = geo.plane.basis()
-    q = np.stack([src @ e1, src @ e2], axis=1)
-    q -= q.mean(axis=0)
-    cov = q.T @ q
-    ang = 0.5 * math.atan2(2 * cov[0, 1], cov[0, 0] - cov[1, 1])
+    _, _, ang, _ = principal_axes(np.stack([src @ e1, src @ e2], axis=1))
     frame = grasp_frame(normal, math.cos(ang) * e1 + math.sin(ang) * e2)
-    return ObjectMatch(
-        word=r.word,
-        instance=r.index,
-        goal_instance=g.index,
-        pick=Pose(pick, quaternion_from_matrix(frame)),
-        place=Pose(place, quaternion_from_matrix(t[:3, :3] @ frame)),
-        transform=t,
-        delta=_delta(t, pick, place, normal, geo.plane.table_from_camera_rotation()),
-        fitness=fit.fitness,
-        rmse=fit.rmse,
-        cost=cost,
-        units="m",
-        pick_pixel=(float(r.centroid[0]), float(r.centroid[1])),
-        place_pixel=(float(g.centroid[0]), float(g.centroid[1])),
-    )
+    return _object_match(r, g, cost, (fit.fitness, fit.rmse), fit.transform, src.mean(axis=0), frame, normal,
+                         geo.plane.table_from_camera_rotation(), "m")

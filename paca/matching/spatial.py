@@ -9,9 +9,10 @@ import cv2
 import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from paca.matching.instances import Footprint, Instance, describe
-from paca.matching.planar import fit_planar, rigid_fit_2d
+from paca.matching.planar import chamfer, fit_planar, rigid_fit_2d
 from paca.matching.types import DepthAlignment, Intrinsics
 
 
@@ -162,6 +163,22 @@ class TablePlane:
         e1, e2 = self.basis()
         return np.stack([e1, e2, self.normal])
 
+    def to_table(self, transform: np.ndarray) -> np.ndarray:
+        """A camera-frame 4x4 motion in table axes (e1, e2, n): a turn about the normal is a turn about z."""
+        rot = self.table_from_camera_rotation()
+        out = np.eye(4)
+        out[:3, :3] = rot @ transform[:3, :3] @ rot.T
+        out[:3, 3] = rot @ transform[:3, 3]
+        return out
+
+    def to_camera(self, transform: np.ndarray) -> np.ndarray:
+        """The inverse of `to_table`: a table-axes 4x4 motion in the camera frame."""
+        rot = self.table_from_camera_rotation()
+        out = np.eye(4)
+        out[:3, :3] = rot.T @ transform[:3, :3] @ rot
+        out[:3, 3] = rot.T @ transform[:3, 3]
+        return out
+
 
 def fit_table_plane(
     points: np.ndarray, distance_threshold: float = 0.004, max_points: int = 30000, seed: int = 0
@@ -185,10 +202,8 @@ def fit_table_plane(
 
 
 def rotation_about(axis: np.ndarray, theta: float) -> np.ndarray:
-    """Rodrigues rotation by theta about a unit axis."""
-    a = axis / np.linalg.norm(axis)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
+    """Rotation by theta about `axis`."""
+    return Rotation.from_rotvec(np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis) * theta).as_matrix()
 
 
 def angle_about(rotation: np.ndarray, axis: np.ndarray) -> float:
@@ -224,9 +239,7 @@ def _constrained_refine(
     """
     rot = plane.table_from_camera_rotation()
     s_tab, d_tab = src @ rot.T, dst @ rot.T
-    t_tab = np.eye(4)
-    t_tab[:3, :3] = rot @ t[:3, :3] @ rot.T
-    t_tab[:3, 3] = rot @ t[:3, 3]
+    t_tab = plane.to_table(t)
     tree = cKDTree(d_tab)
     for _ in range(iterations):
         moved = s_tab @ t_tab[:3, :3].T + t_tab[:3, 3]
@@ -246,10 +259,7 @@ def _constrained_refine(
         t_tab = new
         if change < 1e-7:
             break
-    out = np.eye(4)
-    out[:3, :3] = rot.T @ t_tab[:3, :3] @ rot
-    out[:3, 3] = rot.T @ t_tab[:3, 3]
-    return out
+    return plane.to_camera(t_tab)
 
 
 def _cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
@@ -310,13 +320,6 @@ def footprint(
     return Footprint(shape, cell, float(np.quantile(heights, 0.95)))
 
 
-def _footprint_score(src2: np.ndarray, dst2: np.ndarray, t2: tuple[np.ndarray, np.ndarray], cap: float) -> float:
-    moved = src2 @ t2[0].T + t2[1]
-    d1, _ = cKDTree(dst2).query(moved)
-    d2, _ = cKDTree(moved).query(dst2)
-    return 0.5 * float(np.minimum(d1, cap).mean() + np.minimum(d2, cap).mean())
-
-
 def register(
     real: np.ndarray,
     goal: np.ndarray,
@@ -346,7 +349,6 @@ def register(
     """
     src_pcd, dst_pcd = _cloud(real, voxel), _cloud(goal, voxel)
     src, dst = np.asarray(src_pcd.points), np.asarray(dst_pcd.points)
-    rot = plane.table_from_camera_rotation()
     n = plane.normal
     extent = float(np.linalg.norm(np.ptp(real, axis=0)))
     corr = max_corr if max_corr is not None else float(np.clip(0.2 * extent, 0.008, 0.03))
@@ -367,9 +369,7 @@ def register(
     init_tab[:2, :2], init_tab[:2, 3] = r2, t2
     # Tops are visible from any view, unlike sides: their heights give the offset along the normal.
     init_tab[2, 3] = float(np.quantile(heights_g, 0.95) - np.quantile(heights_r, 0.95))
-    init = np.eye(4)
-    init[:3, :3] = rot.T @ init_tab[:3, :3] @ rot
-    init[:3, 3] = rot.T @ init_tab[:3, 3]
+    init = plane.to_camera(init_tab)
 
     if fit2.turn_observed:
         method = o3d.pipelines.registration.TransformationEstimationPointToPoint()
@@ -387,12 +387,13 @@ def register(
     e1, e2 = plane.basis()
     src2, dst2 = np.stack([src @ e1, src @ e2], 1), np.stack([dst @ e1, dst @ e2], 1)
 
-    def planar_part(tr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tt = rot @ tr[:3, :3] @ rot.T
-        return tt[:2, :2], (rot @ tr[:3, 3])[:2]
+    def footprint_score(tr: np.ndarray) -> float:
+        """How well the footprints agree under the planar part of `tr`."""
+        tt = plane.to_table(tr)
+        return chamfer(src2 @ tt[:2, :2].T + tt[:2, 3], dst2, corr)
 
-    s_init = _footprint_score(src2, dst2, planar_part(init), corr)
-    s_icp = _footprint_score(src2, dst2, planar_part(t), corr)
+    s_init = footprint_score(init)
+    s_icp = footprint_score(t)
     best = t if s_icp <= s_init + 0.1 * cell else init
     score = min(s_icp, s_init) if best is t else s_init
     ev = o3d.pipelines.registration.evaluate_registration(src_pcd, dst_pcd, corr, best)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -105,13 +105,7 @@ class Unmatched:
 
     def to_dict(self) -> dict:
         """JSON-ready view."""
-        return {
-            "word": self.word,
-            "side": self.side,
-            "instance": self.instance,
-            "reason": self.reason,
-            "detail": self.detail,
-        }
+        return asdict(self)
 
 
 @dataclass
@@ -126,13 +120,7 @@ class DepthAlignment:
 
     def to_dict(self) -> dict:
         """JSON-ready view."""
-        return {
-            "scale": self.scale,
-            "shift": self.shift,
-            "inliers": self.inliers,
-            "total": self.total,
-            "rmse": self.rmse,
-        }
+        return asdict(self)
 
 
 @dataclass
@@ -150,13 +138,6 @@ class MatchResult:
     depth_alignment: DepthAlignment | None = None
     table_plane: tuple[np.ndarray, float] | None = None
     instance_regions: dict[str, dict[str, list[np.ndarray]]] = field(default_factory=dict)
-
-    def get(self, word: str, instance: int) -> ObjectMatch | None:
-        """The match of real instance `instance` of `word`, if any."""
-        for m in self.objects:
-            if m.word == word and m.instance == instance:
-                return m
-        return None
 
     def to_dict(self) -> dict:
         """JSON-ready view."""
