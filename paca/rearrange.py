@@ -10,6 +10,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -85,6 +86,39 @@ def check_goal_attempts(value: int) -> None:
         raise InputError("goal_attempts", f"must be between 1 and {MAX_GOAL_ATTEMPTS}, got {value}")
 
 
+class GoalSearch:
+    """Goals from `seed`, `seed + 1`, ... until one gives every real object a place, at most `attempts`.
+
+    The one policy of both paths: the in-process loop below and the orchestrator, which generates
+    over HTTP, drive it the same way, so both keep the same goal. `best` is what `offer` was given
+    with the best `goal_score` (the first of equals).
+    """
+
+    def __init__(self, seed: int, attempts: int, objects: int) -> None:
+        check_goal_attempts(attempts)
+        self.seed, self.attempts, self.objects = seed, attempts, objects
+        self.generated = 0
+        self.best: Any = None
+        self.best_score: tuple[int, int] | None = None
+        self.warnings: list[str] = []
+
+    @property
+    def next_seed(self) -> int:
+        return (self.seed + self.generated) % 2**63
+
+    def offer(self, seed: int, candidate: Any, unmatched: Sequence) -> bool:
+        """Score one generated goal by its match's `unmatched`; True when no further goal is wanted."""
+        self.generated += 1
+        score = goal_score(unmatched, self.objects)
+        if self.best_score is None or score < self.best_score:
+            self.best, self.best_score = candidate, score
+        if self.best_score == (0, 0) or self.generated >= self.attempts:
+            return True
+        self.warnings.append(f"goal from seed {seed} leaves {score[0]} object(s) without a place and draws "
+                             f"{score[1]} extra; generating one from seed {self.next_seed}")
+        return False
+
+
 def refused(objects: list[str], mode: str, detail: str) -> MatchResult:
     return MatchResult(mode=mode, unmatched=[Unmatched(w, "real", None, MATCH_REFUSED, detail) for w in objects])
 
@@ -109,6 +143,7 @@ class Rearrangement:
     within: list[bool]
     done: bool
     timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)  # the seeds passed over, and why
 
 
 def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str] | None = None,
@@ -146,24 +181,23 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
         timings["match"] += time.perf_counter() - s
         return out
 
+    warnings: list[str] = []
     if goal is not None:
         result = matched(goal)
     else:
-        best: tuple[tuple[int, int], GoalResult, MatchResult] | None = None
-        for k in range(goal_attempts):
+        search = GoalSearch(seed, goal_attempts, len(objects))
+        finished = False
+        while not finished:
             s = time.perf_counter()
-            g = generate_goal(models, prompt, objects, seed=(seed + k) % 2**63, mode=mode, image=rgb, steps=steps,
+            g = generate_goal(models, prompt, objects, seed=search.next_seed, mode=mode, image=rgb, steps=steps,
                               depth=mode == "6dof", work_size=work_size, fit=fit)
             timings["generate"] += time.perf_counter() - s
             m = matched(g)
-            score = goal_score(m.unmatched, len(objects))
-            if best is None or score < best[0]:
-                best = (score, g, m)
-            if score == (0, 0):
-                break
-        assert best is not None
-        _, goal, result = best
+            finished = search.offer(g.seed, (g, m), m.unmatched)
+        goal, result = search.best
+        warnings = search.warnings
     within = [within_tolerance(m.delta, m.units, tolerance) for m in result.objects]
     timings["total"] = time.perf_counter() - t0
     return Rearrangement(goal=goal, real=real, match=result, within=within,
-                         done=is_done(within, [u.reason for u in result.unmatched]), timings=timings)
+                         done=is_done(within, [u.reason for u in result.unmatched]), timings=timings,
+                         warnings=warnings)

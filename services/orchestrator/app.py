@@ -23,7 +23,7 @@ from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.framing import check_frame_side
-from paca.rearrange import Tolerance, goal_score, is_done, refused, within_tolerance
+from paca.rearrange import GoalSearch, Tolerance, is_done, refused, within_tolerance
 from proto.http import (
     GenerateRequest,
     GoalSide,
@@ -182,24 +182,20 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
         except* DependencyError as group:
             raise group.exceptions[0] from None
         gen, inv = gen_task.result(), inv_task.result()
-        goals, best_score = 1, (len(objects) + 2, 0)  # worse than any score
+        # Another seed usually draws a goal that gives every object a place (see paca.rearrange.GoalSearch).
+        search = GoalSearch(req.seed, req.goal_attempts, len(objects))
         while True:
             candidate = GoalHandle(prompt=prompt, objects=objects, mode=mode, seed=gen.seed, image=gen.image,
                                    representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map,
                                    framing=gen.framing)
             plan = await match_goal(candidate)
-            score = goal_score(plan[1], len(objects))
-            if score < best_score:
-                goal, kept, best_score, gen_warnings = candidate, plan, score, gen.warnings
-            if best_score == (0, 0) or goals >= req.goal_attempts:
+            if search.offer(candidate.seed, (candidate, plan, gen.warnings), plan[1]):
                 break
-            # Another seed usually draws a goal that gives every object a place (see paca.rearrange.goal_score).
-            seed = (req.seed + goals) % 2**63
-            warnings.append(f"goal from seed {candidate.seed} leaves {score[0]} object(s) without a place and "
-                            f"draws {score[1]} extra; generating one from seed {seed}")
-            gen = await timed("generate", clients.generator.generate(gen_req.model_copy(update={"seed": seed}), rid))
-            goals += 1
-        warnings += gen_warnings
+            gen = await timed("generate", clients.generator.generate(
+                gen_req.model_copy(update={"seed": search.next_seed}), rid))
+        goal, kept, gen_warnings = search.best
+        goals = search.generated
+        warnings += search.warnings + gen_warnings
         m, unmatched, refusal = kept
     else:
         inv = await timed("invert", clients.attention.invert(inv_req, rid))
