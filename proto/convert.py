@@ -25,7 +25,7 @@ from PIL import Image
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
-from paca.limits import GOAL_ATTEMPTS
+from paca.limits import GOAL_ATTEMPTS, check_mode
 from paca.matching.poses import quaternion_from_matrix
 from proto import paca_pb2 as pb
 from proto.http import Frame, Goal, Intrinsics, ObjectPlanOut, RearrangeRequest, RearrangeResponse, Tolerance
@@ -86,8 +86,7 @@ def mode_name(mode: int) -> str:
 
 
 def mode_enum(mode: str) -> int:
-    if mode not in ("3dof", "6dof"):
-        raise InputError("mode", f"must be '3dof' or '6dof', got {mode!r}")
+    check_mode(mode)
     return pb.MODE_6DOF if mode == "6dof" else pb.MODE_3DOF
 
 
@@ -95,11 +94,6 @@ def make_status(robot_id: str, task_id: str, state: int, message: str = "", prog
     final = state in FINAL_STATES or (state == pb.STATE_ERROR and not message.endswith(TRANSIENT_SUFFIXES))
     return pb.Status(task_id=task_id, robot_id=robot_id, timestamp=timestamp(), state=state, message=message,
                      progress=float(min(max(progress, 0.0), 1.0)), final=final)
-
-
-def is_final(status: pb.Status) -> bool:
-    """Whether this status ends its task: DONE, INCOMPLETE, CANCELLED, or an error that is not retried."""
-    return status.final
 
 
 def state_name(state: int) -> str:

@@ -139,15 +139,15 @@ def test_response_to_plan():
 
 def test_status_and_finality():
     s = convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator unavailable: refused, retrying", 2.0)
-    assert s.progress == 1.0 and not convert.is_final(s)
-    assert convert.is_final(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator refused the task: 422"))
-    assert convert.is_final(convert.make_status("r1", "t", pb.STATE_INCOMPLETE))
+    assert s.progress == 1.0 and not s.final
+    assert convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator refused the task: 422").final
+    assert convert.make_status("r1", "t", pb.STATE_INCOMPLETE).final
     # the flag travels on the wire, so robots in any language read it instead of parsing messages
     wire = pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator down, retrying")
                                 .SerializeToString())
     assert wire.final is False
     assert pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_DONE).SerializeToString()).final is True
-    assert not convert.is_final(convert.make_status("r1", "t", pb.STATE_PLANNED))
+    assert not convert.make_status("r1", "t", pb.STATE_PLANNED).final
     assert convert.state_name(pb.STATE_DONE) == "DONE"
 
 

@@ -175,7 +175,7 @@ class Blocker:
 
     def __enter__(self):
         self.thread.start()
-        while self.engine.depth == 0:
+        while self.engine.queue_depth == 0:
             time.sleep(0.01)
         return self
 

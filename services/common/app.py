@@ -10,7 +10,9 @@ import logging
 import time
 import uuid
 from collections.abc import Awaitable, Callable
+from typing import Any
 
+import httpx
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
@@ -43,6 +45,23 @@ class Metrics:
                            ["service"], registry=self.registry)
         self.failures = Counter("paca_failures_total", "requests refused or failed, by reason",
                                 ["service", "reason"], registry=self.registry)
+
+
+def response_detail(r: httpx.Response) -> Any:
+    """What a PACA service said went wrong: FastAPI's `detail` (a list of field errors, or text)."""
+    try:
+        body = r.json()
+    except ValueError:
+        return r.text[:300]
+    return body.get("detail", body) if isinstance(body, dict) else body
+
+
+def describe_detail(detail: Any) -> str:
+    """A `detail` as one line: field errors as `loc: msg`, joined."""
+    if isinstance(detail, list):
+        return "; ".join(f"{'.'.join(str(p) for p in e.get('loc', []))}: {e.get('msg')}" if isinstance(e, dict)
+                         else str(e) for e in detail)
+    return str(detail)
 
 
 def field_errors(field: str, message: str, kind: str = "value_error") -> list[dict]:

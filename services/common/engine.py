@@ -59,7 +59,7 @@ class Engine:
         self._pending = 0
         self._started = False
         self._want_depth = False
-        self.on_depth_change: list[Callable[[int], None]] = []
+        self.on_queue_change: list[Callable[[int], None]] = []
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self, warmup: Callable[[Models], None] | None = None, depth: bool = False) -> None:
@@ -88,7 +88,8 @@ class Engine:
         return self.models is not None
 
     @property
-    def depth(self) -> int:
+    def queue_depth(self) -> int:
+        """Requests running or waiting."""
         return self._pending
 
     def shutdown(self) -> None:
@@ -133,7 +134,7 @@ class Engine:
         self._notify()
 
     def _notify(self) -> None:
-        for cb in self.on_depth_change:
+        for cb in self.on_queue_change:
             cb(self._pending)
 
 

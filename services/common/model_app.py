@@ -29,7 +29,7 @@ def model_app(name: str, settings: ModelServiceSettings, engine: Engine | None, 
               routes: Callable[[FastAPI], None], version: str = "0.1.0") -> FastAPI:
     engine = engine or shared_engine(settings.model_spec(), settings.queue_size)
     metrics = Metrics(name)
-    engine.on_depth_change.append(lambda n: metrics.queue.labels(name).set(n))
+    engine.on_queue_change.append(lambda n: metrics.queue.labels(name).set(n))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -21,7 +21,7 @@ from proto.http import (
     MatchRequest,
     MatchResponse,
 )
-from services.common.app import REQUEST_ID
+from services.common.app import REQUEST_ID, response_detail
 
 R = TypeVar("R", bound=BaseModel)
 
@@ -80,7 +80,7 @@ class ServiceClient:
                 continue
             if r.status_code == 200:
                 return out.model_validate_json(r.content)
-            detail = _detail(r)
+            detail = response_detail(r)
             if r.status_code == 422 and isinstance(detail, list):
                 raise DependencyRejected(self.name, detail)
             if r.status_code == 504:
@@ -93,15 +93,7 @@ class ServiceClient:
             r = await self.http.get(self.base_url + "/readyz", timeout=httpx.Timeout(2.0))
         except httpx.HTTPError as exc:
             return False, f"{self.name} unreachable at {self.base_url} ({type(exc).__name__})"
-        return r.status_code == 200, f"{self.name}: {_detail(r) if r.status_code != 200 else 'ready'}"
-
-
-def _detail(r: httpx.Response):
-    try:
-        body = r.json()
-    except ValueError:
-        return r.text[:200]
-    return body.get("detail", body) if isinstance(body, dict) else body
+        return r.status_code == 200, f"{self.name}: {response_detail(r) if r.status_code != 200 else 'ready'}"
 
 
 class GeneratorClient(ServiceClient):

@@ -25,7 +25,7 @@ from paca.errors import InputError
 from proto import convert
 from proto import paca_pb2 as pb
 from proto.http import Goal, RearrangeResponse
-from services.common.app import Metrics
+from services.common.app import Metrics, describe_detail, response_detail
 from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
 
@@ -119,18 +119,6 @@ class Robot:
         return self.frame_no, self.frame
 
 
-def _detail(r: httpx.Response) -> str:
-    try:
-        body = r.json()
-    except ValueError:
-        return r.text[:300]
-    detail = body.get("detail", body) if isinstance(body, dict) else body
-    if isinstance(detail, list):
-        return "; ".join(f"{'.'.join(str(p) for p in e.get('loc', []))}: {e.get('msg')}" if isinstance(e, dict)
-                         else str(e) for e in detail)
-    return str(detail)
-
-
 class Bridge:
     def __init__(self, settings: BridgeSettings, http: httpx.AsyncClient, metrics: Metrics,
                  publish: Publish | None = None) -> None:
@@ -166,8 +154,9 @@ class Bridge:
         while True:
             try:
                 r = await self.http.get(url, timeout=httpx.Timeout(2.0))
-                self.orchestrator = (r.status_code == 200,
-                                     "orchestrator ready" if r.status_code == 200 else f"orchestrator: {_detail(r)}")
+                ok = r.status_code == 200
+                said = "ready" if ok else describe_detail(response_detail(r))
+                self.orchestrator = (ok, f"orchestrator {said}" if ok else f"orchestrator: {said}")
             except httpx.HTTPError as exc:
                 self.orchestrator = (False, f"orchestrator unreachable at {url} ({type(exc).__name__})")
             await asyncio.sleep(self.settings.ready_poll_s)
@@ -411,10 +400,11 @@ class Bridge:
                         except ValidationError as exc:
                             self.metrics.orchestrator_errors.labels("bad_response").inc()
                             raise TaskFailed(f"orchestrator answered an unreadable plan: {exc}") from exc
+                    said = describe_detail(response_detail(r))
                     if r.status_code not in (429, 502, 503, 504):
                         self.metrics.orchestrator_errors.labels(f"http_{r.status_code}").inc()
-                        raise TaskFailed(f"orchestrator refused the task (HTTP {r.status_code}): {_detail(r)}")
-                    why, reason = f"HTTP {r.status_code}: {_detail(r)}", f"http_{r.status_code}"
+                        raise TaskFailed(f"orchestrator refused the task (HTTP {r.status_code}): {said}")
+                    why, reason = f"HTTP {r.status_code}: {said}", f"http_{r.status_code}"
                 finally:
                     self.metrics.inflight.dec()
             finally:

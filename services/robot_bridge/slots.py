@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import asyncio
 from collections import deque
-from collections.abc import AsyncIterator, Hashable
-from contextlib import asynccontextmanager
+from collections.abc import Hashable
 
 
 class FairSlots:
@@ -48,11 +47,3 @@ class FairSlots:
             if not fut.done():
                 self.active.add(nxt)
                 fut.set_result(None)
-
-    @asynccontextmanager
-    async def slot(self, robot: Hashable) -> AsyncIterator[None]:
-        await self.acquire(robot)
-        try:
-            yield
-        finally:
-            self.release(robot)
