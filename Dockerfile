@@ -36,6 +36,7 @@ RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml
 COPY paca/ paca/
 COPY services/ services/
 COPY proto/ proto/
+COPY apps/ apps/
 COPY scripts/ scripts/
 RUN pip install --no-deps . && rm -rf build *.egg-info
 # The project's trained toy model (tens of MB), a plain diffusers folder: PACA_MODEL=/opt/paca/toy.

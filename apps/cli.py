@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from paca.limits import GOAL_ATTEMPTS
+from paca.limits import GOAL_ATTEMPTS, MODES
 
 SERVICES = ("generator", "attention", "matcher", "orchestrator", "robot-bridge")
 
@@ -87,12 +87,12 @@ def _serve(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     if args.in_process:
-        from paca.demo import run_demo
+        from apps.demo import run_demo
         from services.common.settings import ModelServiceSettings
 
         run_demo(args.out, ModelServiceSettings().model_spec(), size=args.size, steps=args.steps, seed=args.seed)
         return 0
-    from paca.sim.demo import run_stack_demo
+    from apps.sim.demo import run_stack_demo
 
     return run_stack_demo(args.out, mode=args.mode, size=args.size, steps=args.steps, seed=args.seed,
                           iterations=args.iterations, timeout_s=args.timeout)
@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("demo", help="the whole stack and a simulated robot over zenoh; writes plan and pictures")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--in-process", action="store_true", help="the method without services, both modes")
-    d.add_argument("--mode", default="3dof", choices=["3dof", "6dof"],
+    d.add_argument("--mode", default="3dof", choices=MODES,
                    help="3dof by default, where the toy model ends the most tasks in place")
     d.add_argument("--size", type=int, default=64, help="image side (the toy model's is 64)")
     d.add_argument("--steps", type=int, default=50)
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="re-observations before the bridge gives up (its own default, PACA_MAX_ITERATIONS)")
     d.add_argument("--timeout", type=float, default=600.0, help="seconds the robot waits for its task to end")
     d.set_defaults(func=_demo)
-    from paca.sim.cli import add_arguments, run_sim_robot
+    from apps.sim.cli import add_arguments, run_sim_robot
 
     sim = sub.add_parser("sim-robot", help="a simulated robot: synthetic frames and a task over zenoh, executes plans")
     add_arguments(sim)
@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--depth", help="16-bit PNG in millimetres")
     r.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels")
     r.add_argument("--prompt", required=True)
-    r.add_argument("--mode", default="3dof", choices=["3dof", "6dof"])
+    r.add_argument("--mode", default="3dof", choices=MODES)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--steps", type=int, default=50)
     r.add_argument("--goal-attempts", type=int, default=GOAL_ATTEMPTS,

@@ -16,6 +16,7 @@ from PIL import Image
 from paca.attention.representation import Representation
 from paca.errors import InputError
 from paca.goal import generate_goal
+from paca.limits import MODES
 from paca.matching import match
 from paca.models import Models, ModelSpec, load_models
 from paca.real import invert_real
@@ -66,15 +67,66 @@ def overlay_masks(rgb: np.ndarray, region: np.ndarray, core: np.ndarray | None) 
     return outline(tint.astype(np.uint8), region, core)
 
 
-def arrows(rgb: np.ndarray, moves: list[tuple[str, tuple[float, float], tuple[float, float]]]) -> np.ndarray:
-    """Pick (dot) to place (arrow head) for every (word, pick pixel, place pixel)."""
-    out = np.ascontiguousarray(rgb.copy())
+PICTURE_SIDE = 512  # the demo's pictures are at least this big on their shorter side, so a person can read them
+
+
+def enlargement(shape: tuple[int, ...], min_side: int = PICTURE_SIDE) -> int:
+    """The whole factor that brings the shorter side of `shape` to at least `min_side`."""
+    return max(1, -(-min_side // min(shape[:2])))
+
+
+def enlarge(image: np.ndarray, factor: int) -> np.ndarray:
+    """Pixels repeated `factor` times each way: a model's 64 px picture stays crisp at 512 px."""
+    if factor == 1:
+        return image
+    out = cv2.resize(image.astype(np.uint8), None, fx=factor, fy=factor, interpolation=cv2.INTER_NEAREST)
+    return out.astype(bool) if image.dtype == np.bool_ else out
+
+
+def label(image: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.6) -> np.ndarray:
+    """White text with a dark outline: legible on any picture."""
+    for colour, width in (((0, 0, 0), 4), ((255, 255, 255), 1)):
+        cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, width, cv2.LINE_AA)
+    return image
+
+
+def arrows(rgb: np.ndarray, moves: list[tuple[str, tuple[float, float], tuple[float, float]]],
+           factor: int = 1) -> np.ndarray:
+    """Pick (dot) to place (arrow head) for every (word, pick pixel, place pixel), on `rgb` enlarged by `factor`."""
+    out = np.ascontiguousarray(enlarge(rgb, factor))
+    big = factor > 1 or min(rgb.shape[:2]) >= PICTURE_SIDE
     for word, pick, place in moves:
-        p = tuple(round(float(v)) for v in pick)
-        q = tuple(round(float(v)) for v in place)
-        cv2.circle(out, p, 3, (255, 255, 0), -1)
-        cv2.arrowedLine(out, p, q, (255, 255, 0), 1, tipLength=0.2)
-        cv2.putText(out, word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
+        p = tuple(round((float(v) + 0.5) * factor - 0.5) for v in pick)
+        q = tuple(round((float(v) + 0.5) * factor - 0.5) for v in place)
+        cv2.circle(out, p, 6 if big else 3, (255, 255, 0), -1)
+        cv2.arrowedLine(out, p, q, (255, 255, 0), 2 if big else 1, cv2.LINE_AA, tipLength=0.15)
+        if big:
+            label(out, word, (p[0] + 8, p[1] - 8))
+        else:
+            cv2.putText(out, word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
+    return out
+
+
+def sheet(rows: list[list[tuple[str, np.ndarray]]], side: int = 320) -> np.ndarray:
+    """Captioned panels in rows, each scaled to `side` px on its longer side: the whole task in one picture."""
+    band, gap = 28, 6
+    cells = []
+    for row in rows:
+        for caption, image in row:
+            h, w = image.shape[:2]
+            k = side / max(h, w)
+            cells.append((caption, cv2.resize(image, (round(w * k), round(h * k)), interpolation=cv2.INTER_NEAREST)))
+    cell_h = max(c[1].shape[0] for c in cells) + band
+    cols = max(len(r) for r in rows)
+    out = np.full((len(rows) * (cell_h + gap) + gap, cols * (side + gap) + gap, 3), 24, np.uint8)
+    i = 0
+    for r, row in enumerate(rows):
+        for c in range(len(row)):
+            caption, image = cells[i]
+            i += 1
+            y, x = gap + r * (cell_h + gap), gap + c * (side + gap)
+            out[y + band:y + band + image.shape[0], x:x + image.shape[1]] = image
+            label(out, caption, (x + 2, y + band - 8), 0.55)
     return out
 
 
@@ -106,18 +158,20 @@ def run_mode(models: Models, mode: str, out: Path, size: int, steps: int, seed: 
     d.mkdir(parents=True, exist_ok=True)
     plan_json = result.to_dict() if result is not None else {"error": refused}
     (d / "plan.json").write_text(json.dumps(plan_json, indent=2))
+    k = enlargement(scene.rgb.shape)
     if result is not None:
-        _save(d / "pick_place.png", arrows(scene.rgb, [(m.word, m.pick_pixel, m.place_pixel) for m in result.objects]))
-    _save(d / "real.png", scene.rgb)
-    _save(d / "goal.png", goal.image)
-    _save(d / "reconstruction.png", real.reconstruction)
+        _save(d / "pick_place.png", arrows(scene.rgb, [(m.word, m.pick_pixel, m.place_pixel) for m in result.objects],
+                                           k))
+    _save(d / "real.png", enlarge(scene.rgb, k))
+    _save(d / "goal.png", enlarge(goal.image, k))
+    _save(d / "reconstruction.png", enlarge(real.reconstruction, k))
     if goal.line_map is not None:
-        _save(d / "line_map.png", goal.line_map.image)
+        _save(d / "line_map.png", enlarge(goal.line_map.image, k))
     if goal.depth is not None:
-        _save(d / "goal_depth.png", (goal.depth * 255).astype(np.uint8))
+        _save(d / "goal_depth.png", enlarge((np.nan_to_num(goal.depth) * 255).astype(np.uint8), k))
     for word in OBJECTS:
-        _save(d / f"attention_goal_{word}.png", overlay(goal.image, goal.objects[word]))
-        _save(d / f"attention_real_{word}.png", overlay(scene.rgb, real.objects[word]))
+        _save(d / f"attention_goal_{word}.png", enlarge(overlay(goal.image, goal.objects[word]), k))
+        _save(d / f"attention_real_{word}.png", enlarge(overlay(scene.rgb, real.objects[word]), k))
     return {
         "prompt": prompt,
         "psnr": real.psnr,
@@ -143,7 +197,7 @@ def run_demo(out_dir: str | Path, spec: ModelSpec | None = None, size: int = SIZ
     models = load_models(spec)
     summary = {"model": models.info, "size": size, "steps": steps, "seed": seed,
                "load_s": time.perf_counter() - t0, "modes": {}}
-    for mode in ("3dof", "6dof"):
+    for mode in MODES:
         summary["modes"][mode] = run_mode(models, mode, out, size, steps, seed)
         m = summary["modes"][mode]
         print(f"{mode}: reconstruction PSNR {m['psnr']:.1f} dB, {m['matched']} instances matched, "

@@ -19,6 +19,7 @@ import httpx
 import uvicorn
 
 from paca import codec
+from paca.limits import MODES
 from paca.models import ModelSpec
 from paca.rearrange import rearrange
 from paca.scenes import make_scene, oblique_camera, top_down_camera
@@ -61,7 +62,7 @@ def main() -> None:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--mode", default="6dof", choices=["3dof", "6dof"])
+    ap.add_argument("--mode", default="6dof", choices=MODES)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--base-port", type=int, default=18000)
     ap.add_argument("--robots", default="", help="e.g. 1,2,4: plans per minute through the zenoh bridge")
@@ -128,7 +129,7 @@ def main() -> None:
 
 def bridge_throughput(orchestrator: str, args, port: int) -> dict[int, tuple[int, list[int]]]:
     """Robots re-observing without end (no iteration limit): plans delivered per window."""
-    from paca.sim.robot import SimRobot
+    from apps.sim.robot import SimRobot
     from services.common.zenoh_router import open_router
     from services.robot_bridge.app import create_app as bridge_app
     from services.robot_bridge.settings import BridgeSettings

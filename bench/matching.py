@@ -45,6 +45,7 @@ import cv2
 import numpy as np
 
 from paca.errors import InputError
+from paca.limits import MODES
 from paca.matching import MatchConfig, match, split_instances
 from paca.scenes import (
     SETS,
@@ -67,7 +68,7 @@ SIZE_JITTER = 0.2
 MIN_SCALE_GAP = 0.15
 MIN_VISIBLE = 0.9
 CORE_ERODE_PX = 3
-SETTINGS = ("3dof", "6dof")
+SETTINGS = MODES
 TARGETS = {"acc": 0.99, "t_med_mm": 5.0, "r_med_deg": 2.0}
 
 

@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/ scripts share
 from e2e import Server
 
 from paca import codec
+from paca.limits import MODES
 from paca.models import ModelSpec
 from paca.scenes.world import colour_segmentation, iou, sample_words, world_prompt, world_scene
 from services.attention.app import create_app as attention_app
@@ -45,7 +46,6 @@ from services.generator.settings import GeneratorSettings
 from services.robot_bridge.settings import BridgeSettings
 
 UNSEEN = 2**31
-MODES = ("3dof", "6dof")
 
 
 def _region(rep: dict) -> np.ndarray:
@@ -114,14 +114,14 @@ def goal_side(url: str, n: int, steps: int, modes: tuple[str, ...] = MODES) -> d
 
 def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
                modes: tuple[str, ...] = MODES) -> dict[str, dict]:
-    from paca.sim.robot import SimRobot
+    from apps.sim.robot import SimRobot
 
     ports = {k: base_port + i for i, k in enumerate(("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE"))}
     router = f"tcp/127.0.0.1:{base_port + 7}"
     env = os.environ | {f"PACA_{k}_PORT": str(v) for k, v in ports.items()} | {
         "PACA_ROUTER_LISTEN": router, "PACA_STEPS": str(steps), "PACA_MAX_ITERATIONS": str(iterations),
         "PACA_MODEL": os.environ.get("PACA_MODEL", "toy")}
-    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "all", "--log-level", "warning"], env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "all", "--log-level", "warning"], env=env)
     out: dict[str, dict] = {}
     try:
         deadline = time.monotonic() + 300

@@ -22,9 +22,9 @@ import zenoh
 from PIL import Image
 from prometheus_client.parser import text_string_to_metric_families
 
+from apps.sim import SimRobot
+from apps.sim.cli import run_sim_robot
 from paca.models import ModelSpec
-from paca.sim import SimRobot
-from paca.sim.cli import run_sim_robot
 from proto import convert
 from proto import paca_pb2 as pb
 from proto.session import zenoh_config
@@ -165,9 +165,12 @@ def test_fair_slots_take_robots_in_turn_so_a_chatty_one_cannot_starve_others():
 
         async def robot(name: str, calls: int) -> None:
             for _ in range(calls):
-                async with slots.slot(name):
+                await slots.acquire(name)
+                try:
                     order.append(name)
                     await asyncio.sleep(0.01)
+                finally:
+                    slots.release(name)
 
         await asyncio.gather(robot("chatty", 5), robot("a", 2), robot("b", 2))
         assert not slots.active and not slots.waiting
@@ -245,7 +248,7 @@ def test_orchestrator_outage_is_reported_and_the_task_resumes(orchestrator, rout
         finally:
             sim.stop()
     errors = [s for s in res.statuses if s.state == pb.STATE_ERROR]
-    assert errors and all(s.message.endswith("retrying") and not convert.is_final(s) for s in errors)
+    assert errors and all(s.message.endswith("retrying") and not s.final for s in errors)
     assert res.final_state == "INCOMPLETE", res.states
     assert [p.iteration for p in res.plans] == [0, 1, 2]  # the kept goal carried over the outage
     after = res.states[res.states.index("ERROR"):]
@@ -314,7 +317,7 @@ def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, rou
         frame = convert.make_frame(np.zeros((8, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
         session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 8 px high: too small to plan
         session.put(convert.robot_key("odd", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
-        final = wait_for(lambda: [s for s in statuses(seen, "odd") if convert.is_final(s)], 30, "a final status")
+        final = wait_for(lambda: [s for s in statuses(seen, "odd") if s.final], 30, "a final status")
         assert final[0].state == pb.STATE_ERROR and final[0].task_id == "t"
         assert "refused the task (HTTP 422)" in final[0].message
         assert "frame.color.height" in final[0].message and "between 16 and 4096" in final[0].message
@@ -330,7 +333,7 @@ def test_sim_robot_command_runs_a_task_to_its_end(orchestrator, router, capsys):
     assert "cli: task cli-task sent" in out and "cli: plan 0" in out and "cli: INCOMPLETE" in out
 
 
-@pytest.mark.parametrize(("mode", "frame"), [("3dof", (100, 100)), ("3dof", (848, 480)), ("6dof", (1280, 720))])
+@pytest.mark.parametrize(("mode", "frame"), [("3dof", (100, 100)), ("6dof", (1280, 720))])  # 848x480: test_frames
 def test_a_real_cameras_frame_gets_plans_on_its_own_pixels(orchestrator, router, mode, frame):
     w, h = frame
     with bridge(orchestrator, router, max_iterations=1):

@@ -29,7 +29,7 @@ def wait_ready(port: int, proc: subprocess.Popen, timeout: float = 120) -> None:
 def test_serve_generator_and_attention_in_one_process():
     gport, aport = free_port(), free_port()
     env = os.environ | {"PACA_DEVICE": "cpu", "PACA_GENERATOR_PORT": str(gport), "PACA_ATTENTION_PORT": str(aport)}
-    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "generator", "attention",
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "generator", "attention",
                              "--log-level", "warning"], env=env)
     try:
         wait_ready(gport, proc)
@@ -55,7 +55,7 @@ def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
 
     from PIL import Image
 
-    from paca.cli import main
+    from apps.cli import main
     from paca.scenes import make_scene, top_down_camera
 
     scene = make_scene(["apple", "plate"], camera=top_down_camera(64), seed=0)

@@ -249,7 +249,7 @@ def _gpu_devices(svc: dict) -> list:
 
 
 def test_every_command_is_a_paca_serve_name() -> None:
-    from paca.cli import SERVICES
+    from apps.cli import SERVICES
 
     services = paca_services(merged("default"))
     assert set(services) == set(SETTINGS_MODULES), sorted(services)
@@ -259,8 +259,8 @@ def test_every_command_is_a_paca_serve_name() -> None:
         assert command == ["paca", "serve", name], f"{name}: command should be paca serve {name}, got {command}"
         if name not in SERVICES:
             unknown[name] = command
-    assert not unknown, (f"compose runs `paca serve` names that paca/cli.py does not know: {sorted(unknown)}; "
-                         f"paca.cli.SERVICES is {SERVICES}")
+    assert not unknown, (f"compose runs `paca serve` names that apps/cli.py does not know: {sorted(unknown)}; "
+                         f"apps.cli.SERVICES is {SERVICES}")
     missing = set(SERVICES) - set(services) - {"all"}
     assert not missing, f"`paca serve` names without a compose service: {sorted(missing)}"
 
@@ -358,7 +358,7 @@ def test_dockerfile() -> None:
     for pkg in ("libegl1", "libgl1", "libgomp1", "libusb-1.0-0"):
         assert re.search(rf"apt-get install .*\s{re.escape(pkg)}(\s|$)", text), f"the image should install {pkg}"
     copied = {ln.split()[1].rstrip("/") for ln in lines if ln.startswith("COPY ")}
-    for src in ("pyproject.toml", "README.md", "paca", "services", "proto", "scripts"):
+    for src in ("pyproject.toml", "README.md", "paca", "services", "proto", "apps", "scripts"):
         assert src in copied or any(src in ln.split()[1:-1] for ln in lines if ln.startswith("COPY ")), src
     exposed = {int(p) for ln in lines if ln.startswith("EXPOSE ") for p in ln.split()[1:]}
     ports = {p for svc in paca_services(merged("default")).values() for p in container_ports(svc)}

@@ -1,6 +1,6 @@
 import json
 
-from paca.demo import run_demo
+from apps.demo import run_demo
 from paca.models import ModelSpec
 
 

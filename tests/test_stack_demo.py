@@ -13,13 +13,19 @@ def test_demo_runs_the_whole_stack_over_zenoh(tmp_path):
     env = os.environ | {f"PACA_{k}_PORT": v for k, v in ports.items()} | {
         "PACA_ROUTER_LISTEN": f"tcp/127.0.0.1:{free_port()}", "PACA_DEVICE": "cpu"}
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "paca.cli", "demo", "--out", str(out), "--size", "64", "--steps", "4",
+    proc = subprocess.run([sys.executable, "-m", "apps.cli", "demo", "--out", str(out), "--size", "64", "--steps", "4",
                            "--iterations", "1", "--mode", "6dof"], env=env, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "trained by PACA" in proc.stdout and "PACA_MODEL" in proc.stdout
     names = {p.name for p in out.iterdir()}
     assert {"plan.json", "real.png", "goal.png", "line_map.png", "reconstruction.png", "pick_place.png",
-            "attention_goal_apple.png", "attention_real_plate.png"} <= names
+            "attention_goal_apple.png", "attention_real_plate.png", "sheet.png"} <= names
+    from PIL import Image
+
+    for name in ("real.png", "goal.png", "pick_place.png", "attention_real_plate.png"):  # big enough to see
+        assert min(Image.open(out / name).size) >= 512, name
+    sheet = Image.open(out / "sheet.png")
+    assert sheet.size[0] >= 4 * 320 and sheet.size[1] >= 3 * 320  # real, goal, ... above; attention rows below
     record = json.loads((out / "plan.json").read_text())
     assert record["final_state"] in ("DONE", "INCOMPLETE")
     assert len(record["plans"]) >= 2 and all(p["robotId"] == "demo" for p in record["plans"])
@@ -33,7 +39,7 @@ def test_serve_all_serves_three_robots_and_shrugs_off_garbage():
     import httpx
     import zenoh
 
-    from paca.sim.robot import SimRobot, sim_config
+    from apps.sim.robot import SimRobot, sim_config
     from proto import convert
     from proto import paca_pb2 as pb
 
@@ -41,7 +47,7 @@ def test_serve_all_serves_three_robots_and_shrugs_off_garbage():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = os.environ | {f"PACA_{k}_PORT": str(v) for k, v in ports.items()} | {
         "PACA_ROUTER_LISTEN": endpoint, "PACA_DEVICE": "cpu", "PACA_STEPS": "3", "PACA_MAX_ITERATIONS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "all", "--log-level", "warning"], env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "all", "--log-level", "warning"], env=env)
     try:
         deadline = time.monotonic() + 180
         while True:

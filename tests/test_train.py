@@ -20,7 +20,7 @@ from paca.train.toy import attention_target
 
 def test_short_training_saves_weights_that_load_through_from_pretrained(tmp_path):
     out = tmp_path / "toy"
-    proc = subprocess.run([sys.executable, "-m", "paca.cli", "train-toy", "--schedule", "short", "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "apps.cli", "train-toy", "--schedule", "short", "--out", str(out)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     meta = json.loads((out / "paca.json").read_text())

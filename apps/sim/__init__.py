@@ -1,6 +1,6 @@
 """A simulated robot on zenoh: a synthetic messy table that sends frames and a task, and executes plans.
 
-`SimRobot` and `SimResult` load on first use, so `paca.sim.cli` (argument parsing) stays cheap to import.
+`SimRobot` and `SimResult` load on first use, so `apps.sim.cli` (argument parsing) stays cheap to import.
 """
 
 from __future__ import annotations
@@ -8,14 +8,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from paca.sim.robot import SimResult, SimRobot
+    from apps.sim.robot import SimResult, SimRobot
 
 __all__ = ["SimResult", "SimRobot"]
 
 
 def __getattr__(name: str):
     if name in __all__:
-        from paca.sim import robot
+        from apps.sim import robot
 
         return getattr(robot, name)
-    raise AttributeError(f"module 'paca.sim' has no attribute {name!r}")
+    raise AttributeError(f"module 'apps.sim' has no attribute {name!r}")

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from paca.limits import MODES
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", required=True, help="robot id: its keys are paca/robots/{id}/...")
     parser.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh router endpoint(s), comma-separated")
     parser.add_argument("--prompt", default=None, help="object words, comma-separated (default: apple, orange, plate)")
-    parser.add_argument("--mode", choices=("3dof", "6dof"), default="3dof")
+    parser.add_argument("--mode", choices=MODES, default="3dof")
     parser.add_argument("--seed", type=int, default=0, help="scene layout and goal seed")
     parser.add_argument("--size", type=int, default=64, help="camera image side in pixels (multiple of 8; "
                         "the toy model's is 64)")
@@ -21,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_sim_robot(args: argparse.Namespace) -> int:
     """Run one robot's task to its end, printing what happens; 0 when it finished (DONE or INCOMPLETE)."""
-    from paca.sim.robot import SimRobot  # zenoh and the HTTP models: only when a robot runs, not for `paca --help`
+    from apps.sim.robot import SimRobot  # zenoh and the HTTP models: only when a robot runs, not for `paca --help`
 
     if args.size <= 0 or args.size % 8:
         print(f"--size must be a positive multiple of 8, got {args.size}")

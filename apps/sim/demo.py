@@ -20,9 +20,9 @@ import numpy as np
 from google.protobuf.json_format import MessageToDict
 from PIL import Image
 
+from apps.demo import arrows, enlarge, enlargement, model_note, overlay_masks, sheet
+from apps.sim.robot import SimRobot
 from paca import codec
-from paca.demo import arrows, model_note, overlay_masks
-from paca.sim.robot import SimRobot
 
 PROMPT = "apple, orange, plate"
 
@@ -47,7 +47,8 @@ def _save(path: Path, rgb: np.ndarray) -> None:
 
 
 def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: int) -> dict:
-    """The goal, line map, reconstruction, attention overlays and arrows of the robot's task."""
+    """The goal, line map, reconstruction, attention overlays and arrows of the robot's task, each at least
+    512 px on its shorter side, and `sheet.png` with all of them side by side."""
     task = robot.task
     body = dict(prompt=task.prompt, objects=list(task.objects) or None, seed=task.seed, steps=steps,
                 mode="6dof" if task.mode == 2 else "3dof", frame=frame)
@@ -56,20 +57,30 @@ def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: 
     plan = r.json()
     real = codec.decode_rgb(frame["color"], "frame.color")
     goal = codec.decode_rgb(plan["goal"]["image"], "goal.image")
-    _save(out / "real.png", real)
-    _save(out / "goal.png", goal)
-    if plan["goal"]["line_map"]:
-        _save(out / "line_map.png", codec.decode_rgb(plan["goal"]["line_map"], "line_map"))
+    k = enlargement(real.shape)
+    top = [("real frame", enlarge(real, k)), (f"goal (seed {plan['goal']['seed']})", enlarge(goal, k))]
     if plan["reconstruction"]:
-        _save(out / "reconstruction.png", codec.decode_rgb(plan["reconstruction"], "reconstruction"))
-    for side, image, reps in (("goal", goal, plan["goal"]["representations"]),
-                              ("real", real, plan["real_representations"])):
+        top.append(("reconstruction", enlarge(codec.decode_rgb(plan["reconstruction"], "reconstruction"), k)))
+    if plan["goal"]["line_map"]:
+        top.append(("line map", enlarge(codec.decode_rgb(plan["goal"]["line_map"], "line_map"), k)))
+    moves = [(o["word"], o["pick_pixel"], o["place_pixel"]) for o in plan["objects"]]
+    top.append(("pick -> place", arrows(real, moves, k)))
+    rows = [top]
+    for side, image, reps in (("real", real, plan["real_representations"]),
+                              ("goal", goal, plan["goal"]["representations"])):
+        row = []
         for word, rep in reps.items():
             core = codec.decode_mask(rep["core"], "core") if rep.get("core") else None
             region = codec.decode_mask(rep["region"], "region")
-            _save(out / f"attention_{side}_{word}.png", overlay_masks(image, region, core))
-    moves = [(o["word"], o["pick_pixel"], o["place_pixel"]) for o in plan["objects"]]
-    _save(out / "pick_place.png", arrows(real, moves))
+            picture = overlay_masks(enlarge(image, k), enlarge(region, k), None if core is None else enlarge(core, k))
+            _save(out / f"attention_{side}_{word}.png", picture)
+            row.append((f"{side}: {word}", picture))
+        rows.append(row)
+    names = {"real frame": "real", "reconstruction": "reconstruction", "line map": "line_map",
+             "pick -> place": "pick_place"}
+    for caption, picture in top:
+        _save(out / f"{names.get(caption, 'goal')}.png", picture)
+    _save(out / "sheet.png", sheet(rows))
     return plan
 
 
@@ -86,7 +97,7 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
     bridge = f"http://127.0.0.1:{BridgeSettings().port}"
     router = RouterSettings().router_listen
     print("starting the stack: paca serve all", flush=True)
-    proc = subprocess.Popen([sys.executable, "-m", "paca.cli", "serve", "all", "--log-level", "warning"], env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "all", "--log-level", "warning"], env=env)
     try:
         _wait_ready(orchestrator, proc, 180)
         _wait_ready(bridge, proc, 60)

@@ -203,7 +203,7 @@ class SimRobot:
         if status.task_id != self.task.task_id:
             return
         self._answered.set()
-        if convert.is_final(status):
+        if status.final:
             with self._lock:
                 if self.result.final_state is None:
                     self.result.final_state = convert.state_name(status.state)
