@@ -32,6 +32,7 @@ bench: setup
 	$(BIN)/python bench/capture.py
 	$(BIN)/python bench/matching.py --markdown
 	$(BIN)/python bench/e2e.py
+	$(BIN)/python bench/frames.py
 	$(BIN)/python bench/toy.py --markdown
 
 clean:
