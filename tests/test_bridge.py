@@ -351,3 +351,23 @@ def test_a_real_cameras_frame_gets_plans_on_its_own_pixels(orchestrator, router,
     for p in res.plans:
         for o in p.objects:  # picks are points of the frame's own camera, in front of it
             assert o.pick.position.z > 0
+
+
+def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, router):
+    """docs/robots.md's client, verbatim, against the real bridge: plans and a final status arrive."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    client = (root / "docs" / "minimal_robot.py").read_text()
+    embedded = re.findall(r"```python\n(.*?)```", (root / "docs" / "robots.md").read_text(), re.S)
+    assert client in embedded, "docs/robots.md must embed docs/minimal_robot.py as it is"
+    with bridge(orchestrator, router, max_iterations=1):
+        proc = subprocess.run([sys.executable, str(root / "docs" / "minimal_robot.py"), router.endpoint, "doc1",
+                               PROMPT, "150"], capture_output=True, text=True, timeout=200, cwd=root)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    out = proc.stdout
+    assert "plan 0 for frame" in out and "plan 1 for frame" in out, out[-2000:]
+    assert "status INCOMPLETE" in out and "(final=True)" in out, out[-2000:]  # tiny model: never done
