@@ -24,6 +24,7 @@ from paca.matching import (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
     OFF_TABLE,
+    SHARED_PICK,
     WORD_NOT_IN_GOAL,
     MatchResult,
     Unmatched,
@@ -59,8 +60,9 @@ def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance) -> boo
 
 def is_done(flags: list[bool], unmatched_reasons: list[str]) -> bool:
     """Every real object matched and in place. A goal instance with no real counterpart (the goal drew
-    two oranges for one) does not block: no robot can supply the object it shows."""
-    return bool(flags) and all(flags) and all(r == NO_REAL_INSTANCE for r in unmatched_reasons)
+    two oranges for one) does not block: no robot can supply the object it shows; nor does an entry
+    whose pick is another entry's object (`shared_pick`): that entry's move is the object's."""
+    return bool(flags) and all(flags) and all(r in (NO_REAL_INSTANCE, SHARED_PICK) for r in unmatched_reasons)
 
 
 # What a goal image gets wrong, as the matcher sees it: a real object it gives no place (left out, merged

@@ -18,6 +18,7 @@ from paca.matching import (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
     OFF_TABLE,
+    SHARED_PICK,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
     MatchConfig,
@@ -39,6 +40,7 @@ from paca.matching import (
 )
 from paca.matching.assign import WEIGHTS, assign
 from paca.matching.spatial import MAX_FOOTPRINT_SIDE, _footprints
+from paca.rearrange import is_done
 from paca.scenes import (
     COLOURS,
     PlanarMove,
@@ -160,6 +162,32 @@ def test_3dof_metric_with_depth(dining_pair) -> None:
         r_pick, r_place = (Rotation.from_quat(q).as_matrix() for q in (m.pick.orientation, m.place.orientation))
         np.testing.assert_allclose(r_place, m.transform[:3, :3] @ r_pick, atol=1e-9)
         np.testing.assert_allclose(r_pick[:, 2], -n, atol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_two_words_read_on_one_object_get_one_move(dining_pair, oblique_pair, mode) -> None:
+    """A second word's attention sits on the first's object: one object, so one entry moves it, the other says why."""
+    real, goal, truth = dining_pair if mode == "3dof" else oblique_pair
+    words = real.words
+    a, b = words[0], words[1]
+    reps = oracle(real)
+    reps[b] = dict(reps[a])  # b's real representation is a's object
+    kwargs = dict(real_depth=real.depth, intrinsics=real.intrinsics)
+    if mode == "6dof":
+        kwargs |= dict(goal_depth=relative_depth(goal.depth_clean), goal_depth_kind="relative")
+    res = match(oracle(goal), reps, mode=mode, **kwargs)
+    movers = [m for m in res.objects if m.word in (a, b)]
+    shared = [u for u in res.unmatched if u.reason == SHARED_PICK]
+    assert len(movers) == 1 and len(shared) == 1, (movers, res.unmatched)
+    assert {movers[0].word, shared[0].word} == {a, b} and movers[0].word in shared[0].detail
+    picks = [tuple(np.round(m.pick.position, 4)) for m in res.objects]
+    assert len(picks) == len(set(picks))  # no two entries of the plan pick the same point
+    # the entry kept is the object's own word, and it is sent where the true move sends it
+    assert movers[0].word == a
+    gt = truth[real.find(a, scene_instance(real, a, movers[0].pick_pixel))]
+    expected = (gt.camera_transform @ np.append(movers[0].pick.position, 1))[:3]
+    np.testing.assert_allclose(movers[0].place.position, expected, atol=0.01)
+    assert is_done([True], [shared[0].reason])  # an entry on another's object does not keep a task from done
 
 
 def test_3dof_180_degree_ambiguity() -> None:

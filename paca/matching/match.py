@@ -26,6 +26,7 @@ class MatchConfig:
     """Tunables of the matcher; the defaults suit 128-512 px images of a table seen from ~0.3-1 m."""
 
     min_area: int = 20
+    shared_pick_m: float = 0.01  # picks closer than this are one object's
     travel_weight: float = 0.05
     core_weight: float = 0.5
     pixel_tolerance: float = 2.0
@@ -364,7 +365,35 @@ def match(
                 result.unmatched.append(m)
             else:
                 result.objects.append(m)
+    _one_move_per_object(result, {(i.word, i.index): i for insts in inst_r.values() for i in insts}, cfg)
     return result
+
+
+def _one_move_per_object(result: MatchResult, real: dict[tuple[str, int], Instance], cfg: MatchConfig) -> None:
+    """Two entries whose picks are one object (each pick inside the other's region, or the picks closer than
+    `shared_pick_m`) would send a gripper to the same place twice: the better fit moves it, the other is
+    reported `shared_pick`."""
+    kept: list[ObjectMatch] = []
+    for m in sorted(result.objects, key=lambda o: o.cost):
+        other = next((k for k in kept if _same_pick(m, k, real, cfg)), None)
+        if other is None:
+            kept.append(m)
+            continue
+        result.unmatched.append(Unmatched(m.word, "real", m.instance, reasons.SHARED_PICK,
+                                          f"its pick lies on {other.word}#{other.instance}, which is moved instead"))
+    moved = {id(m) for m in kept}
+    result.objects = [m for m in result.objects if id(m) in moved]
+
+
+def _same_pick(a: ObjectMatch, b: ObjectMatch, real: dict[tuple[str, int], Instance], cfg: MatchConfig) -> bool:
+    def inside(m: ObjectMatch, region: np.ndarray) -> bool:
+        u, v = (round(c) for c in m.pick_pixel)
+        return 0 <= v < region.shape[0] and 0 <= u < region.shape[1] and bool(region[v, u])
+
+    if inside(a, real[b.word, b.instance].region) and inside(b, real[a.word, a.instance].region):
+        return True
+    gap = float(np.linalg.norm(np.subtract(a.pick.position, b.pick.position)))
+    return a.units == b.units == "m" and gap < cfg.shared_pick_m
 
 
 def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float], t: np.ndarray, pick: np.ndarray,

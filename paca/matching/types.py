@@ -14,6 +14,7 @@ DEPTH_UNALIGNED = "depth_unaligned"  # the goal's depth fits the real table unde
 WORD_NOT_IN_GOAL = "word_not_in_goal"
 WORD_NOT_IN_REAL = "word_not_in_real"
 OFF_TABLE = "off_table"  # the goal puts the object where the real view shows nothing to rest it on
+SHARED_PICK = "shared_pick"  # its pick is another entry's object: that entry moves it
 REASONS: tuple[str, ...] = (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -23,6 +24,7 @@ REASONS: tuple[str, ...] = (
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
     OFF_TABLE,
+    SHARED_PICK,
 )
 
 
