@@ -44,6 +44,14 @@ def _open(raw: bytes, field: str) -> Image.Image:
     return ImageOps.exif_transpose(img)  # JPEGs from cameras: the orientation they are shown in
 
 
+def exif_orientation(raw: bytes) -> int:
+    """The EXIF orientation tag of an encoded image (1, upright, when it has none)."""
+    try:
+        return int(Image.open(io.BytesIO(raw)).getexif().get(0x0112, 1))
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        return 1  # not readable: decoding says why
+
+
 def decode_rgb(data: str, field: str = "image") -> np.ndarray:
     img = _open(b64decode(data, field), field)
     return np.asarray(img.convert("RGB"), dtype=np.uint8)

@@ -128,3 +128,35 @@ def _resize(image: np.ndarray, height: int, width: int, interp: int) -> np.ndarr
         return cv2.resize(image.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
     out = cv2.resize(image, (width, height), interpolation=interp)
     return out.reshape(height, width, *image.shape[2:])
+
+
+DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")  # ROS CameraInfo's names
+
+
+def undistort(rgb: np.ndarray, depth: np.ndarray | None, k: tuple[float, float, float, float], d: list[float],
+              model: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """Colour and registered depth as a pinhole camera with the same K would see them (OpenCV's maps).
+
+    Masks, depth lifting and poses all assume a pinhole camera: a lens's distortion left in bends
+    every ray off the pixel it is read at. Colour is interpolated; depth takes the nearest reading,
+    so no depth is invented across an object's edge.
+    """
+    model = model or "plumb_bob"
+    if model not in DISTORTION_MODELS:
+        raise InputError("distortion_model", f"must be one of {DISTORTION_MODELS} (or empty), got {model!r}")
+    coeffs = np.asarray(d, dtype=np.float64)
+    if model == "equidistant" and len(coeffs) != 4:
+        raise InputError("D", f"equidistant (fisheye) distortion takes 4 coefficients, got {len(coeffs)}")
+    if model != "equidistant" and len(coeffs) not in (4, 5, 8, 12, 14):
+        raise InputError("D", f"{model} distortion takes 4, 5, 8, 12 or 14 coefficients, got {len(coeffs)}")
+    fx, fy, cx, cy = k
+    kmat = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    h, w = rgb.shape[:2]
+    if model == "equidistant":
+        mx, my = cv2.fisheye.initUndistortRectifyMap(kmat, coeffs, np.eye(3), kmat, (w, h), cv2.CV_32FC1)
+    else:
+        mx, my = cv2.initUndistortRectifyMap(kmat, coeffs, None, kmat, (w, h), cv2.CV_32FC1)
+    out = cv2.remap(rgb, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    if depth is not None:
+        depth = cv2.remap(depth, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+    return out, depth

@@ -25,6 +25,7 @@ from PIL import Image
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
+from paca.framing import undistort
 from paca.limits import GOAL_ATTEMPTS, check_mode
 from paca.matching.poses import quaternion_from_matrix
 from proto import paca_pb2 as pb
@@ -217,17 +218,42 @@ def intrinsics_from_calibration(cal: pb.CameraCalibration) -> Intrinsics | None:
 
 
 def frame_to_http(frame: pb.RGBDFrame) -> Frame:
-    """The orchestrator's Frame; images are decoded once here so a bad one is the robot's error, not a 422."""
+    """The orchestrator's Frame; images are decoded once here so a bad one is the robot's error, not a 422.
+
+    A frame must mean what it says: colour as the sensor took it (an EXIF turn would turn neither
+    depth nor K), a calibration for the frame's own size, and a lens's distortion removed (with
+    OpenCV) before any pixel is lifted through K.
+    """
     check_frame(frame)
+    if (turn := codec.exif_orientation(frame.color.data)) != 1:
+        raise InputError("rgbd.color", f"carries EXIF orientation {turn}: send the image as the sensor took it "
+                                       "(depth and K are not turned with it)")
     color = base64.b64encode(frame.color.data).decode("ascii")
     rgb = codec.decode_rgb(color, "rgbd.color")
+    h, w = rgb.shape[:2]
     depth = None
     if frame.HasField("depth"):
         depth = depth_mm_png(frame.depth)
         shape = codec.decode_gray(depth, "rgbd.depth").shape
         if shape != rgb.shape[:2]:
-            raise InputError("rgbd.depth", f"is {shape[1]}x{shape[0]}, the color image {rgb.shape[1]}x{rgb.shape[0]}")
-    intrinsics = intrinsics_from_calibration(frame.calibration) if frame.HasField("calibration") else None
+            raise InputError("rgbd.depth", f"is {shape[1]}x{shape[0]}, the color image {w}x{h}")
+    cal = frame.calibration if frame.HasField("calibration") else None
+    intrinsics = intrinsics_from_calibration(cal) if cal is not None else None
+    if cal is not None and (cal.width or cal.height) and (cal.width, cal.height) != (w, h):
+        field = "rgbd.calibration.width" if cal.width != w else "rgbd.calibration.height"
+        raise InputError(field, f"calibration is for {cal.width}x{cal.height}, the color image is {w}x{h}: "
+                                "send K for the frame as sent (scale it with the image)")
+    if cal is not None and any(c != 0.0 for c in cal.D):
+        if intrinsics is None:
+            raise InputError("rgbd.calibration.K", "is needed to remove the lens distortion D")
+        metres = None if depth is None else codec.decode_depth_mm(depth, "rgbd.depth")
+        try:
+            rgb, metres = undistort(rgb, metres, (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy),
+                                    list(cal.D), cal.distortion_model)
+        except InputError as exc:
+            raise InputError(f"rgbd.calibration.{exc.field}", exc.message) from None
+        color = codec.encode_rgb(rgb)
+        depth = None if metres is None else codec.encode_depth_mm(metres)
     return Frame(color=color, depth=depth, intrinsics=intrinsics)
 
 

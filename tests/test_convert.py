@@ -174,3 +174,64 @@ def test_a_fit_without_close_points_travels_as_null_rmse_over_http_and_inf_on_th
     frame = convert.make_frame(np.zeros((8, 8, 3), np.uint8), None, None, robot_id="r1", sequence=1)
     plan = convert.plan_from_response(resp, task_id="t", robot_id="r1", frame=frame, iteration=0)
     assert math.isinf(pb.Plan.FromString(plan.SerializeToString()).objects[0].rmse)
+
+
+def _distorted(image: np.ndarray, k: tuple[float, float, float, float], d: list[float], interp: int) -> np.ndarray:
+    """What a lens with distortion `d` records of a scene a pinhole camera with the same K sees as `image`."""
+    import cv2
+
+    h, w = image.shape[:2]
+    fx, fy, cx, cy = k
+    kmat = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    vv, uu = np.mgrid[0:h, 0:w]
+    pts = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64).reshape(-1, 1, 2)
+    ideal = cv2.undistortPoints(pts, kmat, np.asarray(d), P=kmat).reshape(h, w, 2).astype(np.float32)
+    return cv2.remap(image, ideal[..., 0], ideal[..., 1], interp)
+
+
+def test_lens_distortion_is_removed_before_the_frame_is_planned():
+    import cv2
+
+    scene = make_scene("dining", camera=top_down_camera(160), seed=2)
+    vv, uu = np.mgrid[0:160, 0:160]
+    wave = 127 + 100 * np.sin(2 * np.pi * uu / 24) * np.sin(2 * np.pi * vv / 24)  # smooth: resampling is exact
+    truth_rgb = np.repeat(wave[..., None], 3, axis=2).round().astype(np.uint8)
+    k, d = scene.intrinsics, [-0.25, 0.08, 0.001, -0.001, 0.0]
+    rgb, depth = _distorted(truth_rgb, k, d, cv2.INTER_LINEAR), _distorted(scene.depth, k, d, cv2.INTER_NEAREST)
+    frame = convert.make_frame(rgb, depth, k, robot_id="r1", sequence=1)
+    frame.calibration.D[:] = d
+    http = convert.frame_to_http(pb.RGBDFrame.FromString(frame.SerializeToString()))
+    inner = (slice(30, 130), slice(30, 130))  # the corners hold what the lens never saw
+    fixed = codec.decode_rgb(http.color).astype(float)[inner]
+    before = np.abs(rgb.astype(float)[inner] - truth_rgb[inner]).mean()
+    after = np.abs(fixed - truth_rgb[inner]).mean()
+    assert after < 0.1 * before, (before, after)
+    mm = codec.decode_depth_mm(http.depth, "d")[inner]
+    truth = scene.depth[inner]
+    assert np.mean(np.abs(mm - truth) < 0.002) > 0.97  # depth read at the right pixel, not interpolated
+    frame.calibration.distortion_model = "kannala_brandt"
+    with pytest.raises(InputError) as err:
+        convert.frame_to_http(frame)
+    assert err.value.field == "rgbd.calibration.distortion_model"
+
+
+def test_a_calibration_for_another_size_and_a_turned_colour_image_are_refused():
+    import io
+
+    from PIL import Image
+
+    rgb = np.zeros((36, 64, 3), np.uint8)
+    frame = convert.make_frame(rgb, None, (50.0, 50.0, 32.0, 18.0), robot_id="r1", sequence=1)
+    frame.calibration.width, frame.calibration.height = 1280, 720  # K for the full sensor, frames at 64x36
+    with pytest.raises(InputError) as err:
+        convert.frame_to_http(frame)
+    assert err.value.field == "rgbd.calibration.width" and "1280x720" in str(err.value)
+    exif = Image.Exif()
+    exif[0x0112] = 6  # "rotate 90 degrees to display"
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="JPEG", exif=exif)
+    turned = convert.make_frame(rgb, None, (50.0, 50.0, 32.0, 18.0), robot_id="r1", sequence=2)
+    turned.color.format, turned.color.data = "jpeg", buf.getvalue()
+    with pytest.raises(InputError) as err:
+        convert.frame_to_http(turned)
+    assert err.value.field == "rgbd.color" and "orientation 6" in str(err.value)

@@ -74,6 +74,20 @@ def test_plan_then_reobserve_against_the_kept_goal(orch, mode, caplog):
     assert again.json()["goal"] == goal  # kept, not regenerated
 
 
+def turned_jpeg(w: int, h: int) -> str:
+    """A JPEG whose EXIF says "turn me 90 degrees to display"."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    buf = io.BytesIO()
+    Image.fromarray(np.zeros((h, w, 3), np.uint8)).save(buf, format="JPEG", exif=exif)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
 @pytest.mark.parametrize(
     ("patch", "loc"),
     [
@@ -84,6 +98,7 @@ def test_plan_then_reobserve_against_the_kept_goal(orch, mode, caplog):
          ["frame", "color", "height"]),
         (lambda b: b["frame"].update(color=codec.encode_rgb(np.zeros((60, 64, 3), np.uint8))), ["frame", "depth"]),
         (lambda b: b.update(work_size=60), ["work_size"]),
+        (lambda b: b["frame"].update(color=turned_jpeg(64, 64)), ["frame", "color"]),  # EXIF turn, depth and K not
         (lambda b: b["frame"].update(depth=codec.encode_depth_mm(np.ones((32, 32)))), ["frame", "depth"]),
         (lambda b: b["frame"].update(depth=codec.encode_depth_mm(np.zeros((64, 64)))), ["frame", "depth"]),
         (lambda b: b["frame"]["intrinsics"].update(fx=0), ["frame", "intrinsics", "fx"]),
