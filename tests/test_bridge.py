@@ -371,3 +371,21 @@ def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, rout
     out = proc.stdout
     assert "plan 0 for frame" in out and "plan 1 for frame" in out, out[-2000:]
     assert "status INCOMPLETE" in out and "(final=True)" in out, out[-2000:]  # tiny model: never done
+
+
+def test_robots_the_bridge_does_not_track_get_rate_limited_errors(orchestrator, router):
+    """A refused robot and one that only ever sends garbage: one error each per interval, not one per message."""
+    frame = convert.make_frame(np.zeros((16, 16, 3), np.uint8), None, None, sequence=1).SerializeToString()
+    with (bridge(orchestrator, router, max_robots=1, error_interval_s=30) as url,
+          listener(router, "status") as (session, seen)):
+        session.put(convert.robot_key("owner", "rgbd"), frame)  # the one robot the bridge has room for
+        wait_for(lambda: metric(url, "paca_bridge_frames_total", robot="owner") >= 1, 10, "the owner's frame")
+        for _ in range(20):
+            session.put(convert.robot_key("extra", "rgbd"), frame)  # no room: refused
+            session.put(convert.robot_key("junk9", "rgbd"), b"\xff\xfe not a frame")  # never tracked
+            time.sleep(0.02)
+        wait_for(lambda: statuses(seen, "extra") and statuses(seen, "junk9"), 10, "both errors")
+        time.sleep(1.0)  # the other 19 of each would have arrived by now
+    extra, junk = statuses(seen, "extra"), statuses(seen, "junk9")
+    assert len(extra) == 1 and "at most 1 robots" in extra[0].message, [s.message for s in extra]
+    assert len(junk) == 1 and "not an RGBDFrame" in junk[0].message, [s.message for s in junk]

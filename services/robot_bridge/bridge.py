@@ -14,7 +14,7 @@ import contextlib
 import logging
 import time
 import uuid
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
 
 import httpx
@@ -30,6 +30,7 @@ from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
 
 log = logging.getLogger("paca.robot_bridge")
+UNTRACKED_ERRORS = 1024  # (robot id, problem) pairs whose last error time is kept for untracked robots
 Publish = Callable[[str, bytes], None]
 
 
@@ -127,6 +128,9 @@ class Bridge:
         self.metrics = BridgeMetrics(metrics, settings.max_robots)
         self.publish: Publish = publish or (lambda key, data: None)
         self.robots: dict[str, Robot] = {}
+        # When each error was last sent to a robot the bridge does not track (refused, or only ever malformed):
+        # bounded, oldest first out, so one-off ids can neither flood the status keys nor grow this.
+        self._untracked_errors: OrderedDict[tuple[str, str], float] = OrderedDict()
         self.slots = FairSlots(settings.max_inflight)
         self.link_up_since: float | None = None
         self.orchestrator: tuple[bool, str] = (False, "orchestrator not asked yet")
@@ -281,6 +285,14 @@ class Bridge:
             robot.last_error[what] = now
             if len(robot.last_error) > 64:
                 robot.last_error.clear()
+        else:
+            key = (robot_id, what)
+            if now - self._untracked_errors.get(key, -1e9) < self.settings.error_interval_s:
+                return
+            self._untracked_errors[key] = now
+            self._untracked_errors.move_to_end(key)
+            while len(self._untracked_errors) > UNTRACKED_ERRORS:
+                self._untracked_errors.popitem(last=False)
         status = convert.make_status(robot_id, task_id, pb.STATE_ERROR, message)
         self._publish(robot_id, "status", status.SerializeToString())
 
