@@ -74,3 +74,30 @@ def test_a_new_goal_is_the_best_of_its_seeds(tiny):
     with pytest.raises(InputError) as err:
         rearrange(tiny, "apple", scene.rgb, goal_attempts=0)
     assert err.value.field == "goal_attempts"
+
+
+def test_goal_search_keeps_the_first_best_goal_and_stops_at_a_perfect_one_or_the_limit():
+    from paca.rearrange import GoalSearch
+
+    def u(reason: str, side: str = "real") -> Unmatched:
+        return Unmatched("apple", side, 0, reason)
+
+    search = GoalSearch(seed=5, attempts=4, objects=2)
+    assert search.next_seed == 5
+    assert not search.offer(5, "a", [u(NO_GOAL_INSTANCE), u(OFF_TABLE)])  # (2, 0): go on
+    assert search.next_seed == 6 and search.best == "a"
+    assert not search.offer(6, "b", [u(NO_GOAL_INSTANCE)])  # (1, 0): better
+    assert not search.offer(7, "c", [u(OFF_TABLE)])  # (1, 0): as good, the first is kept
+    assert search.best == "b" and search.best_score == (1, 0)
+    assert search.offer(8, "d", [u(NO_REAL_INSTANCE, "goal")])  # (0, 1): better, and the fourth: stop
+    assert search.best == "d" and search.generated == 4
+    assert search.warnings[0] == ("goal from seed 5 leaves 2 object(s) without a place and draws 0 extra; "
+                                  "generating one from seed 6")
+    assert len(search.warnings) == 3  # none for the last goal: no other was generated after it
+    done = GoalSearch(seed=2**63 - 1, attempts=3, objects=1)
+    assert done.offer(done.next_seed, "x", []) and done.best == "x" and done.generated == 1
+    wrapped = GoalSearch(seed=2**63 - 1, attempts=2, objects=1)
+    wrapped.offer(wrapped.next_seed, "y", [u(NO_GOAL_INSTANCE)])
+    assert wrapped.next_seed == 0  # seeds stay within the 63-bit range the APIs accept
+    with pytest.raises(InputError):
+        GoalSearch(seed=0, attempts=0, objects=1)
