@@ -163,7 +163,7 @@ def _check_raw(raw: pb.RawImage) -> None:
     field = "rgbd.depth.raw"
     dtype = _RAW_DTYPES.get(raw.encoding.lower())
     if dtype is None:
-        raise InputError(f"{field}.encoding", f"must be '16UC1' or '32FC1', got {raw.encoding!r}")
+        raise InputError(f"{field}.encoding", f"must be '16UC1', 'mono16' or '32FC1', got {raw.encoding!r}")
     if raw.width == 0 or raw.height == 0:
         raise InputError(field, f"is {raw.width}x{raw.height}: width and height must be positive")
     if raw.step < raw.width * dtype.itemsize:
