@@ -85,7 +85,7 @@ def enlarge(image: np.ndarray, factor: int) -> np.ndarray:
 
 def label(image: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.6) -> np.ndarray:
     """White text with a dark outline: legible on any picture."""
-    for colour, width in (((0, 0, 0), 4), ((255, 255, 255), 1)):
+    for colour, width in (((0, 0, 0), 5), ((255, 255, 255), 2 if scale > 0.7 else 1)):
         cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, width, cv2.LINE_AA)
     return image
 
@@ -101,7 +101,7 @@ def arrows(rgb: np.ndarray, moves: list[tuple[str, tuple[float, float], tuple[fl
         cv2.circle(out, p, 6 if big else 3, (255, 255, 0), -1)
         cv2.arrowedLine(out, p, q, (255, 255, 0), 2 if big else 1, cv2.LINE_AA, tipLength=0.15)
         if big:
-            label(out, word, (p[0] + 8, p[1] - 8))
+            label(out, word, (p[0] + 10, p[1] - 10), 0.9)
         else:
             cv2.putText(out, word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
     return out
