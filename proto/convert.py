@@ -38,8 +38,6 @@ FORBIDDEN_IN_ID = set("/*$?#")
 DEPTH_MM = 0.001  # DepthImage.scale for millimetres
 MAX_SEED = 2**63 - 1
 FINAL_STATES = (pb.STATE_DONE, pb.STATE_INCOMPLETE, pb.STATE_CANCELLED)
-# A STATE_ERROR whose message ends with one of these is transient: the task carries on.
-TRANSIENT_SUFFIXES = ("retrying", "waiting for the next frame")
 
 
 def check_robot_id(robot_id: str) -> str:
@@ -91,8 +89,17 @@ def mode_enum(mode: str) -> int:
     return pb.MODE_6DOF if mode == "6dof" else pb.MODE_3DOF
 
 
-def make_status(robot_id: str, task_id: str, state: int, message: str = "", progress: float = 0.0) -> pb.Status:
-    final = state in FINAL_STATES or (state == pb.STATE_ERROR and not message.endswith(TRANSIENT_SUFFIXES))
+def make_status(robot_id: str, task_id: str, state: int, message: str = "", progress: float = 0.0, *,
+                final: bool | None = None) -> pb.Status:
+    """A Status; DONE, INCOMPLETE and CANCELLED are final, and an ERROR says whether it is (`final`).
+
+    An ERROR may end its task (a refusal) or not (an outage being retried, a bad frame skipped): only
+    the sender knows which, so it must say so, and robots read the flag instead of the message.
+    """
+    if final is None:
+        if state == pb.STATE_ERROR:
+            raise ValueError("an ERROR status needs final=True (its task is over) or final=False (it goes on)")
+        final = state in FINAL_STATES
     return pb.Status(task_id=task_id, robot_id=robot_id, timestamp=timestamp(), state=state, message=message,
                      progress=float(min(max(progress, 0.0), 1.0)), final=final)
 

@@ -389,3 +389,25 @@ def test_robots_the_bridge_does_not_track_get_rate_limited_errors(orchestrator, 
     extra, junk = statuses(seen, "extra"), statuses(seen, "junk9")
     assert len(extra) == 1 and "at most 1 robots" in extra[0].message, [s.message for s in extra]
     assert len(junk) == 1 and "not an RGBDFrame" in junk[0].message, [s.message for s in junk]
+
+
+def test_a_refused_task_with_the_running_tasks_id_does_not_end_it(orchestrator, router):
+    """Finality is said, not guessed: the refusal of a bad Task that reuses the running id is not final for it."""
+    with bridge(orchestrator, router, max_iterations=1), listener(router, "status") as (session, seen):
+        sim = robot(router, "r9", seed=3).start()
+        try:
+            wait_for(lambda: any(s.state == pb.STATE_PLANNING for s in statuses(seen, "r9")), 60, "planning")
+            bad = pb.Task(task_id=sim.task.task_id, prompt=" ")  # an empty prompt: refused on arrival
+            session.put(convert.robot_key("r9", "task"), bad.SerializeToString())
+            refusal = wait_for(lambda: [s for s in statuses(seen, "r9") if "malformed task" in s.message], 20,
+                               "the refusal")
+            res = sim.wait(120)
+            # a bad Task of its own id is refused for good: that task is over before it began
+            session.put(convert.robot_key("r9", "task"), pb.Task(task_id="fresh", prompt=" ").SerializeToString())
+            fresh = wait_for(lambda: [s for s in statuses(seen, "r9") if s.task_id == "fresh"], 20, "its refusal")
+        finally:
+            sim.stop()
+    assert refusal[0].state == pb.STATE_ERROR and refusal[0].task_id == sim.task.task_id
+    assert refusal[0].final is False  # the running task goes on
+    assert res.final_state == "INCOMPLETE" and len(res.plans) == 2, res.statuses
+    assert fresh[0].state == pb.STATE_ERROR and fresh[0].final is True

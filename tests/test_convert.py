@@ -138,13 +138,16 @@ def test_response_to_plan():
 
 
 def test_status_and_finality():
-    s = convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator unavailable: refused, retrying", 2.0)
+    s = convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator unavailable: refused, retrying", 2.0,
+                            final=False)
     assert s.progress == 1.0 and not s.final
-    assert convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator refused the task: 422").final
+    assert convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator refused the task: 422", final=True).final
     assert convert.make_status("r1", "t", pb.STATE_INCOMPLETE).final
+    with pytest.raises(ValueError):  # an error must say whether its task is over: no guessing from its text
+        convert.make_status("r1", "t", pb.STATE_ERROR, "something, retrying")
     # the flag travels on the wire, so robots in any language read it instead of parsing messages
-    wire = pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator down, retrying")
-                                .SerializeToString())
+    wire = pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_ERROR, "orchestrator down, retrying",
+                                                    final=False).SerializeToString())
     assert wire.final is False
     assert pb.Status.FromString(convert.make_status("r1", "t", pb.STATE_DONE).SerializeToString()).final is True
     assert not convert.make_status("r1", "t", pb.STATE_PLANNED).final

@@ -259,7 +259,8 @@ class Bridge:
         if robot is None:
             if len(self.robots) >= self.settings.max_robots:
                 self._error_once(robot_id, "capacity", "",
-                                 f"the bridge serves at most {self.settings.max_robots} robots; message ignored")
+                                 f"the bridge serves at most {self.settings.max_robots} robots; message ignored",
+                                 final=True)
                 return None
             robot = self.robots[robot_id] = Robot(robot_id)
         return robot
@@ -268,14 +269,16 @@ class Bridge:
         self.metrics.malformed.labels(self._label(robot_id), channel).inc()
         log.warning("robot %s: malformed %s message: %s", robot_id, channel, exc)
         robot = self.robots.get(robot_id)
+        running = robot.task.task_id if robot is not None and robot.busy and robot.task is not None else None
         if channel == "rgbd":  # the robot's task, if any, goes on with its next frame
-            task_id = robot.task.task_id if robot is not None and robot.busy else ""
+            task_id, final = running or "", False
             message = f"malformed {channel} message: {exc}; waiting for the next frame"
-        else:
+        else:  # the refused task is over before it began; a running task of the same id is not
+            final = task_id != running
             message = f"malformed {channel} message: {exc}; task ignored"
-        self._error_once(robot_id, f"{channel}:{exc}", task_id, message)
+        self._error_once(robot_id, f"{channel}:{exc}", task_id, message, final=final)
 
-    def _error_once(self, robot_id: str, what: str, task_id: str, message: str) -> None:
+    def _error_once(self, robot_id: str, what: str, task_id: str, message: str, *, final: bool) -> None:
         """An error status, at most once per `error_interval_s` for the same problem, so floods stay small."""
         robot = self.robots.get(robot_id)
         now = time.monotonic()
@@ -293,7 +296,7 @@ class Bridge:
             self._untracked_errors.move_to_end(key)
             while len(self._untracked_errors) > UNTRACKED_ERRORS:
                 self._untracked_errors.popitem(last=False)
-        status = convert.make_status(robot_id, task_id, pb.STATE_ERROR, message)
+        status = convert.make_status(robot_id, task_id, pb.STATE_ERROR, message, final=final)
         self._publish(robot_id, "status", status.SerializeToString())
 
     def _publish(self, robot_id: str, channel: str, data: bytes) -> None:
@@ -305,15 +308,16 @@ class Bridge:
     def _send(self, robot: Robot, status: pb.Status) -> None:
         self._publish(robot.id, "status", status.SerializeToString())
 
-    def _status(self, robot: Robot, task: pb.Task, state: int, message: str, progress: float = 0.0) -> None:
-        status = convert.make_status(robot.id, task.task_id, state, message, progress)
+    def _status(self, robot: Robot, task: pb.Task, state: int, message: str, progress: float = 0.0, *,
+                final: bool | None = None) -> None:
+        status = convert.make_status(robot.id, task.task_id, state, message, progress, final=final)
         if robot.task is task:
             robot.last_status = status
         log.info("robot %s task %s: %s %s", robot.id, task.task_id, convert.state_name(state), message)
         self._send(robot, status)
 
     def _end(self, robot: Robot, task: pb.Task, state: int, message: str) -> None:
-        self._status(robot, task, state, message, progress=1.0)
+        self._status(robot, task, state, message, progress=1.0, final=True)
         robot.ended.append(task.task_id)
         self.metrics.outcomes.labels(convert.state_name(state)).inc()
 
@@ -339,7 +343,7 @@ class Bridge:
                     answered = number
                     self.metrics.malformed.labels(self._label(robot.id), "rgbd").inc()
                     self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
-                                 "waiting for the next frame")
+                                 "waiting for the next frame", final=False)
                     continue
                 body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps,
                                                  goal_attempts=s.goal_attempts)
@@ -423,7 +427,7 @@ class Bridge:
                 self.slots.release(holder)
             self.metrics.orchestrator_errors.labels(reason).inc()
             self._status(robot, task, pb.STATE_ERROR,
-                         f"orchestrator unavailable: {why} (next try in {delay:.1f} s), retrying")
+                         f"orchestrator unavailable: {why} (next try in {delay:.1f} s), retrying", final=False)
             await asyncio.sleep(delay)
             delay = min(delay * 2, s.retry_max_s)
 
