@@ -38,6 +38,11 @@ def hough_line_map(rgb: np.ndarray, height: int, width: int, canny: tuple[int, i
     found = cv2.HoughLinesP(edges, rho=1, theta=np.pi / 180, threshold=max(10, side // 16),
                             minLineLength=max(4, int(min_length * side)), maxLineGap=max(1, int(max_gap * side)))
     segments = np.zeros((0, 4), dtype=np.int32) if found is None else found.reshape(-1, 4).astype(np.int32)
+    return draw_lines(segments, height, width)
+
+
+def draw_lines(segments: np.ndarray, height: int, width: int) -> LineMap:
+    """Segments (x1, y1, x2, y2) as thin white lines on black."""
     out = np.zeros((height, width, 3), dtype=np.uint8)
     for x1, y1, x2, y2 in segments:
         cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), (255, 255, 255), 1, cv2.LINE_8)
@@ -62,8 +67,4 @@ def framed_line_map(work_rgb: np.ndarray, framing: Framing) -> LineMap:
         return (np.abs(values - edge) <= 2).all(axis=1)
 
     bar = along(ys, y0) | along(ys, y1 - 1) | along(xs, x0) | along(xs, x1 - 1)
-    segments = seg[~bar]
-    out = np.zeros_like(lines.image)
-    for a, b, c, d in segments:
-        cv2.line(out, (int(a), int(b)), (int(c), int(d)), (255, 255, 255), 1, cv2.LINE_8)
-    return LineMap(image=out, segments=segments)
+    return draw_lines(seg[~bar], side, side)

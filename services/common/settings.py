@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from paca.models import ModelSpec
+from proto.http import Fit
 
 
 class ServiceSettings(BaseSettings):
@@ -32,7 +31,7 @@ class ModelServiceSettings(ServiceSettings):
     request_timeout_s: float = Field(300.0, gt=0)
     max_side: int = Field(1024, ge=64, description="largest working size a request may ask for")
     work_size: int | None = Field(None, gt=0, description="side the model runs at; default its native size")
-    fit: Literal["crop", "pad"] = Field("crop", description="how a frame becomes the working square")
+    fit: Fit = Field("crop", description="how a frame becomes the working square")
     warmup: bool = True
 
     def model_spec(self) -> ModelSpec:
