@@ -28,6 +28,11 @@ def scope(deadline: float | None) -> Iterator[None]:
         _DEADLINE.reset(token)
 
 
+def current() -> float | None:
+    """The deadline of this context, if any (`time.monotonic()`)."""
+    return _DEADLINE.get()
+
+
 def check() -> None:
     deadline = _DEADLINE.get()
     if deadline is not None and time.monotonic() > deadline:

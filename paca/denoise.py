@@ -1,4 +1,4 @@
-"""One denoising pass through a diffusers pipeline with cross-attention capture.
+"""One denoising pass with cross-attention capture, as a job of the step scheduler.
 
 Thread A (goal generation) and thread B (reconstruction of the inverted real scene) both end here,
 so both representations come from the same capture code.
@@ -12,9 +12,10 @@ import numpy as np
 import torch
 from PIL import Image
 
-from paca.attention import AttentionStore, capture_cross_attention, map_words_to_tokens
+from paca.attention import AttentionStore, map_words_to_tokens
 from paca.attention.capture import default_record_steps
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation, joint_representation
+from paca.batching import DenoiseJob, Program, forward_schedule, run_program
 from paca.errors import InputError
 from paca.framing import Framing
 from paca.limits import check_record_steps
@@ -41,7 +42,30 @@ def pipeline_for(models: Models, mode: str):
     return models.sd
 
 
-def denoise_with_capture(
+def control_tensor(models: Models, control: Image.Image, height: int, width: int) -> torch.Tensor:
+    """The ControlNet condition as the ControlNet pipeline prepares it, one copy (a job repeats it per row)."""
+    return models.controlnet.prepare_image(image=control, width=width, height=height, batch_size=1,
+                                           num_images_per_prompt=1, device=models.device, dtype=models.dtype,
+                                           do_classifier_free_guidance=False, guess_mode=False)
+
+
+def text_embeds(models: Models, mode: str, prompt: str, cfg: bool,
+                prompt_embeds: torch.Tensor | None = None) -> torch.Tensor:
+    """(1, L, D), or (2, L, D) as [uncond, cond] with guidance: how diffusers' pipelines batch the text."""
+    pipe = pipeline_for(models, mode)
+    cond, uncond = pipe.encode_prompt(None if prompt_embeds is not None else prompt, models.device, 1, cfg,
+                                      prompt_embeds=prompt_embeds)
+    return torch.cat([uncond, cond]) if cfg else cond
+
+
+def decode(models: Models, latents: torch.Tensor, generator: torch.Generator | None = None) -> np.ndarray:
+    """z_0 -> uint8 image, as the pipelines decode it (no safety checker: every image denormalised)."""
+    pipe = models.sd
+    image = pipe.vae.decode(latents / pipe.vae.config.scaling_factor, return_dict=False, generator=generator)[0]
+    return to_uint8(pipe.image_processor.postprocess(image, output_type="np", do_denormalize=[True])[0])
+
+
+def denoise_program(
     models: Models,
     mode: str,
     prompt: str,
@@ -56,29 +80,32 @@ def denoise_with_capture(
     prompt_embeds: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
     capture: CaptureOptions | None = None,
-) -> tuple[np.ndarray, dict[str, Representation]]:
-    """Run the pipeline once; return the uint8 image and each object's representation."""
+    kind: str = "generate",
+) -> Program[tuple[np.ndarray, dict[str, Representation]]]:
+    """One denoising pass with capture, as a program of the step scheduler (see `paca.batching`).
+
+    The same computation as the diffusers pipeline called with these arguments (DDIM, eta = 0, the
+    ControlNet at scale 1 in 6-DoF), written as one job so it can share UNet calls with others.
+    Returns the uint8 image and each object's representation.
+    """
     capture = capture or CaptureOptions()
     pipe = pipeline_for(models, mode)
     words = map_words_to_tokens(pipe.tokenizer, prompt, objects)
     record = capture.record_steps or default_record_steps(steps)
     check_record_steps(tuple(record), steps)
     f = models.vae_scale_factor
-    # diffusers runs classifier-free guidance exactly when guidance_scale > 1.
-    store = AttentionStore(words, record, (height // f, width // f), (height, width),
-                           cfg=guidance_scale > 1.0, layer_factors=capture.layer_factors or models.layer_factors)
-    kwargs = dict(num_inference_steps=steps, guidance_scale=guidance_scale, height=height, width=width,
-                  generator=generator, latents=latents, output_type="np",
-                  callback_on_step_end=store.on_step_end)
-    if prompt_embeds is not None:
-        kwargs["prompt_embeds"] = prompt_embeds
-    else:
-        kwargs["prompt"] = prompt
-    if mode == "6dof":
-        kwargs["image"] = control
-    with torch.inference_mode(), capture_cross_attention(pipe.unet, store):
-        out = pipe(**kwargs)
-    image = to_uint8(out.images[0])
+    cfg = guidance_scale > 1.0
+    store = AttentionStore(words, record, (height // f, width // f), (height, width), cfg=cfg,
+                           layer_factors=capture.layer_factors or models.layer_factors)
+    with torch.inference_mode():
+        embeds = text_embeds(models, mode, prompt, cfg, prompt_embeds)
+        start = pipe.prepare_latents(1, pipe.unet.config.in_channels, height, width, embeds.dtype, models.device,
+                                     generator, latents)
+        cond = control_tensor(models, control, height, width) if mode == "6dof" else None
+    job = yield DenoiseJob(latents=start, schedule=forward_schedule(pipe.scheduler.config, steps), embeds=embeds,
+                           guidance_scale=guidance_scale, control=cond, store=store, kind=kind)
+    with torch.inference_mode():
+        image = decode(models, job.latents, generator)
     mid, final = store.normalized(record[0]), store.normalized(record[1])
     reps = {
         w.word: joint_representation(mid[0, i].cpu().numpy(), final[0, i].cpu().numpy(),
@@ -86,6 +113,12 @@ def denoise_with_capture(
         for i, w in enumerate(words)
     }
     return image, reps
+
+
+def denoise_with_capture(models: Models, mode: str, prompt: str, objects: list[str],
+                         **kwargs) -> tuple[np.ndarray, dict[str, Representation]]:
+    """`denoise_program` run alone, to the end, on this thread."""
+    return run_program(models, denoise_program(models, mode, prompt, objects, **kwargs))
 
 
 def frame_representations(reps: dict[str, Representation], framing: Framing,

@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 
 from paca.attention.tokens import split_objects
+from paca.batching import run_programs
 from paca.errors import InputError
 from paca.framing import FIT
-from paca.goal import GoalResult, generate_goal
+from paca.goal import GoalResult, generate_goal, goal_program
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS
 from paca.matching import (
     DEPTH_UNALIGNED,
@@ -31,7 +32,7 @@ from paca.matching import (
     match,
 )
 from paca.models import Models
-from paca.real import RealResult, invert_real
+from paca.real import RealResult, real_program
 
 TRANSLATION_M = 0.02
 TRANSLATION_PX = 6.0
@@ -171,8 +172,14 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
         raise InputError("rgb", f"is {rgb.shape[1]}x{rgb.shape[0]}, the kept goal's frame "
                                 f"{goal.image.shape[1]}x{goal.image.shape[0]}: re-observe with the same camera")
     t0 = time.perf_counter()
-    real = invert_real(models, rgb, prompt, objects, mode=mode, steps=steps, work_size=work_size, fit=fit)
-    timings = {"invert": time.perf_counter() - t0, "generate": 0.0, "match": 0.0}
+    goal_args = dict(mode=mode, image=rgb, steps=steps, depth=mode == "6dof", work_size=work_size, fit=fit)
+    search = GoalSearch(seed, goal_attempts, len(objects)) if goal is None else None
+    # Thread A's first goal and thread B run as two programs of one scheduler, sharing UNet calls.
+    programs = [real_program(models, rgb, prompt, objects, mode=mode, steps=steps, work_size=work_size, fit=fit)]
+    if search is not None:
+        programs.append(goal_program(models, prompt, objects, seed=search.next_seed, **goal_args))
+    real, *first = run_programs(models, programs)
+    timings = {"invert": sum(real.timings.values()), "generate": 0.0, "match": 0.0}
     real_reps = {w: {"region": r.region, "core": r.core} for w, r in real.objects.items()}
 
     def matched(g: GoalResult) -> MatchResult:
@@ -184,16 +191,13 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
         return out
 
     warnings: list[str] = []
-    if goal is not None:
+    if search is None:
         result = matched(goal)
     else:
-        search = GoalSearch(seed, goal_attempts, len(objects))
         finished = False
         while not finished:
-            s = time.perf_counter()
-            g = generate_goal(models, prompt, objects, seed=search.next_seed, mode=mode, image=rgb, steps=steps,
-                              depth=mode == "6dof", work_size=work_size, fit=fit)
-            timings["generate"] += time.perf_counter() - s
+            g = first.pop() if first else generate_goal(models, prompt, objects, seed=search.next_seed, **goal_args)
+            timings["generate"] += sum(g.timings.values())
             m = matched(g)
             finished = search.offer(g.seed, (g, m), m.unmatched)
         goal, result = search.best

@@ -142,12 +142,19 @@ class AttentionStore:
         return (m - lo) / (hi - lo).clamp_min(1e-12)
 
 
-class CrossAttentionCapture(AttnProcessor2_0):
-    """SDPA for the output; the probabilities beside it when the store asks for this layer."""
+Recorder = tuple[AttentionStore, slice]  # a store and the rows of the batch that are its job's
 
-    def __init__(self, store: AttentionStore) -> None:
+
+class CrossAttentionCapture(AttnProcessor2_0):
+    """SDPA for the output; the probabilities beside it for each store that asks for this layer now.
+
+    A batch may hold the rows of several jobs (the step scheduler's); each recorder names its rows,
+    and only those rows' probabilities are computed, with that job's own words and steps.
+    """
+
+    def __init__(self, recorders: AttentionStore | list[Recorder]) -> None:
         super().__init__()
-        self.store = store
+        self.recorders = [(recorders, slice(None))] if isinstance(recorders, AttentionStore) else list(recorders)
 
     def __call__(
         self,
@@ -160,13 +167,16 @@ class CrossAttentionCapture(AttnProcessor2_0):
         **kwargs,
     ) -> torch.Tensor:
         if encoder_hidden_states is not None and hidden_states.ndim == 3:
-            factor = self.store.wants(hidden_states.shape[1])
-            if factor is not None:
-                self._record(attn, hidden_states, encoder_hidden_states, attention_mask, factor)
+            for store, rows in self.recorders:
+                factor = store.wants(hidden_states.shape[1])
+                if factor is not None:
+                    mask = None if attention_mask is None else attention_mask[rows]
+                    self._record(store, attn, hidden_states[rows], encoder_hidden_states[rows], mask, factor)
         return super().__call__(attn, hidden_states, encoder_hidden_states, attention_mask, temb, *args, **kwargs)
 
+    @staticmethod
     @torch.no_grad()
-    def _record(self, attn: Attention, hidden_states: torch.Tensor, context: torch.Tensor,
+    def _record(store: AttentionStore, attn: Attention, hidden_states: torch.Tensor, context: torch.Tensor,
                 attention_mask: torch.Tensor | None, factor: int) -> None:
         batch = hidden_states.shape[0]
         if attn.group_norm is not None:
@@ -178,7 +188,7 @@ class CrossAttentionCapture(AttnProcessor2_0):
         query = attn.head_to_batch_dim(attn.to_q(hidden_states))
         key = attn.head_to_batch_dim(attn.to_k(context))
         probs = attn.get_attention_scores(query, key, attention_mask)
-        self.store.add(probs, batch=batch, heads=attn.heads, factor=factor)
+        store.add(probs, batch=batch, heads=attn.heads, factor=factor)
 
 
 def is_cross_attention(name: str) -> bool:
@@ -186,14 +196,22 @@ def is_cross_attention(name: str) -> bool:
 
 
 @contextmanager
-def capture_cross_attention(unet, store: AttentionStore) -> Iterator[AttentionStore]:
-    """Swap every `attn2` processor for a capturing one; restore the originals afterwards."""
+def capture_cross_attention(unet, recorders: AttentionStore | list[Recorder]) -> Iterator[None]:
+    """Swap every `attn2` processor for a capturing one; restore the originals afterwards.
+
+    One store: a whole diffusers pipeline call runs inside, the store started and stopped with it.
+    (store, rows) pairs: one step of the step scheduler's batch; the stores live across many swaps,
+    one per recorded step, and their jobs start and stop them.
+    """
     original = unet.attn_processors
-    capture = CrossAttentionCapture(store)
+    capture = CrossAttentionCapture(recorders)
+    whole = isinstance(recorders, AttentionStore)
     unet.set_attn_processor({n: (capture if is_cross_attention(n) else p) for n, p in original.items()})
-    store.start()
+    if whole:
+        recorders.start()
     try:
-        yield store
+        yield
     finally:
-        store.stop()
+        if whole:
+            recorders.stop()
         unet.set_attn_processor(original)

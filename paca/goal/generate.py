@@ -11,7 +11,8 @@ from PIL import Image
 
 from paca.attention.representation import Representation
 from paca.attention.tokens import map_words_to_tokens
-from paca.denoise import CaptureOptions, denoise_with_capture, frame_representations, pipeline_for
+from paca.batching import Program, run_program
+from paca.denoise import CaptureOptions, denoise_program, frame_representations, pipeline_for
 from paca.errors import InputError
 from paca.framing import FIT, Framing
 from paca.goal.lines import LineMap, framed_line_map
@@ -66,7 +67,7 @@ def check_goal_args(models: Models, prompt: str, objects: list[str], mode: str, 
     return framing
 
 
-def generate_goal(
+def goal_program(
     models: Models,
     prompt: str,
     objects: list[str],
@@ -83,12 +84,8 @@ def generate_goal(
     max_side: int = 1024,
     work_size: int | None = None,
     fit: str = FIT,
-) -> GoalResult:
-    """The goal for a frame of `height` x `width` (default: `image`'s size, else the working size).
-
-    It is drawn at `work_size` (default: the model's native size) as the frame fitted by `fit`
-    would be seen, and returned on the frame's pixels, so its masks and depth overlay the frame.
-    """
+) -> Program[GoalResult]:
+    """`generate_goal` as a program of the step scheduler: the services run many at once."""
     framing = check_goal_args(models, prompt, objects, mode, image, steps, guidance_scale, height, width, max_side,
                               work_size, fit)
     side = framing.work
@@ -105,10 +102,10 @@ def generate_goal(
                             "perspective is not constrained by the camera")
         control = Image.fromarray(line_map.image)
     t0 = time.perf_counter()
-    goal, reps = denoise_with_capture(models, mode, prompt, objects, steps=steps,
-                                      guidance_scale=guidance_scale, height=side, width=side,
-                                      control=control, generator=torch.Generator("cpu").manual_seed(seed),
-                                      capture=capture)
+    goal, reps = yield from denoise_program(models, mode, prompt, objects, steps=steps,
+                                            guidance_scale=guidance_scale, height=side, width=side,
+                                            control=control, generator=torch.Generator("cpu").manual_seed(seed),
+                                            capture=capture, kind="generate")
     timings["generate"] = time.perf_counter() - t0
     depth_map = None
     if depth:
@@ -122,3 +119,13 @@ def generate_goal(
         depth_map = None if depth_map is None else framing.to_frame(depth_map, fill=np.nan)
     return GoalResult(image=goal, seed=seed, objects=reps, line_map=line_map, depth=depth_map, framing=framing,
                       timings=timings, warnings=warnings)
+
+
+def generate_goal(models: Models, prompt: str, objects: list[str], **kwargs) -> GoalResult:
+    """The goal for a frame of `height` x `width` (default: `image`'s size, else the working size).
+
+    It is drawn at `work_size` (default: the model's native size) as the frame fitted by `fit`
+    would be seen, and returned on the frame's pixels, so its masks and depth overlay the frame.
+    Keywords are `goal_program`'s.
+    """
+    return run_program(models, goal_program(models, prompt, objects, **kwargs))
