@@ -45,12 +45,15 @@ x-model-env: &model-env
   PACA_MODEL: ${PACA_MODEL:-stable-diffusion-v1-5/stable-diffusion-v1-5}
   PACA_DEVICE: ${PACA_DEVICE:-auto}
   # Passed through when set on the host, else the settings default (a key with no value is left unset):
-  # ControlNet and Marigold depth weights (default: the ones that go with PACA_MODEL), dtype, queue, warm-up.
+  # ControlNet and Marigold depth weights (default: the ones that go with PACA_MODEL), dtype, queue, batching
+  # (rows per UNet call; 1 = one request at a time), torch.compile of the UNet, warm-up.
   PACA_CONTROLNET_MODEL:
   PACA_DEPTH_MODEL:
   PACA_DTYPE:
   PACA_WEIGHTS_SEED:
   PACA_QUEUE_SIZE:
+  PACA_MAX_BATCH:
+  PACA_COMPILE:
   PACA_MAX_SIDE:
   PACA_WARMUP:
 

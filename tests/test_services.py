@@ -185,7 +185,7 @@ class Blocker:
 
 
 def test_full_queue_is_429_and_late_request_is_504():
-    engine = Engine(SPEC, queue_size=0)
+    engine = Engine(SPEC, queue_size=0, max_batch=1)
     settings = GeneratorSettings(device="cpu", queue_size=0, request_timeout_s=0.5, warmup=False)
     app = generator_app(settings, engine)
     with live_server(app) as url:
@@ -210,7 +210,7 @@ def test_out_of_memory_fails_the_request_not_the_process(stack, monkeypatch):
     def oom(*a, **k):
         raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 20.00 GiB")
 
-    monkeypatch.setattr(routes, "generate_goal", oom)
+    monkeypatch.setattr(routes, "goal_program", oom)
     r = httpx.post(g + "/v1/generate", json=GEN_OK, timeout=30)
     assert r.status_code == 503 and "out of memory" in r.json()["detail"]
     monkeypatch.undo()

@@ -1,12 +1,12 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
-from paca.real import RealResult, invert_real
+from paca.real import RealResult, real_program
 from paca.real.inversion import check_invert_args
 from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
 from services.common.engine import NotReady
@@ -28,7 +28,7 @@ def _response(result: RealResult, req: InvertRequest) -> InvertResponse:
 
 
 @router.post("/invert")
-async def invert(req: InvertRequest, engine: EngineDep, settings: SettingsDep) -> InvertResponse:
+async def invert(req: InvertRequest, request: Request, engine: EngineDep, settings: SettingsDep) -> InvertResponse:
     """The real scene's representation: DDIM inversion, then reconstruction with capture, at the working
     size; the results are on the frame's pixels."""
     if engine.models is None:
@@ -40,7 +40,8 @@ async def invert(req: InvertRequest, engine: EngineDep, settings: SettingsDep) -
                 fit=req.fit or settings.fit)
     check_invert_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
-    result = await engine.run(lambda m: invert_real(m, capture=capture, **args), settings.request_timeout_s)
+    result = await engine.run(lambda m: real_program(m, capture=capture, **args), settings.request_timeout_s,
+                              disconnected=request.is_disconnected)
     return await run_in_threadpool(_response, result, req)
 
 

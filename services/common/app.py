@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import time
 import uuid
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from typing import Any
 
 import httpx
@@ -24,9 +24,11 @@ from prometheus_client import (
     Histogram,
     generate_latest,
 )
+from starlette.datastructures import Headers, MutableHeaders
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from paca.errors import InputError
-from services.common.engine import DeadlineExceeded, NotReady, QueueFull, ResourceExhausted
+from services.common.engine import ClientGone, DeadlineExceeded, NotReady, QueueFull, ResourceExhausted
 
 log = logging.getLogger("paca.http")
 REQUEST_ID = "X-Request-ID"
@@ -45,6 +47,28 @@ class Metrics:
                            ["service"], registry=self.registry)
         self.failures = Counter("paca_failures_total", "requests refused or failed, by reason",
                                 ["service", "reason"], registry=self.registry)
+
+    def engine_metrics(self, engine) -> None:
+        """The step scheduler's figures for a model service (the engine's, when two services share one)."""
+        rows = Histogram("paca_unet_batch_rows", "rows in each UNet call of the step scheduler", ["service"],
+                         registry=self.registry, buckets=(1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64))
+        tick = Histogram("paca_engine_tick_seconds", "time of one scheduler tick (one batched denoising step)",
+                         ["service"], registry=self.registry,
+                         buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5))
+        wait = Histogram("paca_engine_queue_wait_seconds", "time from a request's arrival to its first step",
+                         ["service"], registry=self.registry,
+                         buckets=(0.001, 0.01, 0.05, 0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300))
+        flight = Gauge("paca_engine_jobs_in_flight", "requests whose denoising jobs the scheduler holds",
+                       ["service"], registry=self.registry)
+        flight.labels(self.service).set_function(lambda: engine.in_flight)
+        rows_s, tick_s, wait_s = rows.labels(self.service), tick.labels(self.service), wait.labels(self.service)
+
+        def ticked(stats) -> None:
+            rows_s.observe(stats.rows)
+            tick_s.observe(stats.seconds)
+
+        engine.on_tick.append(ticked)
+        engine.on_wait.append(wait_s.observe)
 
 
 def response_detail(r: httpx.Response) -> Any:
@@ -69,6 +93,47 @@ def field_errors(field: str, message: str, kind: str = "value_error") -> list[di
     return [{"loc": loc, "msg": message, "type": kind}]
 
 
+class RequestIdAndMetrics:
+    """Request ids, counts, latency and the access log, as plain ASGI middleware.
+
+    Not `@app.middleware("http")`: Starlette's BaseHTTPMiddleware wraps `receive`, and behind it
+    `request.is_disconnected()` never reports a client that left, so abandoned inference would run on.
+    """
+
+    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        rid = Headers(scope=scope).get(REQUEST_ID) or uuid.uuid4().hex
+        scope.setdefault("state", {})["request_id"] = rid
+        status = [500]
+
+        async def send_with_id(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                status[0] = message["status"]
+                MutableHeaders(scope=message).append(REQUEST_ID, rid)
+            await send(message)
+
+        m, t0 = self.metrics, time.perf_counter()
+        try:
+            await self.app(scope, receive, send_with_id)
+        except Exception:
+            path = getattr(scope.get("route"), "path", "unmatched")
+            m.requests.labels(m.service, path, "500").inc()
+            log.exception("%s %s %s 500 request_id=%s", m.service, scope["method"], path, rid)
+            raise
+        path = getattr(scope.get("route"), "path", "unmatched")
+        elapsed = time.perf_counter() - t0
+        m.requests.labels(m.service, path, str(status[0])).inc()
+        m.latency.labels(m.service, path).observe(elapsed)
+        if path.startswith("/v1/"):
+            log.info("%s %s %s %d %.3fs request_id=%s", m.service, scope["method"], path, status[0], elapsed, rid)
+
+
 def install(app: FastAPI, metrics: Metrics, ready: Callable[[], tuple[bool, str]]) -> None:
     """Health routes, middleware and exception handlers shared by every service."""
     app.state.metrics = metrics
@@ -87,28 +152,7 @@ def install(app: FastAPI, metrics: Metrics, ready: Callable[[], tuple[bool, str]
     async def metrics_route() -> Response:
         return PlainTextResponse(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
-    @app.middleware("http")
-    async def request_id_and_metrics(request: Request, call_next: Callable[[Request], Awaitable[Response]]):
-        rid = request.headers.get(REQUEST_ID) or uuid.uuid4().hex
-        request.state.request_id = rid
-        t0 = time.perf_counter()
-        try:
-            response = await call_next(request)
-        except Exception:
-            path = getattr(request.scope.get("route"), "path", "unmatched")
-            metrics.requests.labels(metrics.service, path, "500").inc()
-            log.exception("%s %s %s 500 request_id=%s", metrics.service, request.method, path, rid)
-            raise
-        route = request.scope.get("route")
-        path = getattr(route, "path", "unmatched")
-        elapsed = time.perf_counter() - t0
-        metrics.requests.labels(metrics.service, path, str(response.status_code)).inc()
-        metrics.latency.labels(metrics.service, path).observe(elapsed)
-        response.headers[REQUEST_ID] = rid
-        if path.startswith("/v1/"):
-            log.info("%s %s %s %d %.3fs request_id=%s", metrics.service, request.method, path,
-                     response.status_code, elapsed, rid)
-        return response
+    app.add_middleware(RequestIdAndMetrics, metrics=metrics)
 
     def fail(reason: str, status: int, detail) -> JSONResponse:
         metrics.failures.labels(metrics.service, reason).inc()
@@ -130,6 +174,10 @@ def install(app: FastAPI, metrics: Metrics, ready: Callable[[], tuple[bool, str]
     @app.exception_handler(DeadlineExceeded)
     async def on_deadline(request: Request, exc: DeadlineExceeded) -> JSONResponse:
         return fail("deadline", 504, f"{metrics.service} inference: {exc}")
+
+    @app.exception_handler(ClientGone)
+    async def on_client_gone(request: Request, exc: ClientGone) -> JSONResponse:
+        return fail("client_gone", 499, f"{metrics.service} inference: {exc}")
 
     @app.exception_handler(ResourceExhausted)
     async def on_oom(request: Request, exc: ResourceExhausted) -> JSONResponse:

@@ -27,9 +27,11 @@ def warm(models: Models) -> None:
 
 def model_app(name: str, settings: ModelServiceSettings, engine: Engine | None, depth: bool,
               routes: Callable[[FastAPI], None], version: str = "0.1.0") -> FastAPI:
-    engine = engine or shared_engine(settings.model_spec(), settings.queue_size)
+    engine = engine or shared_engine(settings.model_spec(), settings.queue_size, settings.max_batch,
+                                     settings.compile_backend if settings.compile else None)
     metrics = Metrics(name)
     engine.on_queue_change.append(lambda n: metrics.queue.labels(name).set(n))
+    metrics.engine_metrics(engine)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

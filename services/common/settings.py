@@ -5,6 +5,7 @@ from __future__ import annotations
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from paca.batching import MAX_BATCH
 from paca.models import ModelSpec
 from proto.http import Fit
 
@@ -27,7 +28,12 @@ class ModelServiceSettings(ServiceSettings):
     device: str = "auto"
     dtype: str = "auto"
     weights_seed: int = 0
-    queue_size: int = Field(4, ge=0, description="requests waiting behind the one running")
+    queue_size: int = Field(4, ge=0, description="requests waiting beyond the max_batch rows that run together")
+    max_batch: int = Field(MAX_BATCH, ge=1, description="rows per UNet call of the step scheduler "
+                                                         "(a goal takes 2, an inversion 1); 1 runs one request "
+                                                         "at a time")
+    compile: bool = Field(False, description="torch.compile the UNet (steps that record attention stay eager)")
+    compile_backend: str = "inductor"
     request_timeout_s: float = Field(300.0, gt=0)
     max_side: int = Field(1024, ge=64, description="largest working size a request may ask for")
     work_size: int | None = Field(None, gt=0, description="side the model runs at; default its native size")

@@ -1,12 +1,12 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
-from paca.goal import GoalResult, generate_goal
+from paca.goal import GoalResult, goal_program
 from paca.goal.generate import check_goal_args
 from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
 from services.common.engine import NotReady
@@ -29,7 +29,8 @@ def _response(result: GoalResult, req: GenerateRequest) -> GenerateResponse:
 
 
 @router.post("/generate")
-async def generate(req: GenerateRequest, engine: EngineDep, settings: SettingsDep) -> GenerateResponse:
+async def generate(req: GenerateRequest, request: Request, engine: EngineDep,
+                   settings: SettingsDep) -> GenerateResponse:
     """The goal scene for a prompt (3dof) or a prompt and the real RGB's line map (6dof), drawn at the
     working size; the results are on the frame's pixels."""
     if engine.models is None:
@@ -42,8 +43,8 @@ async def generate(req: GenerateRequest, engine: EngineDep, settings: SettingsDe
     check_goal_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await engine.run(
-        lambda m: generate_goal(m, seed=req.seed, depth=req.return_depth, capture=capture, **args),
-        settings.request_timeout_s)
+        lambda m: goal_program(m, seed=req.seed, depth=req.return_depth, capture=capture, **args),
+        settings.request_timeout_s, disconnected=request.is_disconnected)
     return await run_in_threadpool(_response, result, req)
 
 
