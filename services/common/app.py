@@ -6,10 +6,11 @@ for 422; other failures answer `{"detail": "..."}` naming the part that failed.
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import httpx
@@ -134,7 +135,8 @@ class RequestIdAndMetrics:
             log.info("%s %s %s %d %.3fs request_id=%s", m.service, scope["method"], path, status[0], elapsed, rid)
 
 
-def install(app: FastAPI, metrics: Metrics, ready: Callable[[], tuple[bool, str]]) -> None:
+def install(app: FastAPI, metrics: Metrics,
+            ready: Callable[[], tuple[bool, str]] | Callable[[], Awaitable[tuple[bool, str]]]) -> None:
     """Health routes, middleware and exception handlers shared by every service."""
     app.state.metrics = metrics
 
@@ -144,7 +146,7 @@ def install(app: FastAPI, metrics: Metrics, ready: Callable[[], tuple[bool, str]
 
     @app.get("/readyz", tags=["health"])
     async def readyz() -> JSONResponse:
-        ok, why = ready()
+        ok, why = await ready() if inspect.iscoroutinefunction(ready) else ready()
         return JSONResponse({"status": "ready" if ok else "not ready", "service": metrics.service,
                              "detail": why}, status_code=200 if ok else 503)
 

@@ -234,19 +234,12 @@ def create_app(settings: OrchestratorSettings | None = None) -> FastAPI:
     app = FastAPI(title="PACA orchestrator", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
     metrics = Metrics("orchestrator")
-    state = {"ready": (False, "starting")}
 
-    async def refresh() -> None:
+    async def ready() -> tuple[bool, str]:
         checks = await asyncio.gather(*(c.ready() for c in app.state.clients.all()))
-        state["ready"] = (all(ok for ok, _ in checks), "; ".join(d for _, d in checks))
+        return all(ok for ok, _ in checks), "; ".join(d for _, d in checks)
 
-    @app.middleware("http")
-    async def readiness(request: Request, call_next):
-        if request.url.path == "/readyz":
-            await refresh()
-        return await call_next(request)
-
-    install(app, metrics, lambda: state["ready"])
+    install(app, metrics, ready)
 
     @app.exception_handler(DependencyRejected)
     async def on_rejected(request: Request, exc: DependencyRejected) -> JSONResponse:
