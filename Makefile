@@ -33,6 +33,7 @@ bench: setup
 	$(BIN)/python bench/matching.py --markdown
 	$(BIN)/python bench/e2e.py
 	$(BIN)/python bench/frames.py
+	$(BIN)/python bench/serving.py
 	$(BIN)/python bench/toy.py --markdown
 
 clean:

@@ -82,7 +82,8 @@ def test_concurrent_requests_share_calls_and_give_what_they_give_alone(stack):
     # alone: 10 + 12 + 10 + 10 calls; together the three requests share most of them
     assert rows == 2 * 10 + 2 * 12 + 10 + 10
     assert calls < 42 and rows / calls > 1.5, (calls, rows)
-    assert metric(after, "paca_engine_queue_wait_seconds_count") > metric(before, "paca_engine_queue_wait_seconds_count")
+    waits = "paca_engine_queue_wait_seconds_count"
+    assert metric(after, waits) == metric(before, waits) + 3
     assert metric(after, "paca_engine_tick_seconds_count") > 0
     assert metric(after, "paca_engine_jobs_in_flight") == 0
 

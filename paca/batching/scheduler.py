@@ -266,10 +266,15 @@ class StepScheduler:
             torch.compiler.cudagraph_mark_step_begin()
         return self.fast_unet(latents, timesteps, encoder_hidden_states=embeds, return_dict=False, **residuals)[0][:n]
 
+    def warm_sizes(self) -> list[int]:
+        """Every padded size when compiled (each is a graph); else the common ones (1, a CFG pair, full)."""
+        if self.fast_unet is not None:
+            return sorted({self.bucket(r) for r in range(1, self.max_batch + 1)})
+        return sorted({1, min(2, self.max_batch), self.max_batch})
+
     def warm(self, latent_size: tuple[int, int], control: bool) -> list[int]:
         """One call at every batch size ticks will use, so none meets a cold kernel (or a compile) later."""
-        sizes = sorted({self.bucket(r) for r in range(1, self.max_batch + 1)}) if self.fast_unet else \
-            sorted({1, 2, self.max_batch})
+        sizes = self.warm_sizes()
         m = self.models
         dim = self.unet.config.cross_attention_dim
         with torch.inference_mode():

@@ -21,6 +21,7 @@ from diffusers import (
     StableDiffusionControlNetPipeline,
     StableDiffusionPipeline,
 )
+from diffusers.models.attention_processor import AttnProcessor2_0
 
 from paca.attention.capture import DEFAULT_LAYER_FACTORS
 from paca.models import presets
@@ -159,11 +160,27 @@ def load_models(spec: ModelSpec, controlnet: bool = True, depth: bool = True) ->
     return _assemble(spec, device, dtype, sd, cn, dp)
 
 
+def fast_path(*modules, device: torch.device) -> None:
+    """On CUDA: channels_last convolutions (cuDNN's fast layout for fp16) and SDPA in every attention layer.
+
+    Capture swaps SDPA out only in the cross-attention layers, only at the steps it records.
+    """
+    for module in modules:
+        if module is None:
+            continue
+        if device.type == "cuda":
+            module.to(device=device, memory_format=torch.channels_last)
+        if hasattr(module, "set_attn_processor") and not all(
+                isinstance(p, AttnProcessor2_0) for p in module.attn_processors.values()):
+            module.set_attn_processor(AttnProcessor2_0())
+
+
 def _assemble(spec: ModelSpec, device: torch.device, dtype: torch.dtype, sd: StableDiffusionPipeline,
               cn: ControlNetModel | None, dp: MarigoldDepthPipeline | None) -> Models:
     # The paper samples with DDIM; real SD checkpoints ship PNDM, so the scheduler is replaced here.
     sd.scheduler = DDIMScheduler.from_config(sd.scheduler.config)
     sd = sd.to(device)
+    fast_path(sd.unet, cn, device=device)
     sd.set_progress_bar_config(disable=True)
     cn_pipe = None
     if cn is not None:

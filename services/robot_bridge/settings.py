@@ -19,7 +19,8 @@ class BridgeSettings(ServiceSettings):
     zenoh_connect: str = Field("tcp/127.0.0.1:7447", description="comma-separated zenoh endpoints")
     zenoh_listen: str | None = Field(None, description="comma-separated endpoints to listen on (peer mode)")
     zenoh_retry_ms: int = Field(500, ge=10, description="first wait before reconnecting to zenoh; doubles to 4x")
-    max_inflight: int = Field(2, ge=1, description="orchestrator calls at once, over all robots")
+    max_inflight: int = Field(4, ge=1, description="orchestrator calls at once, over all robots (the model "
+                              "engine batches them: keep 2 x this within PACA_MAX_BATCH + PACA_QUEUE_SIZE)")
     max_iterations: int = Field(10, ge=0, description="re-observations of one task before it ends INCOMPLETE")
     settle_s: float = Field(0.5, ge=0, description="frames arriving this soon after a plan are not re-observed "
                                                "(the robot is still acting on it)")

@@ -1,0 +1,260 @@
+"""Serving many robots: the step-batching engine against the serial one (PACA_MAX_BATCH=1), side by side.
+
+Two stacks run at once on loopback ports, each with its own engine (generator + attention sharing one
+model, matcher, orchestrator): one at max_batch 1, one batched. For each mode and each N, N plans are
+sent at once to each stack in turn; printed per row: plans per minute, p50 and p99 latency, mean rows
+per UNet call (from /metrics), peak memory, and the ratio to the serial engine. Then plans per minute
+through the zenoh bridge with 1, 2, 4, 8 simulated robots on each stack, over a window long enough for
+every robot's first plan. First, the UNet's cost per call at each batch size (where the default
+max_batch comes from).
+
+    python bench/serving.py                          # toy model, 3dof and 6dof, N = 1, 2, 4, 8
+    python bench/serving.py --model sd15-random --size 512 --device cuda   # on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import re
+import statistics
+import threading
+import time
+from contextlib import ExitStack
+
+import httpx
+import numpy as np
+import torch
+from e2e import Server  # bench/ is the script's folder, as in bench/toy.py
+
+from paca import codec
+from paca.models import ModelSpec, load_models
+from paca.scenes.world import world_prompt, world_scene
+from services.attention.app import create_app as attention_app
+from services.attention.settings import AttentionSettings
+from services.common.engine import Engine
+from services.generator.app import create_app as generator_app
+from services.generator.settings import GeneratorSettings
+from services.matcher.app import create_app as matcher_app
+from services.orchestrator.app import create_app as orchestrator_app
+from services.orchestrator.settings import OrchestratorSettings
+
+WORDS = ["apple", "orange", "plate"]
+
+
+class PeakMemory:
+    """Peak resident memory of this process (CPU) or peak allocated CUDA memory, over a `with` block."""
+
+    def __init__(self, cuda: bool) -> None:
+        self.cuda, self.peak, self._stop = cuda, 0, threading.Event()
+
+    @staticmethod
+    def rss() -> int:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    def _sample(self) -> None:
+        while not self._stop.wait(0.05):
+            self.peak = max(self.peak, self.rss())
+
+    def __enter__(self) -> PeakMemory:
+        if self.cuda:
+            torch.cuda.reset_peak_memory_stats()
+        else:
+            self.peak = self.rss()
+            self._thread = threading.Thread(target=self._sample, daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.cuda:
+            self.peak = torch.cuda.max_memory_allocated()
+        else:
+            self._stop.set()
+            self._thread.join()
+
+
+def metric_sum(text: str, name: str) -> float:
+    return sum(float(v) for v in re.findall(rf"^{name}(?:{{[^}}]*}})? ([0-9.e+-]+)$", text, re.M))
+
+
+def delta(before: str, after: str, name: str) -> float:
+    return metric_sum(after, name) - metric_sum(before, name)
+
+
+def unet_sweep(args) -> list[tuple[int, float]]:
+    """Milliseconds per UNet call at each batch size, same inputs shape as the services' calls."""
+    m = load_models(ModelSpec(model=args.model, device=args.device), depth=False)
+    side = (args.size or m.native_size) // m.vae_scale_factor
+    unet = m.sd.unet
+    out = []
+    with torch.inference_mode():
+        for rows in (1, 2, 4, 8, 12, 16, 24):
+            x = torch.randn(rows, 4, side, side, device=m.device, dtype=m.dtype)
+            t = torch.full((rows,), 500, device=m.device)
+            e = torch.randn(rows, 77, unet.config.cross_attention_dim, device=m.device, dtype=m.dtype)
+            for _ in range(2):
+                unet(x, t, encoder_hidden_states=e)
+            times = []
+            for _ in range(args.sweep_repeats):
+                if m.device.type == "cuda":
+                    torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                unet(x, t, encoder_hidden_states=e)
+                if m.device.type == "cuda":
+                    torch.cuda.synchronize()
+                times.append(time.perf_counter() - t0)
+            out.append((rows, 1000 * statistics.median(times)))
+    del m
+    return out
+
+
+def bodies(mode: str, n: int, args) -> list[dict]:
+    out = []
+    for i in range(n):
+        scene = world_scene(WORDS, mode, 100 + i, args.size or 64)
+        fx, fy, cx, cy = scene.intrinsics
+        out.append(dict(prompt=world_prompt(scene.words, mode), objects=WORDS, mode=mode, steps=args.steps, seed=i,
+                        goal_attempts=1, work_size=args.size,
+                        frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                                   intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))))
+    return out
+
+
+def concurrent_plans(url: str, batch: list[dict]) -> tuple[float, list[float]]:
+    async def one(c: httpx.AsyncClient, body: dict) -> float:
+        t0 = time.perf_counter()
+        r = await c.post(url + "/v1/rearrange", json=body)
+        r.raise_for_status()
+        return time.perf_counter() - t0
+
+    async def go() -> list[float]:
+        async with httpx.AsyncClient(timeout=1800) as c:
+            return await asyncio.gather(*(one(c, b) for b in batch))
+
+    t0 = time.perf_counter()
+    lat = asyncio.run(go())
+    return time.perf_counter() - t0, lat
+
+
+def p(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q))
+
+
+def bridge_rate(orchestrator: str, args, port: int, n: int, mode: str) -> tuple[float, float, list[int]]:
+    """Robots re-observing without end: plans per minute once every robot has had its first plan."""
+    from apps.sim.robot import SimRobot
+    from services.robot_bridge.app import create_app as bridge_app
+    from services.robot_bridge.settings import BridgeSettings
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    settings = BridgeSettings(orchestrator_url=orchestrator, zenoh_connect=endpoint, steps=args.steps,
+                              max_iterations=10**6, goal_attempts=1, port=port + 1, max_inflight=n)
+    with Server(bridge_app(settings), port + 1):
+        robots = [SimRobot(f"bench{i}", connect=endpoint, mode=mode, seed=200 + i, size=args.size or 64,
+                           rate_hz=2.0).start() for i in range(n)]
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < args.window or any(not r.result.plans for r in robots):
+            time.sleep(0.2)
+            if time.perf_counter() - t0 > 20 * args.window:
+                break
+        elapsed = time.perf_counter() - t0
+        counts = [len(r.result.plans) for r in robots]
+        for r in robots:
+            r.stop()
+    return sum(counts) * 60 / elapsed, elapsed, counts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="toy")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--size", type=int, default=None, help="frame and working size; default the model's own")
+    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--modes", default="3dof,6dof")
+    ap.add_argument("--concurrency", default="1,2,4,8")
+    ap.add_argument("--max-batch", type=int, default=None, help="the batched engine's; default PACA_MAX_BATCH's")
+    ap.add_argument("--robots", default="1,2,4,8", help="'' to skip the bridge")
+    ap.add_argument("--window", type=float, default=30.0, help="least seconds per robot count")
+    ap.add_argument("--sweep-repeats", type=int, default=10)
+    ap.add_argument("--base-port", type=int, default=18400)
+    args = ap.parse_args()
+    max_batch = args.max_batch or GeneratorSettings().max_batch
+    sweep = unet_sweep(args)
+    base = sweep[0][1]
+    print(f"UNet per call ({args.model}, latent side {(args.size or 0) // 8 or 'native'}): " +
+          ", ".join(f"{r} rows {ms:.1f} ms ({r * base / ms:.2f}x samples/s)" for r, ms in sweep))
+
+    model = dict(model=args.model, device=args.device)
+    engines = {"serial": Engine(ModelSpec(**model), queue_size=16, max_batch=1),
+               "batched": Engine(ModelSpec(**model), queue_size=16, max_batch=max_batch)}
+    rows_table, bridge_table = [], []
+    with ExitStack() as stack:
+        stacks = {}
+        for k, (name, engine) in enumerate(engines.items()):
+            port = args.base_port + 10 * k
+            gen = stack.enter_context(Server(generator_app(GeneratorSettings(**model, request_timeout_s=1800,
+                                                                              max_batch=engine.max_batch), engine),
+                                             port + 1))
+            att = stack.enter_context(Server(attention_app(AttentionSettings(**model, request_timeout_s=1800,
+                                                                              max_batch=engine.max_batch), engine),
+                                             port + 2))
+            mat = stack.enter_context(Server(matcher_app(), port + 3))
+            orch = stack.enter_context(Server(orchestrator_app(OrchestratorSettings(
+                generator_url=gen.url, attention_url=att.url, matcher_url=mat.url, inference_timeout_s=1800)), port))
+            stacks[name] = (orch.url, gen.url)
+        cuda = engines["batched"].models.device.type == "cuda"
+        for mode in args.modes.split(","):
+            concurrent_plans(stacks["serial"][0], bodies(mode, 1, args))  # warm-up of both
+            concurrent_plans(stacks["batched"][0], bodies(mode, 1, args))
+            serial_rate = {}
+            for n in (int(v) for v in args.concurrency.split(",")):
+                for name in ("serial", "batched"):
+                    orch, gen = stacks[name]
+                    before = httpx.get(gen + "/metrics").text
+                    with PeakMemory(cuda) as mem:
+                        wall, lat = concurrent_plans(orch, bodies(mode, n, args))
+                    after = httpx.get(gen + "/metrics").text
+                    calls = delta(before, after, "paca_unet_batch_rows_count")
+                    rows = delta(before, after, "paca_unet_batch_rows_sum")
+                    rate = n * 60 / wall
+                    if name == "serial":
+                        serial_rate[n] = (rate, p(lat, 50))
+                    ratio = rate / serial_rate[n][0]
+                    lat_ratio = p(lat, 50) / serial_rate[n][1]
+                    rows_table.append((mode, n, name, engines[name].max_batch, rate, p(lat, 50), p(lat, 99),
+                                       rows / max(calls, 1), mem.peak / 2**20, ratio, lat_ratio))
+                    print(f"{mode} N={n} {name:7s} (max batch {engines[name].max_batch}): {rate:6.1f} plans/min  "
+                          f"p50 {p(lat, 50):6.2f} s  p99 {p(lat, 99):6.2f} s  rows/call {rows / max(calls, 1):4.2f}  "
+                          f"peak {mem.peak / 2**20:7.0f} MiB  x serial {ratio:.2f} (p50 x {lat_ratio:.2f})", flush=True)
+        if args.robots:
+            from services.common.zenoh_router import open_router
+
+            port = args.base_port + 50
+            router = open_router([f"tcp/127.0.0.1:{port}"])
+            try:
+                mode = args.modes.split(",")[0]
+                for n in (int(v) for v in args.robots.split(",")):
+                    for name in ("serial", "batched"):
+                        rate, elapsed, counts = bridge_rate(stacks[name][0], args, port, n, mode)
+                        bridge_table.append((mode, n, name, rate, elapsed, counts))
+                        print(f"bridge {mode} {n} robot(s) {name:7s}: {rate:6.1f} plans/min over {elapsed:.0f} s "
+                              f"(per robot {counts})", flush=True)
+            finally:
+                router.close()
+    print("\n| mode | plans at once | engine | max batch | plans/min | p50 | p99 | rows/UNet call | peak memory "
+          "| x serial plans/min | x serial p50 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for mode, n, name, mb, rate, p50, p99, rpc, peak, ratio, lr in rows_table:
+        print(f"| {mode} | {n} | {name} | {mb} | {rate:.1f} | {p50:.2f} s | {p99:.2f} s | {rpc:.2f} | {peak:.0f} MiB "
+              f"| {ratio:.2f} | {lr:.2f} |")
+    if bridge_table:
+        print("\n| mode | robots | engine | plans/min | window | plans per robot |")
+        print("|---|---|---|---|---|---|")
+        for mode, n, name, rate, elapsed, counts in bridge_table:
+            print(f"| {mode} | {n} | {name} | {rate:.1f} | {elapsed:.0f} s | {', '.join(map(str, counts))} |")
+
+
+if __name__ == "__main__":
+    main()
