@@ -176,7 +176,7 @@ def main() -> None:
     ap.add_argument("--concurrency", default="1,2,4,8")
     ap.add_argument("--max-batch", type=int, default=None, help="the batched engine's; default PACA_MAX_BATCH's")
     ap.add_argument("--robots", default="1,2,4,8", help="'' to skip the bridge")
-    ap.add_argument("--window", type=float, default=30.0, help="least seconds per robot count")
+    ap.add_argument("--window", type=float, default=90.0, help="least seconds per robot count")
     ap.add_argument("--sweep-repeats", type=int, default=10)
     ap.add_argument("--base-port", type=int, default=18400)
     args = ap.parse_args()

@@ -147,3 +147,37 @@ def test_max_batch_setting_reaches_the_engine(monkeypatch):
     monkeypatch.setenv("PACA_MAX_BATCH", "0")
     with pytest.raises(ValueError, match="max_batch"):
         GeneratorSettings()
+
+
+def test_one_plans_requests_are_served_together_before_the_next_plans():
+    """With one request at a time, plan A's invert (same request id as its generate) goes before plan B's."""
+    from paca.goal import goal_program
+    from paca.real import real_program
+
+    engine = Engine(SPEC, queue_size=8, max_batch=1)
+    engine.start()
+    while not engine.ready:
+        time.sleep(0.05)
+    finished: list[str] = []
+    release = threading.Event()
+
+    async def go():
+        async def one(name, fn, group):
+            await engine.run(fn, 60, group=group)
+            finished.append(name)
+
+        blocker = asyncio.ensure_future(one("blocker", lambda m: release.wait(20), None))
+        await asyncio.sleep(0.2)
+        jobs = [one("generate A", lambda m: goal_program(m, PROMPT, ["apple"], steps=3), "A"),
+                one("generate B", lambda m: goal_program(m, PROMPT, ["apple"], steps=3), "B"),
+                one("invert A", lambda m: real_program(m, rgb(), PROMPT, ["apple"], steps=3), "A")]
+        tasks = []
+        for j in jobs:  # arrive in this order, while the worker is busy
+            tasks.append(asyncio.ensure_future(j))
+            await asyncio.sleep(0.05)
+        release.set()
+        await asyncio.gather(blocker, *tasks)
+
+    asyncio.run(go())
+    engine.shutdown()
+    assert finished == ["blocker", "generate A", "invert A", "generate B"]

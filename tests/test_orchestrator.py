@@ -1,6 +1,7 @@
 """The orchestrator in front of real generator, attention and matcher servers on loopback."""
 
 import logging
+import time
 
 import httpx
 import numpy as np
@@ -24,11 +25,13 @@ from tests.conftest import free_port, live_server
 PROMPT = "apple, orange, plate"
 
 
+ENGINE = Engine(ModelSpec(model="tiny", device="cpu"), queue_size=4)
+
+
 @pytest.fixture(scope="module")
 def services():
-    engine = Engine(ModelSpec(model="tiny", device="cpu"), queue_size=4)
-    with (live_server(generator_app(GeneratorSettings(device="cpu"), engine)) as g,
-          live_server(attention_app(AttentionSettings(device="cpu"), engine)) as a,
+    with (live_server(generator_app(GeneratorSettings(device="cpu"), ENGINE)) as g,
+          live_server(attention_app(AttentionSettings(device="cpu"), ENGINE)) as a,
           live_server(matcher_app()) as m):
         yield g, a, m
 
@@ -185,3 +188,16 @@ def test_api_key(services):
         assert httpx.post(o + "/v1/rearrange", json=body, timeout=60).status_code == 401
         r = httpx.post(o + "/v1/rearrange", json=body, headers={"Authorization": "Bearer s3cret"}, timeout=120)
         assert r.status_code == 200, r.text
+
+
+def test_a_client_that_leaves_stops_the_model_work_behind_it(orch):
+    """Robot bridge gives up -> the orchestrator cancels its calls -> generator and attention stop."""
+    slow = dict(prompt=PROMPT, steps=200, work_size=256, frame=frame(size=256))  # minutes of work on a CPU
+    with pytest.raises(httpx.ReadTimeout):
+        httpx.post(orch + "/v1/rearrange", json=slow, timeout=2.0)
+    deadline = time.monotonic() + 10
+    while ENGINE.in_flight or ENGINE.queue_depth:
+        assert time.monotonic() < deadline, "the model services still work for a client that left"
+        time.sleep(0.05)
+    assert httpx.post(orch + "/v1/rearrange", json=dict(prompt=PROMPT, steps=2, frame=frame()),
+                      timeout=60).status_code == 200

@@ -81,7 +81,7 @@ class ModelSpec:
 
 @dataclass
 class Models:
-    """The loaded pipelines. Diffusers schedulers hold state: callers serialise access."""
+    """The loaded pipelines. Not thread-safe: one thread uses them (the services: the step scheduler's)."""
 
     spec: ModelSpec
     device: torch.device

@@ -9,6 +9,7 @@ from paca.denoise import CaptureOptions
 from paca.real import RealResult, real_program
 from paca.real.inversion import check_invert_args
 from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
+from services.common.app import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
 
@@ -40,8 +41,9 @@ async def invert(req: InvertRequest, request: Request, engine: EngineDep, settin
                 fit=req.fit or settings.fit)
     check_invert_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
-    result = await engine.run(lambda m: real_program(m, capture=capture, **args), settings.request_timeout_s,
-                              disconnected=request.is_disconnected)
+    result = await unless_disconnected(request, engine.run(
+        lambda m: real_program(m, capture=capture, **args), settings.request_timeout_s,
+        group=request.state.request_id))
     return await run_in_threadpool(_response, result, req)
 
 

@@ -6,12 +6,13 @@ for 422; other failures answer `{"detail": "..."}` naming the part that failed.
 
 from __future__ import annotations
 
+import asyncio
 import inspect
 import logging
 import time
 import uuid
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 from fastapi import FastAPI, Request
@@ -29,10 +30,35 @@ from starlette.datastructures import Headers, MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from paca.errors import InputError
-from services.common.engine import ClientGone, DeadlineExceeded, NotReady, QueueFull, ResourceExhausted
+from services.common.engine import DeadlineExceeded, NotReady, QueueFull, ResourceExhausted
 
 log = logging.getLogger("paca.http")
 REQUEST_ID = "X-Request-ID"
+DISCONNECT_POLL_S = 0.25
+T = TypeVar("T")
+
+
+class ClientGone(Exception):
+    """The caller closed its connection; its work was stopped (499, which nobody reads)."""
+
+
+async def unless_disconnected(request: Request, work: Awaitable[T], poll_s: float = DISCONNECT_POLL_S) -> T:
+    """Await `work`, cancelling it when the client disconnects: nobody is left to want its result.
+
+    Model services cancel the inference, so its rows leave the next batch; the orchestrator cancels
+    its calls to them, which closes those connections and so stops their work in turn.
+    """
+    task = asyncio.ensure_future(work)
+    try:
+        while True:
+            done, _ = await asyncio.wait({task}, timeout=poll_s)
+            if done:
+                return task.result()
+            if await request.is_disconnected():
+                raise ClientGone("the client closed the connection; its work was stopped")
+    finally:
+        if not task.done():
+            task.cancel()
 
 
 class Metrics:

@@ -16,7 +16,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from concurrent.futures import Future, InvalidStateError
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -30,7 +30,6 @@ from paca.models import Models, ModelSpec, load_models
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-POLL_S = 0.25  # how often a waiting request checks that its caller is still there
 
 
 class QueueFull(Exception):
@@ -47,10 +46,6 @@ class ResourceExhausted(Exception):
 
 class NotReady(Exception):
     """The models are still loading, or failed to load (503)."""
-
-
-class ClientGone(Exception):
-    """The caller closed its connection; its work was stopped (499, which nobody reads)."""
 
 
 def free_accelerator_memory() -> None:
@@ -95,6 +90,7 @@ class Engine:
         self._lock = threading.Lock()
         self._pending = 0
         self._order = 0
+        self._groups: dict[str, list[int]] = {}  # group -> [order, requests in flight]
         self._want_depth = False
         self._stopping = False
         self.on_queue_change: list[Callable[[int], None]] = []
@@ -131,19 +127,26 @@ class Engine:
     def _main(self, warmup: Callable[[Models], None] | None) -> None:
         self._load(warmup)
         while not self._stopping:
-            busy = self.scheduler is not None and bool(self.scheduler.tasks)
             try:
-                item = self._inbox.get(block=not busy, timeout=None if busy else 1.0)
+                self._turn()
+            except Exception:  # never leave requests waiting on a dead thread
+                log.exception("inference worker turn failed")
+
+    def _turn(self) -> None:
+        """Take what arrived, then one tick."""
+        busy = self.scheduler is not None and bool(self.scheduler.tasks)
+        try:
+            item = self._inbox.get(block=not busy, timeout=None if busy else 1.0)
+        except queue.Empty:
+            item = None
+        while item is not None:
+            self._admit(item)
+            try:
+                item = self._inbox.get_nowait()
             except queue.Empty:
                 item = None
-            while item is not None:
-                self._admit(item)
-                try:
-                    item = self._inbox.get_nowait()
-                except queue.Empty:
-                    item = None
-            if self.scheduler is not None and self.scheduler.tasks:
-                self.scheduler.tick()
+        if self.scheduler is not None and self.scheduler.tasks:
+            self.scheduler.tick()
 
     @property
     def ready(self) -> bool:
@@ -213,12 +216,13 @@ class Engine:
             cb(stats)
 
     # -- the caller side -------------------------------------------------------------------------
-    async def run(self, fn: Callable[[Models], Any], timeout_s: float,
-                  disconnected: Callable[[], Awaitable[bool]] | None = None) -> Any:
+    async def run(self, fn: Callable[[Models], Any], timeout_s: float, group: str | None = None) -> Any:
         """`fn(models)` on the worker thread; a program it returns runs batched with the others.
 
-        `disconnected` (e.g. Starlette's `request.is_disconnected`) is polled while waiting: work
-        whose caller has gone stops at the next tick instead of running to the end.
+        Oldest first decides who gets rows; requests of one `group` (the orchestrator's request id, which
+        its generate and invert calls share) count as old as the group's first, so one plan's two
+        threads are served together rather than behind another plan's. Cancelling the awaiting task (its
+        caller went away: see `services.common.app.unless_disconnected`) stops the work at the next tick.
         """
         if self.models is None:
             raise NotReady(self.error or "models are still loading")
@@ -227,40 +231,34 @@ class Engine:
                 raise QueueFull(f"{self._pending} requests in flight, at most {self.max_batch} batched and "
                                 f"{self.queue_size} waiting")
             self._pending += 1
-            self._order += 1
-            work = Work(fn=fn, deadline=time.monotonic() + timeout_s, timeout_s=timeout_s, order=self._order)
+            entry = self._groups.get(group) if group is not None else None
+            if entry is None:
+                self._order += 1
+                entry = [self._order, 0]
+                if group is not None:
+                    self._groups[group] = entry
+            entry[1] += 1
+            work = Work(fn=fn, deadline=time.monotonic() + timeout_s, timeout_s=timeout_s, order=entry[0])
         self._notify()
-        work.future.add_done_callback(lambda _: self._done())
+        work.future.add_done_callback(lambda _: self._done(group))
         self._inbox.put(work)
         try:
-            return await asyncio.wait_for(self._wait(work, disconnected), timeout=timeout_s)
+            return await asyncio.wait_for(asyncio.wrap_future(work.future), timeout=timeout_s)
         except TimeoutError as exc:
             work.cancel("past its deadline")
             raise DeadlineExceeded(f"no result within the {timeout_s:g} s deadline") from exc
         except asyncio.CancelledError:
-            work.cancel("its caller was cancelled")
+            work.cancel("its caller went away")
             raise
 
-    @staticmethod
-    async def _wait(work: Work, disconnected: Callable[[], Awaitable[bool]] | None) -> Any:
-        fut = asyncio.wrap_future(work.future)
-        try:
-            if disconnected is None:
-                return await fut
-            while True:
-                done, _ = await asyncio.wait({fut}, timeout=POLL_S)
-                if done:
-                    return fut.result()
-                if await disconnected():
-                    work.cancel("its caller went away")
-                    raise ClientGone("the client closed the connection; its work was stopped")
-        finally:
-            if not fut.done():
-                fut.cancel()  # and with it the worker's future: a result that comes later is dropped
-
-    def _done(self) -> None:
+    def _done(self, group: str | None) -> None:
         with self._lock:
             self._pending -= 1
+            entry = self._groups.get(group) if group is not None else None
+            if entry is not None:
+                entry[1] -= 1
+                if entry[1] == 0:
+                    del self._groups[group]
         self._notify()
 
     def _notify(self) -> None:

@@ -9,6 +9,7 @@ from paca.denoise import CaptureOptions
 from paca.goal import GoalResult, goal_program
 from paca.goal.generate import check_goal_args
 from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
+from services.common.app import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
 
@@ -42,9 +43,9 @@ async def generate(req: GenerateRequest, request: Request, engine: EngineDep,
                 work_size=req.work_size or settings.work_size, fit=req.fit or settings.fit)
     check_goal_args(engine.models, **args)
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
-    result = await engine.run(
+    result = await unless_disconnected(request, engine.run(
         lambda m: goal_program(m, seed=req.seed, depth=req.return_depth, capture=capture, **args),
-        settings.request_timeout_s, disconnected=request.is_disconnected)
+        settings.request_timeout_s, group=request.state.request_id))
     return await run_in_threadpool(_response, result, req)
 
 

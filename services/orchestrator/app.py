@@ -38,7 +38,7 @@ from proto.http import (
     UnmatchedOut,
 )
 from proto.http import Goal as GoalHandle
-from services.common.app import Metrics, field_errors, install
+from services.common.app import Metrics, field_errors, install, unless_disconnected
 from services.orchestrator.clients import (
     AttentionClient,
     DependencyError,
@@ -136,7 +136,11 @@ def _reps(objects) -> dict[str, RepresentationIn]:
 @router.post("/rearrange", dependencies=[Depends(check_api_key)])
 async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep) -> RearrangeResponse:
     """A plan for this frame: per object, pick and place poses; `done` once all are at their goal."""
-    rid = request.state.request_id
+    # A client that leaves cancels the calls below, and with them the model services' work.
+    return await unless_disconnected(request, _rearrange(req, request.state.request_id, clients))
+
+
+async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> RearrangeResponse:
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     warnings: list[str] = []
