@@ -1,12 +1,12 @@
 """Serving many robots: the step-batching engine against the serial one (PACA_MAX_BATCH=1), side by side.
 
-Two stacks run at once on loopback ports, each with its own engine (generator + attention sharing one
-model, matcher, orchestrator): one at max_batch 1, one batched. For each mode and each N, N plans are
-sent at once to each stack in turn; printed per row: plans per minute, p50 and p99 latency, mean rows
+One run measures both engines, each in a fresh process with its own stack on loopback ports
+(generator + attention sharing one model, matcher, orchestrator): max_batch 1, then batched. For each
+mode and each N, N plans are sent at once; per row: plans per minute, p50 and p99 latency, mean rows
 per UNet call (from /metrics), peak memory, and the ratio to the serial engine. Then plans per minute
-through the zenoh bridge with 1, 2, 4, 8 simulated robots on each stack, over a window long enough for
-every robot's first plan. First, the UNet's cost per call at each batch size (where the default
-max_batch comes from).
+through the zenoh bridge with 1, 2, 4, 8 simulated robots re-observing without end, over a window
+(--window, at least until every robot has its first plan). First, the UNet's cost per call at each
+batch size (where the default max_batch comes from).
 
     python bench/serving.py                          # toy model, 3dof and 6dof, N = 1, 2, 4, 8
     python bench/serving.py --model sd15-random --size 512 --device cuda   # on a GPU
@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import re
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from contextlib import ExitStack
@@ -166,6 +169,61 @@ def bridge_rate(orchestrator: str, args, port: int, n: int, mode: str) -> tuple[
     return sum(counts) * 60 / elapsed, elapsed, counts
 
 
+def run_engine(args, name: str, max_batch: int) -> dict:
+    """Every row for one engine: its own stack, in its own process (see `main`)."""
+    model = dict(model=args.model, device=args.device)
+    engine = Engine(ModelSpec(**model), queue_size=16, max_batch=max_batch)
+    out: dict = {"plans": [], "bridge": []}
+    with ExitStack() as stack:
+        port = args.base_port
+        timeout = dict(request_timeout_s=1800, max_batch=max_batch)
+        gen = stack.enter_context(Server(generator_app(GeneratorSettings(**model, **timeout), engine), port + 1))
+        att = stack.enter_context(Server(attention_app(AttentionSettings(**model, **timeout), engine), port + 2))
+        mat = stack.enter_context(Server(matcher_app(), port + 3))
+        orch = stack.enter_context(Server(orchestrator_app(OrchestratorSettings(
+            generator_url=gen.url, attention_url=att.url, matcher_url=mat.url, inference_timeout_s=1800)), port))
+        cuda = engine.models.device.type == "cuda"
+        for mode in args.modes.split(","):
+            concurrent_plans(orch.url, bodies(mode, 1, args))  # warm-up
+            for n in (int(v) for v in args.concurrency.split(",")):
+                before = httpx.get(gen.url + "/metrics").text
+                with PeakMemory(cuda) as mem:
+                    wall, lat = concurrent_plans(orch.url, bodies(mode, n, args))
+                after = httpx.get(gen.url + "/metrics").text
+                calls = delta(before, after, "paca_unet_batch_rows_count")
+                rows = delta(before, after, "paca_unet_batch_rows_sum")
+                row = dict(mode=mode, n=n, rate=n * 60 / wall, p50=p(lat, 50), p99=p(lat, 99),
+                           rows_per_call=rows / max(calls, 1), peak_mib=mem.peak / 2**20)
+                out["plans"].append(row)
+                print(f"{mode} N={n} {name} (max batch {max_batch}): {row['rate']:6.1f} plans/min  "
+                      f"p50 {row['p50']:6.2f} s  p99 {row['p99']:6.2f} s  rows/call {row['rows_per_call']:4.2f}  "
+                      f"peak {row['peak_mib']:7.0f} MiB", file=sys.stderr, flush=True)
+        if args.robots:
+            from services.common.zenoh_router import open_router
+
+            zport = port + 50
+            router = open_router([f"tcp/127.0.0.1:{zport}"])
+            try:
+                mode = args.modes.split(",")[0]
+                for n in (int(v) for v in args.robots.split(",")):
+                    rate, elapsed, counts = bridge_rate(orch.url, args, zport, n, mode)
+                    out["bridge"].append(dict(mode=mode, n=n, rate=rate, elapsed=elapsed, counts=counts))
+                    print(f"bridge {mode} {n} robot(s) {name}: {rate:6.1f} plans/min over {elapsed:.0f} s "
+                          f"(per robot {counts})", file=sys.stderr, flush=True)
+            finally:
+                router.close()
+    engine.shutdown()
+    return out
+
+
+def child(args, what: str) -> dict | list:
+    """Run one part in a fresh process: two engines (or a sweep and an engine) in one process slow each
+    other down on a CPU, each calling thread bringing its own OpenMP team onto the same cores."""
+    cmd = [sys.executable, __file__, "--part", what] + [a for a in sys.argv[1:]]
+    res = subprocess.run(cmd, stdout=subprocess.PIPE, check=True, text=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default="toy")
@@ -179,81 +237,40 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=90.0, help="least seconds per robot count")
     ap.add_argument("--sweep-repeats", type=int, default=10)
     ap.add_argument("--base-port", type=int, default=18400)
+    ap.add_argument("--part", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     max_batch = args.max_batch or GeneratorSettings().max_batch
-    sweep = unet_sweep(args)
+    if args.part is not None:
+        if args.part == "sweep":
+            result = unet_sweep(args)
+        else:
+            result = run_engine(args, args.part, 1 if args.part == "serial" else max_batch)
+        print(json.dumps(result))
+        return
+    sweep = child(args, "sweep")
     base = sweep[0][1]
-    print(f"UNet per call ({args.model}, latent side {(args.size or 0) // 8 or 'native'}): " +
+    print(f"UNet per call ({args.model}, {args.size or 'native'} px): " +
           ", ".join(f"{r} rows {ms:.1f} ms ({r * base / ms:.2f}x samples/s)" for r, ms in sweep))
-
-    model = dict(model=args.model, device=args.device)
-    engines = {"serial": Engine(ModelSpec(**model), queue_size=16, max_batch=1),
-               "batched": Engine(ModelSpec(**model), queue_size=16, max_batch=max_batch)}
-    rows_table, bridge_table = [], []
-    with ExitStack() as stack:
-        stacks = {}
-        for k, (name, engine) in enumerate(engines.items()):
-            port = args.base_port + 10 * k
-            gen = stack.enter_context(Server(generator_app(GeneratorSettings(**model, request_timeout_s=1800,
-                                                                              max_batch=engine.max_batch), engine),
-                                             port + 1))
-            att = stack.enter_context(Server(attention_app(AttentionSettings(**model, request_timeout_s=1800,
-                                                                              max_batch=engine.max_batch), engine),
-                                             port + 2))
-            mat = stack.enter_context(Server(matcher_app(), port + 3))
-            orch = stack.enter_context(Server(orchestrator_app(OrchestratorSettings(
-                generator_url=gen.url, attention_url=att.url, matcher_url=mat.url, inference_timeout_s=1800)), port))
-            stacks[name] = (orch.url, gen.url)
-        cuda = engines["batched"].models.device.type == "cuda"
-        for mode in args.modes.split(","):
-            concurrent_plans(stacks["serial"][0], bodies(mode, 1, args))  # warm-up of both
-            concurrent_plans(stacks["batched"][0], bodies(mode, 1, args))
-            serial_rate = {}
-            for n in (int(v) for v in args.concurrency.split(",")):
-                for name in ("serial", "batched"):
-                    orch, gen = stacks[name]
-                    before = httpx.get(gen + "/metrics").text
-                    with PeakMemory(cuda) as mem:
-                        wall, lat = concurrent_plans(orch, bodies(mode, n, args))
-                    after = httpx.get(gen + "/metrics").text
-                    calls = delta(before, after, "paca_unet_batch_rows_count")
-                    rows = delta(before, after, "paca_unet_batch_rows_sum")
-                    rate = n * 60 / wall
-                    if name == "serial":
-                        serial_rate[n] = (rate, p(lat, 50))
-                    ratio = rate / serial_rate[n][0]
-                    lat_ratio = p(lat, 50) / serial_rate[n][1]
-                    rows_table.append((mode, n, name, engines[name].max_batch, rate, p(lat, 50), p(lat, 99),
-                                       rows / max(calls, 1), mem.peak / 2**20, ratio, lat_ratio))
-                    print(f"{mode} N={n} {name:7s} (max batch {engines[name].max_batch}): {rate:6.1f} plans/min  "
-                          f"p50 {p(lat, 50):6.2f} s  p99 {p(lat, 99):6.2f} s  rows/call {rows / max(calls, 1):4.2f}  "
-                          f"peak {mem.peak / 2**20:7.0f} MiB  x serial {ratio:.2f} (p50 x {lat_ratio:.2f})", flush=True)
-        if args.robots:
-            from services.common.zenoh_router import open_router
-
-            port = args.base_port + 50
-            router = open_router([f"tcp/127.0.0.1:{port}"])
-            try:
-                mode = args.modes.split(",")[0]
-                for n in (int(v) for v in args.robots.split(",")):
-                    for name in ("serial", "batched"):
-                        rate, elapsed, counts = bridge_rate(stacks[name][0], args, port, n, mode)
-                        bridge_table.append((mode, n, name, rate, elapsed, counts))
-                        print(f"bridge {mode} {n} robot(s) {name:7s}: {rate:6.1f} plans/min over {elapsed:.0f} s "
-                              f"(per robot {counts})", flush=True)
-            finally:
-                router.close()
+    results = {name: child(args, name) for name in ("serial", "batched")}
     print("\n| mode | plans at once | engine | max batch | plans/min | p50 | p99 | rows/UNet call | peak memory "
           "| x serial plans/min | x serial p50 |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for mode, n, name, mb, rate, p50, p99, rpc, peak, ratio, lr in rows_table:
-        print(f"| {mode} | {n} | {name} | {mb} | {rate:.1f} | {p50:.2f} s | {p99:.2f} s | {rpc:.2f} | {peak:.0f} MiB "
-              f"| {ratio:.2f} | {lr:.2f} |")
-    if bridge_table:
+    serial = {(r["mode"], r["n"]): r for r in results["serial"]["plans"]}
+    for mode in args.modes.split(","):
+        for n in (int(v) for v in args.concurrency.split(",")):
+            base_row = serial[(mode, n)]
+            for name in ("serial", "batched"):
+                r = next(x for x in results[name]["plans"] if (x["mode"], x["n"]) == (mode, n))
+                print(f"| {mode} | {n} | {name} | {1 if name == 'serial' else max_batch} | {r['rate']:.1f} "
+                      f"| {r['p50']:.2f} s | {r['p99']:.2f} s | {r['rows_per_call']:.2f} | {r['peak_mib']:.0f} MiB "
+                      f"| {r['rate'] / base_row['rate']:.2f} | {r['p50'] / base_row['p50']:.2f} |")
+    if args.robots:
         print("\n| mode | robots | engine | plans/min | window | plans per robot |")
         print("|---|---|---|---|---|---|")
-        for mode, n, name, rate, elapsed, counts in bridge_table:
-            print(f"| {mode} | {n} | {name} | {rate:.1f} | {elapsed:.0f} s | {', '.join(map(str, counts))} |")
+        for name in ("serial", "batched"):
+            for b in results[name]["bridge"]:
+                print(f"| {b['mode']} | {b['n']} | {name} | {b['rate']:.1f} | {b['elapsed']:.0f} s "
+                      f"| {', '.join(map(str, b['counts']))} |")
 
 
 if __name__ == "__main__":

@@ -62,6 +62,7 @@ class Work:
     deadline: float
     timeout_s: float
     order: int
+    arrived: float = field(default_factory=time.monotonic)
     future: Future = field(default_factory=Future)
     task: Task | None = None
     cancelled: str | None = None
@@ -195,9 +196,9 @@ class Engine:
 
     def _settle(self, work: Work, result: Any = None, error: BaseException | None = None,
                 task: Task | None = None) -> None:
-        if task is not None and task.queue_wait is not None:
+        if task is not None and task.started is not None:
             for cb in self.on_wait:
-                cb(task.queue_wait)
+                cb(task.started - work.arrived)
         if isinstance(error, LibraryDeadline) and not isinstance(error, DeadlineExceeded):
             error = DeadlineExceeded(f"ran past its {work.timeout_s:g} s deadline: {error}")
         elif isinstance(error, torch.OutOfMemoryError):
