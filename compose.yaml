@@ -39,6 +39,9 @@ x-healthcheck: &healthcheck
 x-env: &env
   PACA_HOST: 0.0.0.0
   PACA_LOG_LEVEL: ${PACA_LOG_LEVEL:-info}
+  # Empty: no key needed. export PACA_API_KEY=... (or put it in .env) to require `Authorization: Bearer <key>`
+  # on every service's /v1 routes; the orchestrator passes it on, the bridge sends it.
+  PACA_API_KEY: ${PACA_API_KEY:-}
 
 x-model-env: &model-env
   <<: *env
@@ -118,8 +121,6 @@ services:
       PACA_MATCHER_URL: http://matcher:8003
       PACA_INFERENCE_TIMEOUT_S:
       PACA_RETRIES:
-      # Empty: no key needed. export PACA_API_KEY=... to require `Authorization: Bearer <key>` (the bridge sends it).
-      PACA_API_KEY: ${PACA_API_KEY:-}
     ports:
       - "${PACA_ORCHESTRATOR_PUBLISH:-8000}:8000"
     healthcheck:

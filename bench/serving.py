@@ -4,12 +4,13 @@ One run measures both engines, each in a fresh process with its own stack on loo
 (generator + attention sharing one model, matcher, orchestrator): max_batch 1, then batched. For each
 mode and each N, N plans are sent at once; per row: plans per minute, p50 and p99 latency, mean rows
 per UNet call (from /metrics), peak memory, and the ratio to the serial engine. Then plans per minute
-through the zenoh bridge with 1, 2, 4, 8 simulated robots re-observing without end, over a window
-(--window, at least until every robot has its first plan). First, the UNet's cost per call at each
-batch size (where the default max_batch comes from).
+through the zenoh bridge with 1, 2, 4, 8 simulated robots that tidy table after table (a new task
+when one ends), over a window (--window, at least until every robot has its first plan). First, the
+UNet's cost per call at each batch size (where the default max_batch comes from).
 
     python bench/serving.py                          # toy model, 3dof and 6dof, N = 1, 2, 4, 8
     python bench/serving.py --model sd15-random --size 512 --device cuda   # on a GPU
+    python bench/serving.py --concurrency "" --robots 1,2,4,8            # the bridge alone
 """
 
 from __future__ import annotations
@@ -82,6 +83,10 @@ def metric_sum(text: str, name: str) -> float:
     return sum(float(v) for v in re.findall(rf"^{name}(?:{{[^}}]*}})? ([0-9.e+-]+)$", text, re.M))
 
 
+def counts(values: str) -> list[int]:
+    return [int(v) for v in values.split(",") if v.strip()]
+
+
 def delta(before: str, after: str, name: str) -> float:
     return metric_sum(after, name) - metric_sum(before, name)
 
@@ -146,26 +151,51 @@ def p(values: list[float], q: float) -> float:
 
 
 def bridge_rate(orchestrator: str, args, port: int, n: int, mode: str) -> tuple[float, float, list[int]]:
-    """Robots re-observing without end: plans per minute once every robot has had its first plan."""
+    """A site whose robots tidy table after table: when a robot's task ends (DONE, or INCOMPLETE at the
+    bridge's re-observation limit) it starts a new task on a new table. Plans per minute over the window
+    (at least until every robot has had its first plan); first plans cost a goal, re-observations not."""
     from apps.sim.robot import SimRobot
     from services.robot_bridge.app import create_app as bridge_app
     from services.robot_bridge.settings import BridgeSettings
 
     endpoint = f"tcp/127.0.0.1:{port}"
     settings = BridgeSettings(orchestrator_url=orchestrator, zenoh_connect=endpoint, steps=args.steps,
-                              max_iterations=10**6, goal_attempts=1, port=port + 1, max_inflight=n)
+                              goal_attempts=1, port=port + 1, max_inflight=n)
+    done_plans = [0] * n
+    current: list[SimRobot | None] = [None] * n
+    stop = threading.Event()
+
+    def slot(i: int) -> None:
+        k = 0
+        while not stop.is_set():
+            robot = SimRobot(f"bench{i}", connect=endpoint, mode=mode, seed=200 + 17 * i + k, size=args.size or 64,
+                             rate_hz=2.0, task_id=f"bench{i}-task{k}").start()
+            current[i] = robot
+            while not stop.is_set() and not robot.result.finished:
+                time.sleep(0.1)
+            robot.stop()
+            done_plans[i] += len(robot.result.plans)
+            current[i] = None
+            k += 1
+
+    def plans(i: int) -> int:
+        robot = current[i]
+        return done_plans[i] + (len(robot.result.plans) if robot is not None else 0)
+
     with Server(bridge_app(settings), port + 1):
-        robots = [SimRobot(f"bench{i}", connect=endpoint, mode=mode, seed=200 + i, size=args.size or 64,
-                           rate_hz=2.0).start() for i in range(n)]
+        threads = [threading.Thread(target=slot, args=(i,), daemon=True) for i in range(n)]
         t0 = time.perf_counter()
-        while time.perf_counter() - t0 < args.window or any(not r.result.plans for r in robots):
+        for t in threads:
+            t.start()
+        while time.perf_counter() - t0 < args.window or any(plans(i) == 0 for i in range(n)):
             time.sleep(0.2)
             if time.perf_counter() - t0 > 20 * args.window:
                 break
         elapsed = time.perf_counter() - t0
-        counts = [len(r.result.plans) for r in robots]
-        for r in robots:
-            r.stop()
+        counts = [plans(i) for i in range(n)]
+        stop.set()
+        for t in threads:
+            t.join(30)
     return sum(counts) * 60 / elapsed, elapsed, counts
 
 
@@ -183,9 +213,9 @@ def run_engine(args, name: str, max_batch: int) -> dict:
         orch = stack.enter_context(Server(orchestrator_app(OrchestratorSettings(
             generator_url=gen.url, attention_url=att.url, matcher_url=mat.url, inference_timeout_s=1800)), port))
         cuda = engine.models.device.type == "cuda"
-        for mode in args.modes.split(","):
+        for mode in args.modes.split(",") if counts(args.concurrency) else []:
             concurrent_plans(orch.url, bodies(mode, 1, args))  # warm-up
-            for n in (int(v) for v in args.concurrency.split(",")):
+            for n in counts(args.concurrency):
                 before = httpx.get(gen.url + "/metrics").text
                 with PeakMemory(cuda) as mem:
                     wall, lat = concurrent_plans(orch.url, bodies(mode, n, args))
@@ -205,11 +235,11 @@ def run_engine(args, name: str, max_batch: int) -> dict:
             router = open_router([f"tcp/127.0.0.1:{zport}"])
             try:
                 mode = args.modes.split(",")[0]
-                for n in (int(v) for v in args.robots.split(",")):
-                    rate, elapsed, counts = bridge_rate(orch.url, args, zport, n, mode)
-                    out["bridge"].append(dict(mode=mode, n=n, rate=rate, elapsed=elapsed, counts=counts))
+                for n in counts(args.robots):
+                    rate, elapsed, per_robot = bridge_rate(orch.url, args, zport, n, mode)
+                    out["bridge"].append(dict(mode=mode, n=n, rate=rate, elapsed=elapsed, counts=per_robot))
                     print(f"bridge {mode} {n} robot(s) {name}: {rate:6.1f} plans/min over {elapsed:.0f} s "
-                          f"(per robot {counts})", file=sys.stderr, flush=True)
+                          f"(per robot {per_robot})", file=sys.stderr, flush=True)
             finally:
                 router.close()
     engine.shutdown()
@@ -237,6 +267,7 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=90.0, help="least seconds per robot count")
     ap.add_argument("--sweep-repeats", type=int, default=10)
     ap.add_argument("--base-port", type=int, default=18400)
+    ap.add_argument("--engines", default="serial,batched", help="which engines to measure")
     ap.add_argument("--part", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     max_batch = args.max_batch or GeneratorSettings().max_batch
@@ -251,15 +282,16 @@ def main() -> None:
     base = sweep[0][1]
     print(f"UNet per call ({args.model}, {args.size or 'native'} px): " +
           ", ".join(f"{r} rows {ms:.1f} ms ({r * base / ms:.2f}x samples/s)" for r, ms in sweep))
-    results = {name: child(args, name) for name in ("serial", "batched")}
+    engines = args.engines.split(",")
+    results = {name: child(args, name) for name in engines}
     print("\n| mode | plans at once | engine | max batch | plans/min | p50 | p99 | rows/UNet call | peak memory "
           "| x serial plans/min | x serial p50 |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    serial = {(r["mode"], r["n"]): r for r in results["serial"]["plans"]}
-    for mode in args.modes.split(","):
-        for n in (int(v) for v in args.concurrency.split(",")):
+    serial = {(r["mode"], r["n"]): r for r in results.get("serial", {"plans": []})["plans"]}
+    for mode in args.modes.split(",") if "serial" in results else []:
+        for n in counts(args.concurrency):
             base_row = serial[(mode, n)]
-            for name in ("serial", "batched"):
+            for name in engines:
                 r = next(x for x in results[name]["plans"] if (x["mode"], x["n"]) == (mode, n))
                 print(f"| {mode} | {n} | {name} | {1 if name == 'serial' else max_batch} | {r['rate']:.1f} "
                       f"| {r['p50']:.2f} s | {r['p99']:.2f} s | {r['rows_per_call']:.2f} | {r['peak_mib']:.0f} MiB "
@@ -267,7 +299,7 @@ def main() -> None:
     if args.robots:
         print("\n| mode | robots | engine | plans/min | window | plans per robot |")
         print("|---|---|---|---|---|---|")
-        for name in ("serial", "batched"):
+        for name in engines:
             for b in results[name]["bridge"]:
                 print(f"| {b['mode']} | {b['n']} | {name} | {b['rate']:.1f} | {b['elapsed']:.0f} s "
                       f"| {', '.join(map(str, b['counts']))} |")

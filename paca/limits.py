@@ -10,6 +10,7 @@ MODES = ("3dof", "6dof")
 MIN_STEPS, MAX_STEPS = 2, 200
 MAX_SIDE = 1024  # default; services may lower it
 GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS = 3, 8  # goals generated (seeds s, s+1, ...) until one places every object
+MAX_COST = 1000.0  # megapixel-steps one request may ask for (see check_cost)
 
 
 def check_mode(mode: str) -> None:
@@ -42,3 +43,18 @@ def check_record_steps(record_steps: tuple[int, ...], steps: int) -> None:
     bad = [s for s in record_steps if not 0 <= s < steps]
     if bad or len(record_steps) != 2:
         raise InputError("record_steps", f"must be two loop indices in [0, {steps}), got {record_steps}")
+
+
+def request_cost(steps: int, work_side: int, passes: int = 1) -> float:
+    """Megapixel-steps: `passes` denoising passes of `steps` steps at `work_side`^2 (a plan's first look:
+    goal attempts + inversion + reconstruction)."""
+    return passes * steps * work_side * work_side / 1e6
+
+
+def check_cost(steps: int, work_side: int, passes: int, budget: float, fields: str) -> None:
+    """Refuse work no single request should buy (e.g. 8 goals x 200 steps at 1024^2), naming what sets it."""
+    cost = request_cost(steps, work_side, passes)
+    if cost > budget:
+        raise InputError("steps", f"{fields} = {passes} x {steps} x {work_side}^2 = {cost:.0f} megapixel-steps, "
+                                  f"over this service's budget of {budget:g} (PACA_MAX_COST): ask for fewer "
+                                  "steps or goal_attempts, or a smaller work_size")

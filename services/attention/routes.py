@@ -6,6 +6,7 @@ from starlette.concurrency import run_in_threadpool
 from paca import codec
 from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
+from paca.limits import check_cost
 from paca.real import RealResult, real_program
 from paca.real.inversion import check_invert_args
 from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
@@ -39,7 +40,8 @@ async def invert(req: InvertRequest, request: Request, engine: EngineDep, settin
     args = dict(image=image, prompt=req.prompt, objects=objects, mode=req.mode, steps=req.steps,
                 max_side=settings.max_side, work_size=req.work_size or settings.work_size,
                 fit=req.fit or settings.fit)
-    check_invert_args(engine.models, **args)
+    framing = check_invert_args(engine.models, **args)
+    check_cost(req.steps, framing.work, 2, settings.max_cost, "2 x steps x work_size^2 (inversion and reconstruction)")
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await unless_disconnected(request, engine.run(
         lambda m: real_program(m, capture=capture, **args), settings.request_timeout_s,

@@ -7,7 +7,9 @@ for 422; other failures answer `{"detail": "..."}` naming the part that failed.
 from __future__ import annotations
 
 import asyncio
+import hmac
 import inspect
+import json
 import logging
 import time
 import uuid
@@ -15,7 +17,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
 import httpx
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from prometheus_client import (
@@ -31,6 +33,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from paca.errors import InputError
 from services.common.engine import DeadlineExceeded, NotReady, QueueFull, ResourceExhausted
+from services.common.settings import ServiceSettings
 
 log = logging.getLogger("paca.http")
 REQUEST_ID = "X-Request-ID"
@@ -120,6 +123,72 @@ def field_errors(field: str, message: str, kind: str = "value_error") -> list[di
     return [{"loc": loc, "msg": message, "type": kind}]
 
 
+class BodyTooLarge(HTTPException):
+    """Raised from `receive` while the body streams in; an HTTPException so FastAPI passes it through as is."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"request body over the limit of {limit} bytes (PACA_MAX_BODY_BYTES)")
+
+
+class Guard:
+    """The API key and the body size, checked before a byte of the body is read (plain ASGI).
+
+    FastAPI dependencies run after the body is parsed, so a key checked there still lets anyone make
+    the service buffer a body of any size. The key is compared in constant time; a body is refused by
+    its Content-Length, or as it streams in past the limit (chunked uploads have no length).
+    """
+
+    def __init__(self, app: ASGIApp, api_key: str | None, max_body_bytes: int, protect_metrics: bool) -> None:
+        self.app = app
+        self.expected = f"Bearer {api_key}".encode() if api_key else None
+        self.limit = max_body_bytes
+        self.protect_metrics = protect_metrics
+
+    def guarded(self, path: str) -> bool:
+        return path.startswith("/v1/") or (self.protect_metrics and path == "/metrics")
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = Headers(scope=scope)
+        if self.expected is not None and self.guarded(scope["path"]):
+            given = headers.get("authorization", "").encode()
+            if not hmac.compare_digest(given, self.expected):
+                await refuse(send, 401, "missing or wrong API key (Authorization: Bearer <key>)",
+                             [(b"www-authenticate", b"Bearer")])
+                return
+        length = headers.get("content-length")
+        if length is not None:
+            if not length.isdigit():
+                await refuse(send, 400, f"Content-Length {length!r} is not a number of bytes")
+                return
+            if int(length) > self.limit:
+                await refuse(send, 413, f"request body of {length} bytes is over the limit of {self.limit} bytes "
+                                        "(PACA_MAX_BODY_BYTES)")
+                return
+        seen = 0
+
+        async def counted() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.limit:
+                    raise BodyTooLarge(self.limit)
+            return message
+
+        await self.app(scope, counted, send)
+
+
+async def refuse(send: Send, status: int, detail: str, headers: list[tuple[bytes, bytes]] | None = None) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                            *(headers or [])]})
+    await send({"type": "http.response.body", "body": body})
+
+
 class RequestIdAndMetrics:
     """Request ids, counts, latency and the access log, as plain ASGI middleware.
 
@@ -162,9 +231,11 @@ class RequestIdAndMetrics:
 
 
 def install(app: FastAPI, metrics: Metrics,
-            ready: Callable[[], tuple[bool, str]] | Callable[[], Awaitable[tuple[bool, str]]]) -> None:
+            ready: Callable[[], tuple[bool, str]] | Callable[[], Awaitable[tuple[bool, str]]],
+            settings: ServiceSettings | None = None) -> None:
     """Health routes, middleware and exception handlers shared by every service."""
     app.state.metrics = metrics
+    settings = settings or ServiceSettings()
 
     @app.get("/healthz", tags=["health"])
     async def healthz() -> dict:
@@ -180,7 +251,9 @@ def install(app: FastAPI, metrics: Metrics,
     async def metrics_route() -> Response:
         return PlainTextResponse(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
-    app.add_middleware(RequestIdAndMetrics, metrics=metrics)
+    app.add_middleware(Guard, api_key=settings.api_key, max_body_bytes=settings.max_body_bytes,
+                       protect_metrics=settings.protect_metrics)
+    app.add_middleware(RequestIdAndMetrics, metrics=metrics)  # outermost: refusals are counted too
 
     def fail(reason: str, status: int, detail) -> JSONResponse:
         metrics.failures.labels(metrics.service, reason).inc()

@@ -47,7 +47,7 @@ def model_app(name: str, settings: ModelServiceSettings, engine: Engine | None, 
             return True, f"model {engine.models.info['model']} loaded on {engine.models.info['device']}"
         return False, engine.error or "model loading"
 
-    install(app, metrics, ready)
+    install(app, metrics, ready, settings)
     routes(app)
     return app
 

@@ -6,6 +6,7 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from paca.batching import MAX_BATCH
+from paca.limits import MAX_COST
 from paca.models import ModelSpec
 from proto.http import Fit
 
@@ -16,6 +17,13 @@ class ServiceSettings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = 8000
     log_level: str = "info"
+    api_key: str | None = Field(None, description="when set, every /v1 route needs `Authorization: Bearer <key>` "
+                                                  "(one key per site: the orchestrator passes it on)")
+    protect_metrics: bool = Field(False, description="/metrics needs the API key too")
+    max_body_bytes: int = Field(128 * 2**20, ge=1024, description="largest request body; refused (413) before "
+                                                                   "it is read")
+    max_cost: float = Field(MAX_COST, gt=0, description="megapixel-steps one request may ask for "
+                                                        "(goal attempts and passes x steps x work_size^2)")
 
 
 class ModelServiceSettings(ServiceSettings):

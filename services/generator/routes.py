@@ -8,6 +8,7 @@ from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
 from paca.goal import GoalResult, goal_program
 from paca.goal.generate import check_goal_args
+from paca.limits import check_cost
 from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
 from services.common.app import unless_disconnected
 from services.common.engine import NotReady
@@ -41,7 +42,8 @@ async def generate(req: GenerateRequest, request: Request, engine: EngineDep,
     args = dict(prompt=req.prompt, objects=objects, mode=req.mode, image=image, steps=req.steps,
                 guidance_scale=req.guidance_scale, height=req.height, width=req.width, max_side=settings.max_side,
                 work_size=req.work_size or settings.work_size, fit=req.fit or settings.fit)
-    check_goal_args(engine.models, **args)
+    framing = check_goal_args(engine.models, **args)
+    check_cost(req.steps, framing.work, 1, settings.max_cost, "steps x work_size^2")
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await unless_disconnected(request, engine.run(
         lambda m: goal_program(m, seed=req.seed, depth=req.return_depth, capture=capture, **args),

@@ -69,6 +69,6 @@ def create_app(settings: MatcherSettings | None = None) -> FastAPI:
     app = FastAPI(title="PACA matcher", version="0.1.0")
     app.state.settings = settings
     app.state.slots = asyncio.Semaphore(settings.max_concurrency)
-    install(app, Metrics("matcher"), lambda: (True, "stateless; no model to load"))
+    install(app, Metrics("matcher"), lambda: (True, "stateless; no model to load"), settings)
     app.include_router(router)
     return app

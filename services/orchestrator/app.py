@@ -15,7 +15,7 @@ from typing import Annotated
 
 import httpx
 import numpy as np
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Request
+from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
@@ -23,6 +23,7 @@ from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.framing import check_frame_side
+from paca.limits import check_cost
 from paca.rearrange import GoalSearch, Tolerance, is_done, refused, within_tolerance
 from proto.http import (
     GenerateRequest,
@@ -57,7 +58,8 @@ _FIELD_FROM = {"image": "frame.color", "height": "frame.color.height", "width": 
 
 class Clients:
     def __init__(self, settings: OrchestratorSettings, http: httpx.AsyncClient) -> None:
-        common = dict(http=http, connect_timeout_s=settings.connect_timeout_s, retries=settings.retries)
+        common = dict(http=http, connect_timeout_s=settings.connect_timeout_s, retries=settings.retries,
+                      api_key=settings.api_key)
         self.generator = GeneratorClient("generator", settings.generator_url, timeout_s=settings.inference_timeout_s,
                                          **common)
         self.attention = AttentionClient("attention", settings.attention_url, timeout_s=settings.inference_timeout_s,
@@ -70,12 +72,6 @@ class Clients:
 
 def get_clients(request: Request) -> Clients:
     return request.app.state.clients
-
-
-def check_api_key(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
-    key = request.app.state.settings.api_key
-    if key and authorization != f"Bearer {key}":
-        raise HTTPException(status_code=401, detail="missing or wrong API key (Authorization: Bearer <key>)")
 
 
 ClientsDep = Annotated[Clients, Depends(get_clients)]
@@ -133,10 +129,15 @@ def _reps(objects) -> dict[str, RepresentationIn]:
     return {w: RepresentationIn(region=r.region, core=r.core) for w, r in objects.items()}
 
 
-@router.post("/rearrange", dependencies=[Depends(check_api_key)])
+@router.post("/rearrange")
 async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep) -> RearrangeResponse:
     """A plan for this frame: per object, pick and place poses; `done` once all are at their goal."""
     # A client that leaves cancels the calls below, and with them the model services' work.
+    settings: OrchestratorSettings = request.app.state.settings
+    # goal attempts, inversion and reconstruction, each `steps` steps at the working size
+    passes = 2 + (req.goal_attempts if req.goal is None else 0)
+    check_cost(req.steps, req.work_size or settings.default_work_size, passes, settings.max_cost,
+               "(goal_attempts + 2) x steps x work_size^2" if req.goal is None else "2 x steps x work_size^2")
     return await unless_disconnected(request, _rearrange(req, request.state.request_id, clients))
 
 
@@ -243,7 +244,7 @@ def create_app(settings: OrchestratorSettings | None = None) -> FastAPI:
         checks = await asyncio.gather(*(c.ready() for c in app.state.clients.all()))
         return all(ok for ok, _ in checks), "; ".join(d for _, d in checks)
 
-    install(app, metrics, ready)
+    install(app, metrics, ready, settings)
 
     @app.exception_handler(DependencyRejected)
     async def on_rejected(request: Request, exc: DependencyRejected) -> JSONResponse:

@@ -51,8 +51,9 @@ class DependencyRejected(DependencyError):
 
 class ServiceClient:
     def __init__(self, name: str, base_url: str, http: httpx.AsyncClient, timeout_s: float,
-                 connect_timeout_s: float, retries: int, backoff_s: float = 0.2) -> None:
+                 connect_timeout_s: float, retries: int, backoff_s: float = 0.2, api_key: str | None = None) -> None:
         self.name = name
+        self.auth = {"authorization": f"Bearer {api_key}"} if api_key else {}
         self.base_url = base_url.rstrip("/")
         self.http = http
         self.timeout = httpx.Timeout(timeout_s, connect=connect_timeout_s)
@@ -60,7 +61,7 @@ class ServiceClient:
         self.backoff_s = backoff_s
 
     async def _post(self, path: str, body: BaseModel, out: type[R], request_id: str) -> R:
-        headers = {"content-type": "application/json", REQUEST_ID: request_id}
+        headers = {"content-type": "application/json", REQUEST_ID: request_id, **self.auth}
         content = body.model_dump_json(exclude_none=True)
         for attempt in range(self.retries + 1):
             last = attempt == self.retries

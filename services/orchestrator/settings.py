@@ -16,4 +16,5 @@ class OrchestratorSettings(ServiceSettings):
     inference_timeout_s: float = Field(600.0, gt=0, description="generator and attention requests")
     match_timeout_s: float = Field(60.0, gt=0)
     retries: int = Field(2, ge=0, description="retries of a request that never reached its service")
-    api_key: str | None = Field(None, description="when set, requests need `Authorization: Bearer <key>`")
+    default_work_size: int = Field(512, gt=0, description="the working side the cost budget assumes when a "
+                                                          "request names none (SD 1.5's)")

@@ -52,5 +52,5 @@ def create_app(settings: BridgeSettings | None = None) -> FastAPI:
         ok, why = bridge.orchestrator
         return ok, f"{link.error}; {why}"
 
-    install(app, metrics, ready)
+    install(app, metrics, ready, settings)
     return app
