@@ -16,7 +16,9 @@
 # to a `deploy` section: removing it needs the `!reset` tag, which only Docker Compose v2.24+ reads, and the
 # Debian docker-compose (1.29) that tests/test_compose.py validates these files with rejects it.
 #
-# The API: http://localhost:8000 (orchestrator, POST /v1/rearrange; PACA_API_KEY=... to require a bearer key).
+# The API: http://localhost:8000 (orchestrator, POST /v1/rearrange, `Authorization: Bearer $PACA_API_KEY`).
+# Every service needs the site's key: put PACA_API_KEY in .env (cp .env.example .env); compose refuses to start
+# without one.
 # Robots: zenoh on tcp/<host>:7447 (keys paca/robots/{id}/...). Every service: /healthz, /readyz, /metrics.
 # Settings come from PACA_* variables (services/*/settings.py); tests/test_compose.py checks that each one named
 # here is a field of that service's settings class. A variable listed without a value is passed through from
@@ -39,9 +41,9 @@ x-healthcheck: &healthcheck
 x-env: &env
   PACA_HOST: 0.0.0.0
   PACA_LOG_LEVEL: ${PACA_LOG_LEVEL:-info}
-  # Empty: no key needed. export PACA_API_KEY=... (or put it in .env) to require `Authorization: Bearer <key>`
-  # on every service's /v1 routes; the orchestrator passes it on, the bridge sends it.
-  PACA_API_KEY: ${PACA_API_KEY:-}
+  # Every service's /v1 routes require `Authorization: Bearer <key>`; the orchestrator passes it on, the bridge
+  # sends it. No default: a stack reachable from the network is not left open.
+  PACA_API_KEY: ${PACA_API_KEY:?set PACA_API_KEY in .env (cp .env.example .env), e.g. openssl rand -hex 32}
 
 x-model-env: &model-env
   <<: *env
@@ -140,7 +142,7 @@ services:
     environment:
       <<: *env
       PACA_ORCHESTRATOR_URL: http://orchestrator:8000
-      PACA_ORCHESTRATOR_API_KEY: ${PACA_API_KEY:-}
+      PACA_ORCHESTRATOR_API_KEY: ${PACA_API_KEY:?set PACA_API_KEY in .env (cp .env.example .env)}
       PACA_ZENOH_MODE: client
       PACA_ZENOH_CONNECT: tcp/zenoh:7447  # comma-separated endpoints
       PACA_MAX_INFLIGHT:

@@ -41,6 +41,7 @@ SETTINGS_MODULES = {
 }
 MODEL_SERVICES = ("generator", "attention")
 SD15 = "stable-diffusion-v1-5/stable-diffusion-v1-5"
+SITE_ENV = {"PACA_API_KEY": "site-key"}  # what .env holds for a real site (compose requires it)
 INSTALL_HINT = ("no docker compose binary: run `bash scripts/system-packages.sh` (installs Debian's docker-compose: "
                 "apt-get install docker-compose) or install the Docker Compose v2 plugin (docker-compose-plugin)")
 
@@ -48,8 +49,13 @@ INSTALL_HINT = ("no docker compose binary: run `bash scripts/system-packages.sh`
 # ---------------------------------------------------------------------------------------------- compose files
 
 
+class MissingVariable(ValueError):
+    """A `${VAR:?message}` whose variable is unset (or empty): compose refuses to start."""
+
+
 def _interpolate(value: Any, env: dict[str, str]) -> Any:
-    """Compose's variable substitution for the forms these files use: ${VAR}, ${VAR:-default}, ${VAR-default}, $$."""
+    """Compose's variable substitution for the forms these files use: ${VAR}, ${VAR:-default}, ${VAR-default},
+    ${VAR:?message}, ${VAR?message}, $$."""
     if isinstance(value, dict):
         return {k: _interpolate(v, env) for k, v in value.items()}
     if isinstance(value, list):
@@ -65,9 +71,13 @@ def _interpolate(value: Any, env: dict[str, str]) -> Any:
             return env.get(name, "")
         if op == ":-":
             return env.get(name) or default
+        if op in (":?", "?"):
+            if (op == ":?" and not env.get(name)) or name not in env:
+                raise MissingVariable(f"{name}: {default}")
+            return env[name]
         return env.get(name, default)
 
-    rest = re.sub(r"\$\$|\$\{(\w+)(?:(:?-)([^}]*))?\}|\$(\w+)", sub, value)
+    rest = re.sub(r"\$\$|\$\{(\w+)(?:(:?[-?])([^}]*))?\}|\$(\w+)", sub, value)
     assert "${" not in rest, f"unsupported substitution in {value!r}"
     return rest
 
@@ -94,11 +104,12 @@ def _environment(service: dict) -> dict[str, str | None]:
 
 
 def merged(variant: str, shell: dict[str, str] | None = None) -> dict[str, dict]:
-    """The services of a variant as compose sees them from a shell with these variables (default: none)."""
+    """The services of a variant as compose sees them from a shell with these variables (default: the site's
+    required key, as in .env)."""
     doc: dict = {}
     for name in VARIANTS[variant]:
         doc = _merge(doc, _load(name))
-    services = _interpolate(doc["services"], shell or {})
+    services = _interpolate(doc["services"], SITE_ENV if shell is None else shell)
     for svc in services.values():
         svc["environment"] = _environment(svc)
     return services
@@ -131,12 +142,13 @@ def compose_binaries() -> list[list[str]]:
     return found
 
 
-def _run_compose(binary: list[str], files: list[str] | None, *args: str) -> subprocess.CompletedProcess:
+def _run_compose(binary: list[str], files: list[str] | None, *args: str,
+                 site: dict[str, str] = SITE_ENV) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PACA_", "COMPOSE_"))}
     with tempfile.TemporaryDirectory() as tmp:
-        empty = Path(tmp) / "empty.env"  # a developer's .env must not change what is checked
-        empty.touch()
-        cmd = [*binary, "--env-file", str(empty)]
+        env_file = Path(tmp) / "site.env"  # a developer's .env must not change what is checked
+        env_file.write_text("".join(f"{k}={v}\n" for k, v in site.items()))
+        cmd = [*binary, "--env-file", str(env_file)]
         for f in files or []:
             cmd += ["-f", f]
         return subprocess.run([*cmd, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
@@ -145,6 +157,18 @@ def _run_compose(binary: list[str], files: list[str] | None, *args: str) -> subp
 def _version(binary: list[str]) -> str:
     out = subprocess.run([*binary, "version"], capture_output=True, text=True, timeout=60).stdout
     return out.splitlines()[0] if out else "?"
+
+
+def test_compose_refuses_to_start_without_the_site_key(compose_binaries: list[list[str]]) -> None:
+    with pytest.raises(MissingVariable, match="PACA_API_KEY"):
+        merged("default", {})
+    with pytest.raises(MissingVariable, match="PACA_API_KEY"):
+        merged("cpu", {"PACA_API_KEY": ""})
+    for binary in compose_binaries:
+        res = _run_compose(binary, VARIANTS["cpu"], "config", "-q", site={})
+        assert res.returncode != 0 and "PACA_API_KEY" in res.stdout + res.stderr, (binary, res.stdout, res.stderr)
+    example = (ROOT / ".env.example").read_text()
+    assert re.search(r"^PACA_API_KEY=$", example, re.M), "the example names the key and leaves it to the site"
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
@@ -305,8 +329,10 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
             keyed = merged(variant, {"PACA_API_KEY": "k"})
             orch = load_settings("orchestrator", keyed["orchestrator"]["environment"], monkeypatch)
             bridge = load_settings(service, keyed[service]["environment"], monkeypatch)
-            assert not settings.orchestrator_api_key
+            assert settings.orchestrator_api_key == SITE_ENV["PACA_API_KEY"]
             assert orch.api_key == bridge.orchestrator_api_key == "k", (orch.api_key, bridge.orchestrator_api_key)
+            assert all(load_settings(name, keyed[name]["environment"], monkeypatch).api_key == "k"
+                       for name in ("generator", "attention", "matcher"))
 
 
 # ---------------------------------------------------------------------------------------- the rest of the file
