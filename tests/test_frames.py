@@ -31,7 +31,10 @@ STEPS = 12
 
 @pytest.fixture(scope="module")
 def stack():
-    engine = Engine(ModelSpec(model="toy", device="cpu"), queue_size=4)
+    # One request at a time: these tests compare plans of different frames of one table to 1 cm, and a
+    # plan's generate and invert sharing a tick or not (HTTP arrival decides) moves maps by ~1e-6, which
+    # can flip a near-tied instance assignment; batching's own identity is tests/test_batching.py's.
+    engine = Engine(ModelSpec(model="toy", device="cpu"), queue_size=4, max_batch=1)
     with (live_server(generator_app(GeneratorSettings(device="cpu", warmup=False), engine)) as g,
           live_server(attention_app(AttentionSettings(device="cpu", warmup=False), engine)) as a,
           live_server(matcher_app()) as m,
