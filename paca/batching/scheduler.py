@@ -20,7 +20,7 @@ import logging
 import time
 from collections.abc import Callable, Generator, Iterable
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import torch
@@ -57,7 +57,6 @@ class Task:
     program: Program
     order: int
     deadline: float | None = None  # time.monotonic()
-    submitted: float = field(default_factory=time.monotonic)
     started: float | None = None  # when its first job first ran
     job: DenoiseJob | None = None
     result: Any = None
@@ -68,10 +67,6 @@ class Task:
 
     def cancel(self, why: str = "cancelled by its caller") -> None:
         self._cancelled = why
-
-    @property
-    def queue_wait(self) -> float | None:
-        return None if self.started is None else self.started - self.submitted
 
 
 class StepScheduler:

@@ -166,7 +166,7 @@ class Engine:
     @property
     def in_flight(self) -> int:
         """Programs in the scheduler (running or waiting for rows)."""
-        return 0 if self.scheduler is None else len(self.scheduler.tasks)
+        return 0 if self.scheduler is None else self.scheduler.in_flight
 
     def shutdown(self) -> None:
         self._stopping = True
