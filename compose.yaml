@@ -19,7 +19,11 @@
 # The API: http://localhost:8000 (orchestrator, POST /v1/rearrange, `Authorization: Bearer $PACA_API_KEY`).
 # Every service needs the site's key: put PACA_API_KEY in .env (cp .env.example .env); compose refuses to start
 # without one.
-# Robots: zenoh on tcp/<host>:7447 (keys paca/robots/{id}/...). Every service: /healthz, /readyz, /metrics.
+# Robots: zenoh on tls/<host>:7447 (keys paca/robots/{id}/...), mutual TLS only, each robot allowed its own keys.
+# The site's certificates and the router's rules come first: `paca certs init --host <this host> --robot r1`
+# writes deploy/zenoh/site/ (README, "Robots"); set PACA_ZENOH_SITE=./deploy/zenoh/site in .env. Compose
+# refuses to start without it.
+# Every service: /healthz, /readyz, /metrics.
 # Settings come from PACA_* variables (services/*/settings.py); tests/test_compose.py checks that each one named
 # here is a field of that service's settings class. A variable listed without a value is passed through from
 # the shell that runs compose when set there (export PACA_QUEUE_SIZE=8), and left to the settings default if not.
@@ -68,7 +72,12 @@ services:
     image: eclipse/zenoh:1.10.2
     init: true
     restart: unless-stopped
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    # TLS listener, mutual TLS and access control: deploy/zenoh/site/router.json5, written by `paca certs`.
+    command: ["-c", "/zenoh/router.json5"]
+    # Only the router's own certificate and its rules: the CA's key stays on the host that enrols robots.
+    volumes:
+      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/router:/zenoh/router:ro
+      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/router.json5:/zenoh/router.json5:ro
     ports:
       - "7447:7447"
 
@@ -144,10 +153,13 @@ services:
       PACA_ORCHESTRATOR_URL: http://orchestrator:8000
       PACA_ORCHESTRATOR_API_KEY: ${PACA_API_KEY:?set PACA_API_KEY in .env (cp .env.example .env)}
       PACA_ZENOH_MODE: client
-      PACA_ZENOH_CONNECT: tcp/zenoh:7447  # comma-separated endpoints
+      PACA_ZENOH_CONNECT: tls/zenoh:7447  # comma-separated endpoints
+      PACA_ZENOH_TLS: /zenoh/bridge  # the bridge's certificate (common name paca-bridge) from the site
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
       PACA_GOAL_ATTEMPTS:
+    volumes:
+      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/bridge:/zenoh/bridge:ro
     expose:
       - "8004"
     healthcheck:

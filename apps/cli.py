@@ -43,8 +43,10 @@ def _serve_all(args: argparse.Namespace) -> int:
     router = RouterSettings()
     settings["orchestrator"] = settings["orchestrator"].model_copy(update={
         "generator_url": urls["generator"], "attention_url": urls["attention"], "matcher_url": urls["matcher"]})
-    settings["robot-bridge"] = settings["robot-bridge"].model_copy(update={
-        "orchestrator_url": urls["orchestrator"], "zenoh_connect": router.router_listen})
+    bridge = {"orchestrator_url": urls["orchestrator"], "zenoh_connect": router.router_listen}
+    if router.router_site is not None and settings["robot-bridge"].zenoh_tls is None:
+        bridge["zenoh_tls"] = router.router_site / "bridge"  # the site's own bridge identity
+    settings["robot-bridge"] = settings["robot-bridge"].model_copy(update=bridge)
     import importlib
 
     apps = []
@@ -52,7 +54,7 @@ def _serve_all(args: argparse.Namespace) -> int:
         s = settings[name]
         apps.append((importlib.import_module(app_mod).create_app(s), host, s.port))
         print(f"paca {name}: http://{host}:{s.port}", flush=True)
-    session = open_router(router.endpoints())
+    session = open_router(router.endpoints(), router.router_site)
     print(f"paca zenoh router: {router.router_listen}", flush=True)
     try:
         asyncio.run(serve(apps, log_level=args.log_level))
@@ -172,8 +174,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="re-observations before the bridge gives up (its own default, PACA_MAX_ITERATIONS)")
     d.add_argument("--timeout", type=float, default=600.0, help="seconds the robot waits for its task to end")
     d.set_defaults(func=_demo)
+    from apps.certs import add_arguments as add_certs_arguments
+    from apps.certs import run_certs
     from apps.sim.cli import add_arguments, run_sim_robot
 
+    certs = sub.add_parser("certs", help="a site's zenoh certificates and the router's access rules; enrol robots")
+    add_certs_arguments(certs)
+    certs.set_defaults(func=run_certs)
     sim = sub.add_parser("sim-robot", help="a simulated robot: synthetic frames and a task over zenoh, executes plans")
     add_arguments(sim)
     sim.set_defaults(func=run_sim_robot)

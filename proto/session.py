@@ -7,8 +7,11 @@ reconnection, so a restarted router is found again within seconds.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import zenoh
+
+from proto.access import check_tls, tls_link
 
 
 def endpoints(value: str | list[str] | None) -> list[str]:
@@ -20,7 +23,9 @@ def endpoints(value: str | list[str] | None) -> list[str]:
 
 
 def zenoh_config(mode: str, connect: str | list[str] | None = None, listen: str | list[str] | None = None,
-                 retry_ms: int = 500) -> zenoh.Config:
+                 retry_ms: int = 500, tls: str | Path | None = None) -> zenoh.Config:
+    """`tls`: a folder with the site's `ca.pem` and this participant's `cert.pem` and `key.pem` (`paca certs`);
+    with it only mutual-TLS links are made, and endpoints must be `tls/host:port`."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -30,6 +35,9 @@ def zenoh_config(mode: str, connect: str | list[str] | None = None, listen: str 
         config.insert_json5("connect/retry", json.dumps(retry))
     if endpoints(listen):
         config.insert_json5("listen/endpoints", json.dumps(endpoints(listen)))
+    if tls:
+        ident = check_tls(tls, endpoints(connect) + endpoints(listen))
+        config.insert_json5("transport/link", json.dumps(tls_link(ident, listen=mode == "router")))
     if mode == "peer":
         config.insert_json5("connect/exit_on_failure", "false")  # start alone; peers and router may come later
     return config

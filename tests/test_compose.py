@@ -41,7 +41,9 @@ SETTINGS_MODULES = {
 }
 MODEL_SERVICES = ("generator", "attention")
 SD15 = "stable-diffusion-v1-5/stable-diffusion-v1-5"
-SITE_ENV = {"PACA_API_KEY": "site-key"}  # what .env holds for a real site (compose requires it)
+# A site's zenoh folder as `paca certs init` writes it (the `site` fixture makes it before any test reads it).
+SITE_DIR = Path(tempfile.gettempdir()) / f"paca-compose-site-{os.getpid()}"
+SITE_ENV = {"PACA_API_KEY": "site-key", "PACA_ZENOH_SITE": str(SITE_DIR)}  # what .env holds (compose requires both)
 INSTALL_HINT = ("no docker compose binary: run `bash scripts/system-packages.sh` (installs Debian's docker-compose: "
                 "apt-get install docker-compose) or install the Docker Compose v2 plugin (docker-compose-plugin)")
 
@@ -119,6 +121,27 @@ def paca_services(services: dict[str, dict]) -> dict[str, dict]:
     return {name: svc for name, svc in services.items() if "build" in svc}
 
 
+@pytest.fixture(scope="module", autouse=True)
+def site():
+    from apps.cli import main
+
+    shutil.rmtree(SITE_DIR, ignore_errors=True)
+    assert main(["certs", "--site", str(SITE_DIR), "init", "--robot", "r1"]) == 0
+    yield SITE_DIR
+    shutil.rmtree(SITE_DIR, ignore_errors=True)
+
+
+def on_host(env: dict[str, str | None], volumes: list[str]) -> dict[str, str | None]:
+    """Values that are paths inside the container, as the host paths the service's bind mounts give them."""
+    mounts = [v.split(":")[:2] for v in volumes if isinstance(v, str) and v.startswith("/")]
+    out = dict(env)
+    for key, value in env.items():
+        for source, target in mounts:
+            if value is not None and (value == target or value.startswith(target + "/")):
+                out[key] = source + value[len(target):]
+    return out
+
+
 # -------------------------------------------------------------------------------------------- docker compose
 
 
@@ -160,15 +183,21 @@ def _version(binary: list[str]) -> str:
 
 
 def test_compose_refuses_to_start_without_the_site_key(compose_binaries: list[list[str]]) -> None:
+    site = {"PACA_ZENOH_SITE": str(SITE_DIR)}
     with pytest.raises(MissingVariable, match="PACA_API_KEY"):
-        merged("default", {})
+        merged("default", site)
     with pytest.raises(MissingVariable, match="PACA_API_KEY"):
-        merged("cpu", {"PACA_API_KEY": ""})
+        merged("cpu", {"PACA_API_KEY": ""} | site)
+    with pytest.raises(MissingVariable, match="paca certs init"):
+        merged("default", {"PACA_API_KEY": "k"})
     for binary in compose_binaries:
-        res = _run_compose(binary, VARIANTS["cpu"], "config", "-q", site={})
+        res = _run_compose(binary, VARIANTS["cpu"], "config", "-q", site=site)
         assert res.returncode != 0 and "PACA_API_KEY" in res.stdout + res.stderr, (binary, res.stdout, res.stderr)
+        res = _run_compose(binary, VARIANTS["cpu"], "config", "-q", site={"PACA_API_KEY": "k"})
+        assert res.returncode != 0 and "paca certs init" in res.stdout + res.stderr, (binary, res.stdout, res.stderr)
     example = (ROOT / ".env.example").read_text()
     assert re.search(r"^PACA_API_KEY=$", example, re.M), "the example names the key and leaves it to the site"
+    assert re.search(r"^PACA_ZENOH_SITE=$", example, re.M), "the example names the zenoh site folder"
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
@@ -234,9 +263,12 @@ def env_names(cls: type[BaseSettings]) -> dict[str, str]:
     return names
 
 
-def load_settings(service: str, env: dict[str, str | None], monkeypatch: pytest.MonkeyPatch) -> BaseSettings:
-    """The settings object the service builds from this compose environment (nothing else from the shell)."""
+def load_settings(service: str, env: dict[str, str | None], monkeypatch: pytest.MonkeyPatch,
+                  volumes: list[str] | None = None) -> BaseSettings:
+    """The settings object the service builds from this compose environment (nothing else from the shell);
+    paths inside the container are read through the service's `volumes`."""
     cls = settings_class(service)
+    env = on_host(env, volumes or [])
     with monkeypatch.context() as m:
         for key in list(os.environ):
             if key.upper().startswith("PACA_"):
@@ -301,7 +333,7 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
     assert not unknown, (f"{service}: compose sets {unknown}, which {cls.__name__} does not read; "
                          f"it reads {sorted(known)}")
 
-    settings = load_settings(service, env, monkeypatch)
+    settings = load_settings(service, env, monkeypatch, svc.get("volumes"))
     assert settings.host == "0.0.0.0", f"{service}: in a container it must listen on 0.0.0.0 (PACA_HOST)"
     port = settings.port
     assert port in container_ports(svc), f"{service}: listens on {port}, compose exposes {container_ports(svc)}"
@@ -324,11 +356,17 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
         if "orchestrator_url" in cls.model_fields:
             assert settings.orchestrator_url == f"http://orchestrator:{orch_port}"
         if "zenoh_connect" in cls.model_fields:
-            assert "tcp/zenoh:7447" in str(settings.zenoh_connect), settings.zenoh_connect
+            assert "tls/zenoh:7447" in str(settings.zenoh_connect), settings.zenoh_connect
+        if "zenoh_tls" in cls.model_fields:  # the site's bridge identity, and nothing else of the site
+            from proto.access import BRIDGE_NAME, TlsIdentity
+
+            assert settings.zenoh_tls == SITE_DIR / "bridge", settings.zenoh_tls
+            assert TlsIdentity(settings.zenoh_tls).common_name() == BRIDGE_NAME
+            assert [v.split(":")[0] for v in svc["volumes"]] == [str(SITE_DIR / "bridge")], svc["volumes"]
         if "orchestrator_api_key" in cls.model_fields:  # one exported PACA_API_KEY reaches both ends
-            keyed = merged(variant, {"PACA_API_KEY": "k"})
+            keyed = merged(variant, SITE_ENV | {"PACA_API_KEY": "k"})
             orch = load_settings("orchestrator", keyed["orchestrator"]["environment"], monkeypatch)
-            bridge = load_settings(service, keyed[service]["environment"], monkeypatch)
+            bridge = load_settings(service, keyed[service]["environment"], monkeypatch, svc.get("volumes"))
             assert settings.orchestrator_api_key == SITE_ENV["PACA_API_KEY"]
             assert orch.api_key == bridge.orchestrator_api_key == "k", (orch.api_key, bridge.orchestrator_api_key)
             assert all(load_settings(name, keyed[name]["environment"], monkeypatch).api_key == "k"
@@ -369,8 +407,31 @@ def test_zenoh_router_matches_the_python_package() -> None:
     version = next(d.split("==", 1)[1] for d in deps if d.startswith("eclipse-zenoh=="))
     zenoh = merged("default")["zenoh"]
     assert zenoh["image"] == f"eclipse/zenoh:{version}"
-    assert "tcp/0.0.0.0:7447" in zenoh.get("command", []), zenoh.get("command")
     assert 7447 in container_ports(zenoh)
+
+
+def test_zenoh_router_reads_the_site() -> None:
+    """The router runs the site's router.json5: TLS on 7447, its certificate mounted where the file says, the
+    name the bridge dials (`zenoh`) in that certificate, and never the CA's key."""
+    import json
+
+    from cryptography import x509
+
+    zenoh = merged("default")["zenoh"]
+    assert zenoh["command"] == ["-c", "/zenoh/router.json5"], zenoh["command"]
+    path = Path(on_host({"c": "/zenoh/router.json5"}, zenoh["volumes"])["c"])
+    config = json.loads("".join(ln for ln in path.read_text().splitlines() if not ln.startswith("//")))
+    assert config["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
+    tls = config["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True and config["transport"]["link"]["protocols"] == ["tls"]
+    assert config["access_control"]["enabled"] and config["access_control"]["default_permission"] == "deny"
+    files = on_host({k: tls[k] for k in ("root_ca_certificate", "listen_certificate", "listen_private_key")},
+                    zenoh["volumes"])
+    assert all(Path(f).is_file() and f.startswith(str(SITE_DIR / "router")) for f in files.values()), files
+    cert = x509.load_pem_x509_certificate(Path(files["listen_certificate"]).read_bytes())
+    names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value.get_values_for_type(x509.DNSName)
+    assert "zenoh" in names, names
+    assert not any("ca.key" in v or v.split(":")[0] == str(SITE_DIR) for v in zenoh["volumes"]), zenoh["volumes"]
 
 
 def test_dockerfile() -> None:

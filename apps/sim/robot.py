@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -60,9 +61,9 @@ class SimResult:
         return [convert.state_name(s.state) for s in self.statuses]
 
 
-def sim_config(connect: str, retry_ms: int = 250) -> zenoh.Config:
-    """A client of the router(s) in `connect` (comma-separated)."""
-    return zenoh_config("client", connect, retry_ms=retry_ms)
+def sim_config(connect: str, retry_ms: int = 250, tls: str | Path | None = None) -> zenoh.Config:
+    """A client of the router(s) in `connect` (comma-separated); `tls`: the robot's folder from `paca certs`."""
+    return zenoh_config("client", connect, retry_ms=retry_ms, tls=tls)
 
 
 DEFAULT_OBJECTS = ["apple", "orange", "plate"]
@@ -79,7 +80,7 @@ class SimRobot:
                  prompt: str | None = None, mode: str = "3dof", seed: int = 0, rate_hz: float = 2.0, *,
                  objects: list[str] | None = None, size: int = SIZE, frame: tuple[int, int] | None = None,
                  task_id: str | None = None,
-                 depth_encoding: str = "png", task_resend_s: float = 2.0,
+                 depth_encoding: str = "png", task_resend_s: float = 2.0, tls: str | Path | None = None,
                  on_event: Callable[[str], None] | None = None) -> None:
         convert.check_robot_id(robot_id)
         if rate_hz < 0:
@@ -87,6 +88,7 @@ class SimRobot:
         self.robot_id = robot_id
         self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size, frame)
         self.connect = connect
+        self.tls = tls
         # The prompt lists the objects; a 3-DoF task also asks for the top-down view, as the paper's prompts do.
         words = list(dict.fromkeys(objects or (split_objects(prompt) if prompt else self.scene.words)))
         self.task = convert.make_task(world_prompt(words, mode), objects=words, mode=mode, seed=seed,
@@ -116,7 +118,7 @@ class SimRobot:
         deadline = time.monotonic() + open_timeout_s
         while True:
             try:
-                self.session = zenoh.open(sim_config(self.connect))
+                self.session = zenoh.open(sim_config(self.connect, tls=self.tls))
                 break
             except zenoh.ZError as exc:
                 if time.monotonic() > deadline:

@@ -73,7 +73,7 @@ class ZenohLink:
     # -- session ---------------------------------------------------------------------------------------
     async def _run(self) -> None:
         s = self.settings
-        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms)
+        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms, s.zenoh_tls)
         delay = s.zenoh_retry_ms / 1000
         while self.session is None:
             try:

@@ -1,10 +1,12 @@
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
-from pydantic import AliasChoices, Field
+from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
+from proto.access import check_tls
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
 
@@ -18,6 +20,8 @@ class BridgeSettings(ServiceSettings):
     zenoh_mode: Literal["client", "peer"] = "client"
     zenoh_connect: str = Field("tcp/127.0.0.1:7447", description="comma-separated zenoh endpoints")
     zenoh_listen: str | None = Field(None, description="comma-separated endpoints to listen on (peer mode)")
+    zenoh_tls: Path | None = Field(None, description="the bridge's TLS folder (ca.pem, cert.pem, key.pem from "
+                                   "`paca certs`): mutual TLS to a router that checks who may say what")
     zenoh_retry_ms: int = Field(500, ge=10, description="first wait before reconnecting to zenoh; doubles to 4x")
     max_inflight: int = Field(4, ge=1, description="orchestrator calls at once, over all robots (the model "
                               "engine batches them: keep 2 x this within PACA_MAX_BATCH + PACA_QUEUE_SIZE)")
@@ -37,6 +41,13 @@ class BridgeSettings(ServiceSettings):
     ready_poll_s: float = Field(2.0, gt=0, description="how often the orchestrator's /readyz is asked")
     error_interval_s: float = Field(1.0, ge=0, description="the same malformed-message error is sent at most "
                                                            "once per interval per robot")
+
+    @model_validator(mode="after")
+    def _tls_complete(self) -> BridgeSettings:
+        """A TLS folder with a file missing, or a plain endpoint beside it, is refused at start, not at connect."""
+        if self.zenoh_tls is not None:
+            check_tls(self.zenoh_tls, self.connect_endpoints() + self.listen_endpoints())
+        return self
 
     def connect_endpoints(self) -> list[str]:
         return endpoints(self.zenoh_connect)

@@ -1,0 +1,271 @@
+"""Who may say what on the zenoh wire: a site's certificates and the router's access control.
+
+A site has one certificate authority. The router, the bridge and every robot hold a certificate it
+signed; the router accepts only TLS links with such a certificate (mutual TLS), and its
+`access_control` rules are keyed on the certificate's common name: robot `r1` (common name
+`paca-robot-r1`) may put only its own frames and task and declare only its own liveliness token, and
+receives only its own plan and status; only the bridge (`paca-bridge`) may put plans and statuses.
+Zenoh's rules name keys, not patterns of a name, so the router's configuration lists every enrolled
+robot: enrolling one (`paca certs robot ID`) rewrites it, and the router is restarted to read it.
+
+A site folder, as `paca certs` writes it:
+
+    ca.pem, ca.key          the authority (keep ca.key off the robots and the router)
+    router/                 ca.pem, cert.pem, key.pem of the router (names: the hosts robots dial)
+    bridge/                 the bridge's
+    robots/<id>/            one robot's: the folder to copy onto that robot
+    router.json5            the router's configuration (paths as the router sees them: `root`)
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import ipaddress
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from proto.convert import PREFIX, check_robot_id
+
+BRIDGE_NAME = "paca-bridge"
+ROUTER_NAME = "paca-router"
+ROBOT_PREFIX = "paca-robot-"
+ROBOT_PUTS = ("rgbd", "task")  # what a robot sends
+BRIDGE_PUTS = ("plan", "status")  # what only the bridge sends, each robot receiving its own
+DEFAULT_HOSTS = ("zenoh", "localhost", "127.0.0.1")  # the compose service name and loopback
+DEFAULT_DAYS = 825
+LISTEN = "tls/0.0.0.0:7447"
+MAX_MESSAGE_BYTES = 64 * 2**20  # a 4096 px RGBD frame as PNGs is about 50 MB
+
+
+def robot_name(robot_id: str) -> str:
+    """The common name of robot `robot_id`'s certificate, the subject its access rules are keyed on."""
+    return ROBOT_PREFIX + check_robot_id(robot_id)
+
+
+@dataclass(frozen=True)
+class TlsIdentity:
+    """One participant's folder: the site's CA and its own certificate and key (PEM)."""
+
+    folder: Path
+
+    @property
+    def ca(self) -> Path:
+        return self.folder / "ca.pem"
+
+    @property
+    def cert(self) -> Path:
+        return self.folder / "cert.pem"
+
+    @property
+    def key(self) -> Path:
+        return self.folder / "key.pem"
+
+    def check(self) -> TlsIdentity:
+        missing = [p.name for p in (self.ca, self.cert, self.key) if not p.is_file()]
+        if missing:
+            raise ValueError(f"TLS folder {self.folder} lacks {', '.join(missing)} (made by `paca certs`)")
+        return self
+
+    def certificate(self):
+        from cryptography import x509
+
+        return x509.load_pem_x509_certificate(self.cert.read_bytes())
+
+    def common_name(self) -> str:
+        from cryptography.x509.oid import NameOID
+
+        return self.certificate().subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+
+    def not_after(self) -> dt.datetime:
+        return self.certificate().not_valid_after_utc
+
+
+def check_tls_endpoints(endpoints: Iterable[str]) -> None:
+    plain = [e for e in endpoints if not e.startswith("tls/")]
+    if plain:
+        raise ValueError(f"with a TLS folder every zenoh endpoint must be tls/host:port, got {', '.join(plain)}")
+
+
+def check_tls(folder: str | Path, endpoints: Iterable[str]) -> TlsIdentity:
+    """A complete TLS folder, and only `tls/` endpoints beside it: refused at start, not at connect."""
+    ident = TlsIdentity(Path(folder)).check()
+    check_tls_endpoints(endpoints)
+    return ident
+
+
+# -- certificates ---------------------------------------------------------------------------------------
+def _key():
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    return ec.generate_private_key(ec.SECP256R1())
+
+
+def _pem_key(key) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    path.chmod(0o600)
+
+
+def _sans(names: Iterable[str]):
+    from cryptography import x509
+
+    out = []
+    for name in names:
+        try:
+            out.append(x509.IPAddress(ipaddress.ip_address(name)))
+        except ValueError:
+            out.append(x509.DNSName(name))
+    return out
+
+
+def make_ca(site: Path, name: str = "PACA site CA", days: int = 3650) -> None:
+    """The site's authority: `ca.pem` and `ca.key` in `site` (refuses to replace an existing one)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.x509.oid import NameOID
+
+    site.mkdir(parents=True, exist_ok=True)
+    if (site / "ca.key").exists():
+        raise FileExistsError(f"{site} already has a CA (ca.key); enrol robots with it instead of making another")
+    key = _key()
+    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
+    now = dt.datetime.now(dt.UTC)
+    cert = (x509.CertificateBuilder().subject_name(subject).issuer_name(subject).public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                         content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                         key_agreement=False, encipher_only=False, decipher_only=False),
+                           critical=True)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+            .sign(key, hashes.SHA256()))
+    from cryptography.hazmat.primitives import serialization
+
+    (site / "ca.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _write_private(site / "ca.key", _pem_key(key))
+
+
+def issue(site: Path, folder: Path, common_name: str, hosts: Iterable[str] = (),
+          days: int = DEFAULT_DAYS) -> TlsIdentity:
+    """A certificate for `common_name` signed by the site's CA, written as a `TlsIdentity` folder.
+
+    `hosts` are the names and addresses others dial this participant by (the router's); every
+    certificate also carries its common name, so it serves as a client certificate for mutual TLS.
+    """
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    ca_cert = x509.load_pem_x509_certificate((site / "ca.pem").read_bytes())
+    ca_key = serialization.load_pem_private_key((site / "ca.key").read_bytes(), password=None)
+    key = _key()
+    now = dt.datetime.now(dt.UTC)
+    cert = (x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
+            .issuer_name(ca_cert.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=False, crl_sign=False,
+                                         content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                         key_agreement=False, encipher_only=False, decipher_only=False),
+                           critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .add_extension(x509.SubjectAlternativeName(_sans(dict.fromkeys([*hosts, common_name]))), critical=False)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    ident = TlsIdentity(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    ident.ca.write_bytes((site / "ca.pem").read_bytes())
+    ident.cert.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _write_private(ident.key, _pem_key(key))
+    return ident
+
+
+# -- the router's rules ---------------------------------------------------------------------------------
+def _rule(rule_id: str, flow: str, messages: list[str], keys: list[str]) -> dict:
+    return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": keys}
+
+
+def access_control(robot_ids: Iterable[str]) -> dict:
+    """The router's `access_control` section: deny by default, then each participant's own keys.
+
+    Ingress rules say what a participant may send or declare; egress rules what the router hands it.
+    Denied messages are dropped by the router, so a robot cannot even learn that a key is in use.
+    """
+    ids = sorted(dict.fromkeys(check_robot_id(r) for r in robot_ids))
+    everyone = f"{PREFIX}/*"
+    rules = [
+        _rule("bridge-in", "ingress", ["put"], [f"{everyone}/{c}" for c in BRIDGE_PUTS]),
+        _rule("bridge-in-declare", "ingress", ["declare_subscriber"], [f"{everyone}/{c}" for c in ROBOT_PUTS]),
+        _rule("bridge-in-alive", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+              [f"{everyone}/alive"]),
+        _rule("bridge-out", "egress", ["put"], [f"{everyone}/{c}" for c in ROBOT_PUTS]),
+        _rule("bridge-out-declare", "egress", ["declare_subscriber"], [f"{everyone}/{c}" for c in BRIDGE_PUTS]),
+        _rule("bridge-out-alive", "egress", ["liveliness_token", "reply"], [f"{everyone}/alive"]),
+    ]
+    subjects = [{"id": "bridge", "cert_common_names": [BRIDGE_NAME]}]
+    policies = [{"id": "bridge", "subjects": ["bridge"],
+                 "rules": [r["id"] for r in rules]}]
+    for robot_id in ids:
+        own = f"{PREFIX}/{robot_id}"
+        robot_rules = [
+            _rule(f"{robot_id}-in", "ingress", ["put"], [f"{own}/{c}" for c in ROBOT_PUTS]),
+            _rule(f"{robot_id}-in-declare", "ingress", ["declare_subscriber"], [f"{own}/{c}" for c in BRIDGE_PUTS]),
+            _rule(f"{robot_id}-in-alive", "ingress", ["liveliness_token"], [f"{own}/alive"]),
+            _rule(f"{robot_id}-out", "egress", ["put"], [f"{own}/{c}" for c in BRIDGE_PUTS]),
+            _rule(f"{robot_id}-out-declare", "egress", ["declare_subscriber"], [f"{own}/{c}" for c in ROBOT_PUTS]),
+        ]
+        rules += robot_rules
+        subjects.append({"id": f"robot-{robot_id}", "cert_common_names": [robot_name(robot_id)]})
+        policies.append({"id": f"robot-{robot_id}", "subjects": [f"robot-{robot_id}"],
+                         "rules": [r["id"] for r in robot_rules]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def tls_link(ident: TlsIdentity, *, listen: bool) -> dict:
+    """`transport/link` for mutual TLS with `ident`: only TLS links, the peer's certificate required."""
+    side = "listen" if listen else "connect"
+    return {"protocols": ["tls"],
+            "tls": {"root_ca_certificate": str(ident.ca), f"{side}_certificate": str(ident.cert),
+                    f"{side}_private_key": str(ident.key), "enable_mtls": True,
+                    "verify_name_on_connect": True}}
+
+
+def router_config(site: Path, listen: Iterable[str] = (LISTEN,), root: str | Path | None = None,
+                  max_message_bytes: int = MAX_MESSAGE_BYTES) -> dict:
+    """The router's whole configuration for the robots enrolled in `site`.
+
+    `root` is where the router finds the site folder (`/zenoh` in compose); the site's own path by default.
+    `max_message_bytes` bounds one reassembled message (zenoh's default is 1 GiB): a larger frame is dropped
+    by the router before any robot or the bridge sees it.
+    """
+    ident = TlsIdentity(Path(root or site) / "router")
+    link = tls_link(ident, listen=True) | {"rx": {"max_message_size": int(max_message_bytes)}}
+    return {"mode": "router", "listen": {"endpoints": list(listen)}, "scouting": {"multicast": {"enabled": False}},
+            "transport": {"link": link}, "access_control": access_control(robots(site))}
+
+
+def robots(site: Path) -> list[str]:
+    """The robots enrolled in `site` (a folder under `robots/` each)."""
+    folder = site / "robots"
+    return sorted(p.name for p in folder.iterdir() if (p / "cert.pem").is_file()) if folder.is_dir() else []
+
+
+def write_router_config(site: Path, config: dict) -> Path:
+    path = site / "router.json5"
+    path.write_text("// Written by `paca certs`; rerun it to enrol a robot, then restart the router.\n"
+                    + json.dumps(config, indent=2) + "\n")
+    return path

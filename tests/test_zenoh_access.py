@@ -1,0 +1,225 @@
+"""Zenoh access by identity, with a real router: a site made by `paca certs`, mutual TLS and the router's
+access_control rules, robots and the bridge as zenoh clients holding their certificates.
+
+The whole robot path (frames in, plans out through the bridge and the services) over this router is in
+tests/test_bridge.py (`test_robot_with_its_certificate_is_served_over_mutual_tls`).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from apps.cli import main
+from proto import access
+from proto.session import zenoh_config
+from services.common.zenoh_router import open_router
+from tests.conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("zenoh") / "site"
+    assert main(["certs", "--site", str(folder), "init", "--robot", "r1", "--robot", "r2"]) == 0
+    return folder
+
+
+@pytest.fixture(scope="module")
+def router(site: Path):
+    port = free_port()
+    session = open_router([f"tls/127.0.0.1:{port}"], site)
+    yield f"tls/localhost:{port}"  # the certificate names localhost and 127.0.0.1: either verifies
+    session.close()
+
+
+class Inbox:
+    """What one subscriber received, as (key, payload); `wait_for` polls until a sample arrives."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.items.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def wait_for(self, item: tuple[str, bytes], timeout: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout
+        while item not in self.snapshot():
+            assert time.monotonic() < deadline, f"{item} never arrived; got {self.snapshot()}"
+            time.sleep(0.02)
+
+    def snapshot(self) -> list[tuple[str, bytes]]:
+        with self._lock:
+            return list(self.items)
+
+
+def client(router: str, folder: Path) -> zenoh.Session:
+    return zenoh.open(zenoh_config("client", router, tls=folder))
+
+
+def settle() -> None:
+    time.sleep(0.5)  # declarations reach the router and the other clients
+
+
+def test_each_robot_says_and_hears_only_its_own_keys(site: Path, router: str) -> None:
+    bridge, r1, r2 = (client(router, site / p) for p in ("bridge", "robots/r1", "robots/r2"))
+    try:
+        at_bridge, at_r1, r2_camera, r2_everything, alive = Inbox(), Inbox(), Inbox(), Inbox(), Inbox()
+        keep = [
+            bridge.declare_subscriber("paca/robots/*/rgbd", at_bridge),
+            bridge.declare_subscriber("paca/robots/*/task", at_bridge),
+            bridge.liveliness().declare_subscriber("paca/robots/*/alive", alive),
+            r1.declare_subscriber("paca/robots/r1/plan", at_r1),
+            r1.declare_subscriber("paca/robots/r1/status", at_r1),
+            r2.declare_subscriber("paca/robots/r1/rgbd", r2_camera),  # r1's camera
+            r2.declare_subscriber("paca/robots/**", r2_everything),
+        ]
+        spoofed_token = r2.liveliness().declare_token("paca/robots/r1/alive")
+        settle()
+        # r2 speaks for r1 first; then the genuine messages, whose arrival shows the path works.
+        for channel in ("rgbd", "task", "plan", "status"):
+            r2.put(f"paca/robots/r1/{channel}", b"from r2")
+        r1.put("paca/robots/r1/rgbd", b"frame")
+        r1.put("paca/robots/r1/task", b"task")
+        r1.put("paca/robots/r1/plan", b"a robot's own plan")  # robots do not send plans: the bridge does
+        bridge.put("paca/robots/r1/plan", b"plan")
+        bridge.put("paca/robots/r1/status", b"status")
+        bridge.put("paca/robots/r2/plan", b"r2's plan")
+        at_bridge.wait_for(("paca/robots/r1/rgbd", b"frame"))
+        at_bridge.wait_for(("paca/robots/r1/task", b"task"))
+        at_r1.wait_for(("paca/robots/r1/plan", b"plan"))
+        at_r1.wait_for(("paca/robots/r1/status", b"status"))
+        settle()
+        assert sorted(at_bridge.snapshot()) == [("paca/robots/r1/rgbd", b"frame"), ("paca/robots/r1/task", b"task")]
+        # r1 hears the bridge's plan and status, and its own put only through its own session (zenoh delivers a
+        # session's puts to its own subscribers locally); r2's spoofed plan and status never reach it.
+        assert sorted(at_r1.snapshot()) == [("paca/robots/r1/plan", b"a robot's own plan"),
+                                            ("paca/robots/r1/plan", b"plan"), ("paca/robots/r1/status", b"status")]
+        assert [p for _, p in r2_camera.snapshot()] == [b"from r2"]  # its own put, delivered locally: not r1's frame
+        assert {p for _, p in r2_everything.snapshot()} == {b"from r2"}
+        assert alive.snapshot() == [], "r2 declared r1's liveliness token and the bridge saw it"
+        token = r1.liveliness().declare_token("paca/robots/r1/alive")
+        deadline = time.monotonic() + 10
+        while not alive.snapshot():
+            assert time.monotonic() < deadline, "r1's own token never reached the bridge"
+            time.sleep(0.02)
+        assert [k for k, _ in alive.snapshot()] == ["paca/robots/r1/alive"]
+        token.undeclare()
+        spoofed_token.undeclare()
+        for entity in keep:
+            entity.undeclare()
+    finally:
+        for s in (bridge, r1, r2):
+            s.close()
+
+
+def _cannot_connect(config: zenoh.Config) -> str:
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        return str(exc)
+    routers = session.info.routers_zid()
+    session.close()
+    pytest.fail(f"a session opened and reached routers {routers}")
+
+
+def test_no_certificate_no_link(site: Path, router: str, tmp_path: Path) -> None:
+    port = router.rsplit(":", 1)[1]
+    assert "Unable to connect" in _cannot_connect(zenoh_config("client", f"tcp/127.0.0.1:{port}"))
+    # TLS that trusts the router but shows no certificate of its own
+    anonymous = zenoh_config("client", router)
+    anonymous.insert_json5("transport/link", json.dumps({"protocols": ["tls"], "tls": {
+        "root_ca_certificate": str(site / "ca.pem"), "enable_mtls": False}}))
+    assert "Unable to connect" in _cannot_connect(anonymous)
+    # a certificate for "r1" signed by another site's authority
+    other = tmp_path / "other"
+    assert main(["certs", "--site", str(other), "init", "--robot", "r1"]) == 0
+    forged = other / "robots" / "r1"
+    (forged / "ca.pem").write_bytes((site / "ca.pem").read_bytes())  # it trusts our router; we do not trust it
+    assert "Unable to connect" in _cannot_connect(zenoh_config("client", router, tls=forged))
+
+
+def test_a_withdrawn_robot_is_heard_no_more(tmp_path: Path) -> None:
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--robot", "r1", "--robot", "r2"]) == 0
+    kept = tmp_path / "r2"  # what a withdrawn robot still holds: a certificate the CA signed
+    shutil.copytree(folder / "robots" / "r2", kept)
+    assert main(["certs", "--site", str(folder), "remove", "r2"]) == 0
+    assert access.robots(folder) == ["r1"]
+    port = free_port()
+    router = open_router([f"tls/127.0.0.1:{port}"], folder)
+    bridge = client(f"tls/127.0.0.1:{port}", folder / "bridge")
+    r1, r2 = client(f"tls/127.0.0.1:{port}", folder / "robots" / "r1"), client(f"tls/127.0.0.1:{port}", kept)
+    try:
+        inbox = Inbox()
+        sub = bridge.declare_subscriber("paca/robots/*/rgbd", inbox)
+        settle()
+        r2.put("paca/robots/r2/rgbd", b"r2")
+        r1.put("paca/robots/r1/rgbd", b"r1")
+        inbox.wait_for(("paca/robots/r1/rgbd", b"r1"))
+        settle()
+        assert inbox.snapshot() == [("paca/robots/r1/rgbd", b"r1")]
+        sub.undeclare()
+    finally:
+        for s in (bridge, r1, r2, router):
+            s.close()
+
+
+def test_router_rules_name_every_robot_and_nothing_more(site: Path) -> None:
+    acl = access.router_config(site)["access_control"]
+    assert acl["default_permission"] == "deny"
+    by_id = {r["id"]: r for r in acl["rules"]}
+    assert by_id["r1-in"]["key_exprs"] == ["paca/robots/r1/rgbd", "paca/robots/r1/task"]
+    assert by_id["r1-out"]["key_exprs"] == ["paca/robots/r1/plan", "paca/robots/r1/status"]
+    assert by_id["bridge-in"]["key_exprs"] == ["paca/robots/*/plan", "paca/robots/*/status"]
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subjects == {"bridge": ["paca-bridge"], "robot-r1": ["paca-robot-r1"], "robot-r2": ["paca-robot-r2"]}
+    assert access.TlsIdentity(site / "robots" / "r2").common_name() == "paca-robot-r2"
+
+
+def test_the_example_router_file_is_what_paca_certs_writes(tmp_path: Path) -> None:
+    """deploy/zenoh/router.example.json5 is the router file of a site with robots r1 and r2, as compose mounts it."""
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--robot", "r1", "--robot", "r2"]) == 0
+    assert (folder / "router.json5").read_text() == (ROOT / "deploy" / "zenoh" / "router.example.json5").read_text()
+
+
+def test_certs_refuses_what_would_break_a_site(site: Path, tmp_path: Path, capsys) -> None:
+    assert main(["certs", "--site", str(site), "init"]) == 2
+    assert "already has a CA" in capsys.readouterr().out
+    assert main(["certs", "--site", str(site), "robot", "bad/id"]) == 2
+    assert "robot_id" in capsys.readouterr().out
+    assert main(["certs", "--site", str(site), "remove", "r9"]) == 2
+    assert "not enrolled" in capsys.readouterr().out
+    assert main(["certs", "--site", str(tmp_path / "none"), "robot", "r3"]) == 2
+    assert "paca certs init" in capsys.readouterr().out
+    assert main(["certs", "--site", str(tmp_path / "x"), "init", "--listen", "tcp/0.0.0.0:7447"]) == 2
+    assert "tls/host:port" in capsys.readouterr().out
+    assert main(["certs", "--site", str(site), "list"]) == 0
+    assert [ln.split("\t")[:2] for ln in capsys.readouterr().out.splitlines()] == [
+        ["r1", "paca-robot-r1"], ["r2", "paca-robot-r2"]]
+
+
+def test_tls_settings_are_checked_at_start(site: Path, tmp_path: Path, capsys) -> None:
+    from pydantic import ValidationError
+
+    from services.robot_bridge.settings import BridgeSettings
+
+    assert BridgeSettings(zenoh_tls=site / "bridge", zenoh_connect="tls/zenoh:7447").zenoh_tls == site / "bridge"
+    with pytest.raises(ValidationError, match=r"lacks ca\.pem, cert\.pem, key\.pem"):
+        BridgeSettings(zenoh_tls=tmp_path, zenoh_connect="tls/zenoh:7447")
+    with pytest.raises(ValidationError, match="tls/host:port"):
+        BridgeSettings(zenoh_tls=site / "bridge", zenoh_connect="tcp/zenoh:7447")
+    assert main(["sim-robot", "--id", "r1", "--tls", str(site / "robots" / "r1"), "--connect", "tcp/x:7447"]) == 2
+    assert "tls/host:port" in capsys.readouterr().out
