@@ -193,7 +193,9 @@ def test_fair_slots_take_robots_in_turn_so_a_chatty_one_cannot_starve_others():
 
 
 def test_three_robots_get_their_own_plans_and_a_malformed_one_gets_errors(orchestrator, router):
-    with bridge(orchestrator, router, max_inflight=2) as url, listener(router, "plan", "status") as (session, seen):
+    # error_interval_s=0: every refusal is answered, so each problem below shows (the flood test limits them)
+    with (bridge(orchestrator, router, max_inflight=2, error_interval_s=0) as url,
+          listener(router, "plan", "status") as (session, seen)):
         before = metric(url, "paca_bridge_malformed_total", robot="junk", channel="rgbd")
         robots = [robot(router, f"r{i}", seed=i).start() for i in range(3)]
         token = session.liveliness().declare_token(convert.robot_key("junk", "alive"))
@@ -269,6 +271,7 @@ def test_a_robot_that_leaves_has_its_work_cancelled_and_a_new_task_replaces_the_
         assert metric(url, "paca_bridge_task_outcomes_total", state="CANCELLED") >= 1
 
         with listener(router, "status") as (session, seen):
+            token = session.liveliness().declare_token(convert.robot_key("swapper", "alive"))
             for task_id in ("first", "second"):
                 session.put(convert.robot_key("swapper", "task"), convert.make_task(PROMPT, task_id=task_id)
                             .SerializeToString())
@@ -276,6 +279,7 @@ def test_a_robot_that_leaves_has_its_work_cancelled_and_a_new_task_replaces_the_
                                                for s in statuses(seen, "swapper")), 20, f"task {task_id}")
             old = [s for s in statuses(seen, "swapper") if s.task_id == "first"]
             assert old[-1].state == pb.STATE_CANCELLED and "replaced by task second" in old[-1].message
+            token.undeclare()
 
 
 def test_the_bridge_keeps_working_across_a_router_restart(orchestrator, router):
@@ -306,6 +310,7 @@ def test_the_bridge_waits_for_its_router_and_is_ready_once_it_is_up(orchestrator
         try:
             wait_for(lambda: httpx.get(url + "/readyz").status_code == 200, 20, "the bridge ready")
             with listener(late, "status") as (session, seen):
+                session.liveliness().declare_token(convert.robot_key("late", "alive"))
                 session.put(convert.robot_key("late", "task"), convert.make_task(PROMPT).SerializeToString())
                 wait_for(lambda: statuses(seen, "late"), 10, "a status from the bridge")
         finally:
@@ -315,6 +320,7 @@ def test_the_bridge_waits_for_its_router_and_is_ready_once_it_is_up(orchestrator
 def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, router):
     with bridge(orchestrator, router) as url, listener(router, "status") as (session, seen):
         frame = convert.make_frame(np.zeros((8, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
+        session.liveliness().declare_token(convert.robot_key("odd", "alive"))
         session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 8 px high: too small to plan
         session.put(convert.robot_key("odd", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
         final = wait_for(lambda: [s for s in statuses(seen, "odd") if s.final], 30, "a final status")
@@ -398,21 +404,53 @@ def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, rout
 
 
 def test_robots_the_bridge_does_not_track_get_rate_limited_errors(orchestrator, router):
-    """A refused robot and one that only ever sends garbage: one error each per interval, not one per message."""
+    """Only robots with a liveliness token get state. A refused robot, one without a token and one that only ever
+    sends garbage (each time different): one error each per interval, not one per message, and no state."""
     frame = convert.make_frame(np.zeros((16, 16, 3), np.uint8), None, None, sequence=1).SerializeToString()
     with (bridge(orchestrator, router, max_robots=1, error_interval_s=30) as url,
           listener(router, "status") as (session, seen)):
+        tokens = [session.liveliness().declare_token(convert.robot_key("owner", "alive"))]
         session.put(convert.robot_key("owner", "rgbd"), frame)  # the one robot the bridge has room for
         wait_for(lambda: metric(url, "paca_bridge_frames_total", robot="owner") >= 1, 10, "the owner's frame")
-        for _ in range(20):
+        tokens.append(session.liveliness().declare_token(convert.robot_key("extra", "alive")))  # no room
+        for i in range(20):
             session.put(convert.robot_key("extra", "rgbd"), frame)  # no room: refused
-            session.put(convert.robot_key("junk9", "rgbd"), b"\xff\xfe not a frame")  # never tracked
+            session.put(convert.robot_key("junk9", "rgbd"), b"\xff\xfe not a frame %d" % i)  # never tracked
             time.sleep(0.02)
-        wait_for(lambda: statuses(seen, "extra") and statuses(seen, "junk9"), 10, "both errors")
+        wait_for(lambda: all(statuses(seen, r) for r in ("extra", "junk9")), 10, "the errors")
         time.sleep(1.0)  # the other 19 of each would have arrived by now
+        present = metric(url, "paca_bridge_robots_present")
+        for token in tokens:
+            token.undeclare()
     extra, junk = statuses(seen, "extra"), statuses(seen, "junk9")
     assert len(extra) == 1 and "at most 1 robots" in extra[0].message, [s.message for s in extra]
     assert len(junk) == 1 and "not an RGBDFrame" in junk[0].message, [s.message for s in junk]
+    assert present == 1  # the owner; not the refused robot
+
+
+def test_a_robot_without_a_liveliness_token_gets_no_state(orchestrator, router):
+    """Frames and tasks from an id whose token is not up: one error per interval that says what to do, no task
+    run, no entry; with its token up, the same task runs."""
+    frame = convert.make_frame(np.zeros((16, 16, 3), np.uint8), None, None, sequence=1).SerializeToString()
+    with (bridge(orchestrator, router, error_interval_s=30) as url,
+          listener(router, "status") as (session, seen)):
+        for i in range(10):
+            session.put(convert.robot_key("nobody", "rgbd"), frame)
+            session.put(convert.robot_key("nobody", "task"), convert.make_task(PROMPT, task_id=f"t{i}")
+                        .SerializeToString())
+            time.sleep(0.02)
+        refused = wait_for(lambda: statuses(seen, "nobody"), 10, "the error")
+        time.sleep(1.0)
+        refused = statuses(seen, "nobody")
+        present = metric(url, "paca_bridge_robots_present")
+        token = session.liveliness().declare_token(convert.robot_key("nobody", "alive"))
+        session.put(convert.robot_key("nobody", "task"), convert.make_task(PROMPT, task_id="later").SerializeToString())
+        accepted = wait_for(lambda: [s for s in statuses(seen, "nobody") if s.task_id == "later"], 10, "ACCEPTED")
+        token.undeclare()
+    assert len(refused) == 1 and refused[0].state == pb.STATE_ERROR, [s.message for s in refused]
+    assert "no liveliness token from robot nobody: declare paca/robots/nobody/alive" in refused[0].message
+    assert present == 0
+    assert accepted[0].state == pb.STATE_ACCEPTED
 
 
 def test_a_refused_task_with_the_running_tasks_id_does_not_end_it(orchestrator, router):
@@ -435,3 +473,43 @@ def test_a_refused_task_with_the_running_tasks_id_does_not_end_it(orchestrator, 
     assert refusal[0].final is False  # the running task goes on
     assert res.final_state == "INCOMPLETE" and len(res.plans) == 2, res.statuses
     assert fresh[0].state == pb.STATE_ERROR and fresh[0].final is True
+
+
+def test_oversized_payloads_are_dropped_unread_and_answered(orchestrator, router):
+    """A frame over PACA_MAX_PAYLOAD_BYTES never reaches the bridge's state: the robot hears why, once."""
+    big = convert.make_frame(np.random.default_rng(0).integers(0, 255, (256, 256, 3), np.uint8), None, None,
+                             robot_id="big", sequence=1).SerializeToString()
+    assert len(big) > 100_000
+    with (bridge(orchestrator, router, max_payload_bytes=100_000, error_interval_s=30) as url,
+          listener(router, "status") as (session, seen)):
+        token = session.liveliness().declare_token(convert.robot_key("big", "alive"))
+        for _ in range(5):
+            session.put(convert.robot_key("big", "rgbd"), big)
+        session.put(convert.robot_key("big", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
+        accepted = wait_for(lambda: [s for s in statuses(seen, "big") if s.state == pb.STATE_ACCEPTED], 10, "ACCEPTED")
+        errors = wait_for(lambda: [s for s in statuses(seen, "big") if s.state == pb.STATE_ERROR], 10, "the error")
+        time.sleep(0.5)
+        token.undeclare()
+        malformed = metric(url, "paca_bridge_malformed_total", robot="big", channel="rgbd")
+    assert accepted[0].message == "waiting for a frame", accepted  # no oversized frame was kept
+    assert len(errors) == 1 and f"is {len(big)} bytes, over the bridge's limit of 100000" in errors[0].message
+    assert malformed == 5
+
+
+def test_idle_robots_let_go_of_their_kept_frame():
+    """A robot with no task that stays silent past PACA_IDLE_S keeps its entry but not its frame."""
+    from services.common.app import Metrics
+    from services.robot_bridge.bridge import Bridge
+
+    async def scenario() -> tuple[int, int, bool, bool]:
+        b = Bridge(BridgeSettings(idle_s=60), http=None, metrics=Metrics("robot_bridge"))
+        frame = convert.make_frame(np.zeros((16, 16, 3), np.uint8), None, None, sequence=1).SerializeToString()
+        for robot_id in ("quiet", "chatty"):
+            b.on_alive(robot_id, True)
+            b.on_frame(robot_id, frame)
+        b.robots["quiet"].last_seen -= 61
+        first = b.evict_idle()
+        second = b.evict_idle()
+        return first, second, b.robots["quiet"].frame is None, b.robots["chatty"].frame is not None
+
+    assert asyncio.run(scenario()) == (1, 0, True, True)

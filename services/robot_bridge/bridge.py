@@ -107,6 +107,7 @@ class Robot:
         self.last_status: pb.Status | None = None
         self.ended: deque[str] = deque(maxlen=32)  # task ids that reached a final state
         self.last_error: dict[str, float] = {}
+        self.last_seen = time.monotonic()  # its last frame, task or token change
 
     @property
     def busy(self) -> bool:
@@ -135,6 +136,7 @@ class Bridge:
         self.link_up_since: float | None = None
         self.orchestrator: tuple[bool, str] = (False, "orchestrator not asked yet")
         self._poller: asyncio.Task | None = None
+        self._sweeper: asyncio.Task | None = None
         self._timeout = httpx.Timeout(settings.request_timeout_s, connect=settings.connect_timeout_s)
         self._headers = {"content-type": "application/json"}
         if settings.orchestrator_api_key:
@@ -143,14 +145,22 @@ class Bridge:
     # -- lifecycle -------------------------------------------------------------------------------------
     async def start(self) -> None:
         self._poller = asyncio.create_task(self._poll_orchestrator())
+        self._sweeper = asyncio.create_task(self._sweep())
+
+    async def _sweep(self) -> None:
+        while True:
+            await asyncio.sleep(min(self.settings.idle_s / 4, 30.0))
+            if freed := self.evict_idle():
+                log.info("let go of the kept frames of %d idle robots", freed)
 
     async def stop(self) -> None:
         for robot in list(self.robots.values()):
             self._cancel(robot, "bridge shutting down")
         workers = [r.worker for r in self.robots.values() if r.worker is not None]
-        if self._poller is not None:
-            self._poller.cancel()
-            workers.append(self._poller)
+        for background in (self._poller, self._sweeper):
+            if background is not None:
+                background.cancel()
+                workers.append(background)
         await asyncio.gather(*workers, return_exceptions=True)
 
     async def _poll_orchestrator(self) -> None:
@@ -176,6 +186,7 @@ class Bridge:
             return
         was = robot.present
         robot.present = alive
+        robot.last_seen = time.monotonic()
         if alive:
             robot.absent_since = None
             if was is False and robot.last_status is not None:  # back after a break: it may have missed this
@@ -215,13 +226,29 @@ class Bridge:
         except InputError as exc:
             self._malformed(robot_id, "rgbd", exc)
             return
-        robot = self._robot(robot_id)
+        robot = self._known(robot_id, "rgbd")
         if robot is None:
             return
+        robot.last_seen = time.monotonic()
         if robot.frame is not None and robot.frame_no > robot.used_no:
             self.metrics.stale.labels(self._label(robot_id)).inc()
         robot.frame, robot.frame_no = frame, robot.frame_no + 1
         robot.changed.set()
+
+    def on_oversize(self, robot_id: str, channel: str, size: int) -> None:
+        """A message the link dropped unread for its size: the robot hears why, at the rate of any refusal."""
+        limit = self.settings.max_payload_bytes
+        self._malformed(robot_id, channel, InputError(channel, f"is {size} bytes, over the bridge's limit of "
+                                                               f"{limit} (PACA_MAX_PAYLOAD_BYTES)"))
+
+    def evict_idle(self) -> int:
+        """Robots with no running task that said nothing for `idle_s` let go of their kept frame: a frame that
+        old is no view of the table to plan on, and 256 kept 4K frames would be gigabytes. Returns how many."""
+        cutoff, freed = time.monotonic() - self.settings.idle_s, 0
+        for robot in self.robots.values():
+            if robot.frame is not None and not robot.busy and robot.last_seen < cutoff:
+                robot.frame, freed = None, freed + 1
+        return freed
 
     def on_stale(self, robot_id: str, channel: str) -> None:
         """A message the transport dropped because a newer one of the same robot and channel came first."""
@@ -239,9 +266,10 @@ class Bridge:
         except InputError as exc:
             self._malformed(robot_id, "task", exc, task_id=_task_id_of(payload))
             return
-        robot = self._robot(robot_id)
+        robot = self._known(robot_id, "task", task.task_id)
         if robot is None:
             return
+        robot.last_seen = time.monotonic()
         task.task_id = task.task_id or f"{robot_id}-{uuid.uuid4().hex[:8]}"
         current = robot.task.task_id if robot.task is not None else None
         if task.task_id in robot.ended or (task.task_id == current and robot.busy):
@@ -265,6 +293,20 @@ class Bridge:
             robot = self.robots[robot_id] = Robot(robot_id)
         return robot
 
+    def _known(self, robot_id: str, channel: str, task_id: str = "") -> Robot | None:
+        """The robot, if its liveliness token is (or was, within the grace) up: only those get state, so one-off
+        ids cannot fill the table. Others hear one error per interval, naming what to do."""
+        robot = self.robots.get(robot_id)
+        if robot is not None:
+            return robot
+        if len(self.robots) >= self.settings.max_robots:
+            return self._robot(robot_id)  # refused for room, whether or not its token is up: it says so
+        what = "frames" if channel == "rgbd" else f"task {task_id}" if task_id else "a task"
+        self._error_once(robot_id, "token", task_id if channel == "task" else "",
+                         f"no liveliness token from robot {robot_id}: declare {convert.robot_key(robot_id, 'alive')} "
+                         f"before sending {what}; message ignored", final=channel == "task" and bool(task_id))
+        return None
+
     def _malformed(self, robot_id: str, channel: str, exc: InputError, task_id: str = "") -> None:
         self.metrics.malformed.labels(self._label(robot_id), channel).inc()
         log.warning("robot %s: malformed %s message: %s", robot_id, channel, exc)
@@ -276,7 +318,7 @@ class Bridge:
         else:  # the refused task is over before it began; a running task of the same id is not
             final = task_id != running
             message = f"malformed {channel} message: {exc}; task ignored"
-        self._error_once(robot_id, f"{channel}:{exc}", task_id, message, final=final)
+        self._error_once(robot_id, channel, task_id, message, final=final)
 
     def _error_once(self, robot_id: str, what: str, task_id: str, message: str, *, final: bool) -> None:
         """An error status, at most once per `error_interval_s` for the same problem, so floods stay small."""

@@ -73,7 +73,10 @@ class ZenohLink:
     # -- session ---------------------------------------------------------------------------------------
     async def _run(self) -> None:
         s = self.settings
-        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms, s.zenoh_tls)
+        # zenoh drops a message over twice the limit silently, before reassembly; one between the two is read
+        # only for its size, so the robot hears why (on_oversize).
+        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms, s.zenoh_tls,
+                       2 * s.max_payload_bytes)
         delay = s.zenoh_retry_ms / 1000
         while self.session is None:
             try:
@@ -123,6 +126,10 @@ class ZenohLink:
                 return
             key = str(sample.key_expr)
             robot_id = key.split("/")[2] if key.count("/") == 3 else key
+            size = len(sample.payload)
+            if size > self.settings.max_payload_bytes:  # not copied, not kept: only counted and answered
+                self._call(self.bridge.on_oversize, robot_id, channel, size)
+                return
             payload = sample.payload.to_bytes()
             with self._lock:
                 replaced = (robot_id, channel) in self._latest

@@ -6,7 +6,7 @@ from typing import Literal
 from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
-from proto.access import check_tls
+from proto.access import MAX_MESSAGE_BYTES, check_tls
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
 
@@ -28,7 +28,12 @@ class BridgeSettings(ServiceSettings):
     max_iterations: int = Field(10, ge=0, description="re-observations of one task before it ends INCOMPLETE")
     settle_s: float = Field(0.5, ge=0, description="frames arriving this soon after a plan are not re-observed "
                                                "(the robot is still acting on it)")
-    max_robots: int = Field(256, ge=1, description="robots tracked at once; more are refused")
+    max_robots: int = Field(256, ge=1, description="robots tracked at once (those whose liveliness token is "
+                            "up); more are refused")
+    idle_s: float = Field(300.0, gt=0, description="a robot with no running task that sends nothing this long "
+                          "lets go of its kept frame")
+    max_payload_bytes: int = Field(MAX_MESSAGE_BYTES, ge=1024, description="frames and tasks over this are dropped "
+                                   "with an error status; zenoh itself drops those over twice this, unanswered")
     steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS, description="DDIM steps asked of the orchestrator")
     goal_attempts: int = Field(GOAL_ATTEMPTS, ge=1, le=MAX_GOAL_ATTEMPTS,
                                description="goals the orchestrator may generate for a task's first plan")
@@ -39,8 +44,8 @@ class BridgeSettings(ServiceSettings):
     liveliness_grace_s: float = Field(3.0, ge=0, description="a robot's token may vanish this long (and our "
                                                             "zenoh link must be up this long) before its work stops")
     ready_poll_s: float = Field(2.0, gt=0, description="how often the orchestrator's /readyz is asked")
-    error_interval_s: float = Field(1.0, ge=0, description="the same malformed-message error is sent at most "
-                                                           "once per interval per robot")
+    error_interval_s: float = Field(1.0, ge=0, description="a refusal (malformed frame or task, robot limit, no "
+                                    "token) is answered at most once per interval per robot and kind")
 
     @model_validator(mode="after")
     def _tls_complete(self) -> BridgeSettings:
