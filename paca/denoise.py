@@ -15,6 +15,7 @@ from PIL import Image
 from paca.attention import AttentionStore, map_words_to_tokens
 from paca.attention.capture import default_record_steps
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation, joint_representation
+from paca.attention.tokens import tokenizer_lock
 from paca.batching import DenoiseJob, Program, forward_schedule, run_program
 from paca.errors import InputError
 from paca.framing import Framing
@@ -53,8 +54,9 @@ def text_embeds(models: Models, mode: str, prompt: str, cfg: bool,
                 prompt_embeds: torch.Tensor | None = None) -> torch.Tensor:
     """(1, L, D), or (2, L, D) as [uncond, cond] with guidance: how diffusers' pipelines batch the text."""
     pipe = pipeline_for(models, mode)
-    cond, uncond = pipe.encode_prompt(None if prompt_embeds is not None else prompt, models.device, 1, cfg,
-                                      prompt_embeds=prompt_embeds)
+    with tokenizer_lock(pipe.tokenizer):  # the tokenizer is shared with the services' argument checks
+        cond, uncond = pipe.encode_prompt(None if prompt_embeds is not None else prompt, models.device, 1, cfg,
+                                          prompt_embeds=prompt_embeds)
     return torch.cat([uncond, cond]) if cfg else cond
 
 

@@ -88,6 +88,23 @@ def test_concurrent_requests_share_calls_and_give_what_they_give_alone(stack):
     assert metric(after, "paca_engine_jobs_in_flight") == 0
 
 
+def test_many_concurrent_requests_each_get_their_own_prompt(stack):
+    """Twelve requests at once: each is checked on the event loop while the inference thread encodes others
+    with the same tokenizer (tests/test_tokens.py shows the race itself); all answer, each with its own goal,
+    which is the one it gets alone."""
+    g, a, _ = stack
+    words = ["apple", "orange", "plate", "knife", "fork", "cup"]
+    bodies = [("/v1/generate", dict(prompt=f"{words[i % 6]}, {words[(i + 1) % 6]}", seed=i, steps=2,
+                                    image=codec.encode_rgb(rgb(i))))
+              for i in range(12)]
+    together = post_all(g, a, bodies)
+    assert [r.status_code for r in together] == [200] * 12, [r.text[:200] for r in together if r.status_code != 200]
+    for (_, body), r in zip(bodies, together, strict=True):
+        assert sorted(r.json()["objects"]) == sorted(body["prompt"].split(", ")), r.json()["objects"].keys()
+    alone = post_all(g, a, [bodies[5]])[0]
+    assert np.abs(image_of(alone).astype(int) - image_of(together[5])).max() <= 1
+
+
 def test_work_whose_caller_went_away_stops(stack):
     g, _, engine = stack
     slow = dict(prompt=PROMPT, steps=200, height=256, width=256, work_size=256)  # a minute or more on a CPU

@@ -69,3 +69,49 @@ def test_prompt_of_exactly_77_tokens_is_accepted():
 
 def test_default_objects_are_comma_separated_words():
     assert split_objects("apple, orange ,plate,, ") == ["apple", "orange", "plate"]
+
+
+def test_prompts_checked_while_others_are_encoded_keep_their_own_padding(tiny):
+    """A service checks prompts on its event loop while its inference thread encodes others with the same fast
+    tokenizer, whose truncation and padding live in one Rust object: every encoding must be the one it gives
+    alone (before the shared lock, mixed calls raised or padded to the other call's length)."""
+    import threading
+    import time
+
+    import torch
+
+    from paca.denoise import text_embeds
+    from paca.goal.generate import pipeline_for
+
+    tokenizer = pipeline_for(tiny, "3dof").tokenizer
+    prompt = "a red apple and an orange on a plate, top-down"
+    alone_words = map_words_to_tokens(tokenizer, prompt, ["apple", "orange", "plate"])
+    alone_embeds = text_embeds(tiny, "3dof", prompt, True)
+    errors, mismatches, calls = [], [], [0]
+    stop = time.monotonic() + 3.0
+
+    def check() -> None:
+        while time.monotonic() < stop:
+            try:
+                if map_words_to_tokens(tokenizer, prompt, ["apple", "orange", "plate"]) != alone_words:
+                    mismatches.append("words")
+            except Exception as exc:
+                errors.append(repr(exc))
+            calls[0] += 1
+
+    def encode() -> None:
+        while time.monotonic() < stop:
+            try:
+                if not torch.equal(text_embeds(tiny, "3dof", prompt, True), alone_embeds):
+                    mismatches.append("embeds")
+            except Exception as exc:
+                errors.append(repr(exc))
+            calls[0] += 1
+
+    threads = [threading.Thread(target=f) for f in (check, check, encode, encode)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert calls[0] > 100
+    assert errors == [] and mismatches == [], (errors[:3], mismatches[:3])

@@ -7,6 +7,8 @@ into several pieces are handled the way the text encoder saw them.
 from __future__ import annotations
 
 import re
+import threading
+import weakref
 from dataclasses import dataclass
 
 from transformers import PreTrainedTokenizerBase
@@ -23,6 +25,24 @@ class WordTokens:
     occurrences: int
 
 
+_LOCKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_LOCKS_GUARD = threading.Lock()
+
+
+def tokenizer_lock(tokenizer: PreTrainedTokenizerBase) -> threading.Lock:
+    """The one lock of this tokenizer, held by every caller.
+
+    A fast tokenizer keeps its truncation and padding settings in its Rust object and resets them on each
+    call: a service checking a prompt on its event loop while its inference thread encodes another would
+    get the other's padding (or "Already borrowed"). One call is about a millisecond.
+    """
+    with _LOCKS_GUARD:
+        lock = _LOCKS.get(tokenizer)
+        if lock is None:
+            lock = _LOCKS[tokenizer] = threading.Lock()
+        return lock
+
+
 def split_objects(prompt: str) -> list[str]:
     """The default object list: the comma-separated entries of the prompt."""
     return [p.strip() for p in prompt.split(",") if p.strip()]
@@ -35,7 +55,8 @@ def map_words_to_tokens(tokenizer: PreTrainedTokenizerBase, prompt: str, objects
     if not objects:
         raise InputError("objects", "must name at least one object word of the prompt")
     limit = tokenizer.model_max_length
-    enc = tokenizer(prompt, add_special_tokens=True, truncation=False, return_offsets_mapping=True)
+    with tokenizer_lock(tokenizer):
+        enc = tokenizer(prompt, add_special_tokens=True, truncation=False, return_offsets_mapping=True)
     if len(enc.input_ids) > limit:
         raise InputError("prompt", f"is {len(enc.input_ids)} tokens long, the text encoder takes {limit} "
                                    "(including start and end tokens)")
