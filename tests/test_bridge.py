@@ -513,3 +513,22 @@ def test_idle_robots_let_go_of_their_kept_frame():
         return first, second, b.robots["quiet"].frame is None, b.robots["chatty"].frame is not None
 
     assert asyncio.run(scenario()) == (1, 0, True, True)
+
+
+def test_an_outage_longer_than_the_retry_budget_ends_the_task(router):
+    """Retries have a budget: with no orchestrator for PACA_RETRY_BUDGET_S the task ends ERROR, final, naming it."""
+    nowhere = Server(lambda: None)  # a free port nobody listens on
+    settings = BridgeSettings(orchestrator_url=nowhere.url, zenoh_connect=router.endpoint, steps=STEPS,
+                              retry_initial_s=0.2, retry_max_s=0.4, retry_budget_s=1.5, ready_poll_s=0.2,
+                              zenoh_retry_ms=200)
+    with live_server(bridge_app(settings), ready_path=None):
+        sim = robot(router, "patient", rate_hz=4.0).start()
+        try:
+            res = sim.wait(30)
+        finally:
+            sim.stop()
+    errors = [s for s in res.statuses if s.state == pb.STATE_ERROR]
+    assert res.final_state == "ERROR", res.states
+    assert [s.final for s in errors[:-1]] == [False] * (len(errors) - 1) and errors[-1].final
+    assert "unavailable for 1.5 s (PACA_RETRY_BUDGET_S)" in errors[-1].message and "giving up" in errors[-1].message
+    assert 2 <= len(errors) <= 8, [s.message for s in errors]  # 0.2, 0.4, 0.4, ... s apart within 1.5 s

@@ -26,6 +26,7 @@ from proto import convert
 from proto import paca_pb2 as pb
 from proto.http import Goal, RearrangeResponse
 from services.common.app import Metrics, describe_detail, response_detail
+from services.common.timeouts import TIMEOUT_HEADER, margin
 from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
 
@@ -138,7 +139,8 @@ class Bridge:
         self._poller: asyncio.Task | None = None
         self._sweeper: asyncio.Task | None = None
         self._timeout = httpx.Timeout(settings.request_timeout_s, connect=settings.connect_timeout_s)
-        self._headers = {"content-type": "application/json"}
+        budget = settings.request_timeout_s
+        self._headers = {"content-type": "application/json", TIMEOUT_HEADER: f"{budget - margin(budget):.3f}"}
         if settings.orchestrator_api_key:
             self._headers["authorization"] = f"Bearer {settings.orchestrator_api_key}"
 
@@ -426,6 +428,7 @@ class Bridge:
         s = self.settings
         url = s.orchestrator_url.rstrip("/") + "/v1/rearrange"
         delay = s.retry_initial_s
+        give_up = time.monotonic() + s.retry_budget_s
         holder = (robot.id, task.task_id)  # a replaced task's worker may still be letting go of its slot
         while True:
             if len(self.slots.active) >= self.slots.limit:
@@ -468,6 +471,9 @@ class Bridge:
             finally:
                 self.slots.release(holder)
             self.metrics.orchestrator_errors.labels(reason).inc()
+            if time.monotonic() + delay > give_up:
+                raise TaskFailed(f"orchestrator unavailable for {s.retry_budget_s:g} s (PACA_RETRY_BUDGET_S), "
+                                 f"last: {why}; giving up")
             self._status(robot, task, pb.STATE_ERROR,
                          f"orchestrator unavailable: {why} (next try in {delay:.1f} s), retrying", final=False)
             await asyncio.sleep(delay)

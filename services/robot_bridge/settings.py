@@ -37,7 +37,10 @@ class BridgeSettings(ServiceSettings):
     steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS, description="DDIM steps asked of the orchestrator")
     goal_attempts: int = Field(GOAL_ATTEMPTS, ge=1, le=MAX_GOAL_ATTEMPTS,
                                description="goals the orchestrator may generate for a task's first plan")
-    request_timeout_s: float = Field(600.0, gt=0, description="one orchestrator call")
+    request_timeout_s: float = Field(1900.0, gt=0, description="one orchestrator call; longer than the "
+                                     "orchestrator's PACA_PLAN_TIMEOUT_S, which it is sent as the call's budget")
+    retry_budget_s: float = Field(900.0, gt=0, description="how long one call may keep failing on outages (429, "
+                                  "502-504, no connection) before its task ends ERROR")
     connect_timeout_s: float = Field(5.0, gt=0)
     retry_initial_s: float = Field(0.5, gt=0, description="first wait after an orchestrator outage")
     retry_max_s: float = Field(15.0, gt=0, description="longest wait between retries")
