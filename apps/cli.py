@@ -63,6 +63,25 @@ def _serve_all(args: argparse.Namespace) -> int:
     return 0
 
 
+def _router(args: argparse.Namespace) -> int:
+    """A zenoh router alone, as `paca serve all` embeds it: for sites without zenohd, and the soak."""
+    import signal
+    import threading
+
+    from services.common.zenoh_router import RouterSettings, open_router
+
+    router = RouterSettings()
+    session = open_router(router.endpoints(), router.router_site)
+    site = f" (site {router.router_site}: mutual TLS, access by identity)" if router.router_site else ""
+    print(f"paca zenoh router: {router.router_listen}{site}", flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    stop.wait()
+    session.close()
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     from services.common.serve import serve
 
@@ -159,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=None)
     p.add_argument("--log-level", default="info")
     p.set_defaults(func=_serve)
+    z = sub.add_parser("router", help="a zenoh router alone (PACA_ROUTER_LISTEN; PACA_ROUTER_SITE for TLS and "
+                       "access by identity)")
+    z.set_defaults(func=_router)
     d = sub.add_parser("demo", help="the whole stack and a simulated robot over zenoh; writes plan and pictures")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--in-process", action="store_true", help="the method without services, both modes")
