@@ -201,3 +201,41 @@ def test_a_client_that_leaves_stops_the_model_work_behind_it(orch):
         time.sleep(0.05)
     assert httpx.post(orch + "/v1/rearrange", json=dict(prompt=PROMPT, steps=2, frame=frame()),
                       timeout=60).status_code == 200
+
+
+def test_timeouts_shrink_down_the_chain(services):
+    """bridge > orchestrator > services: each waits longer than what it calls, and tells it how long it will wait
+    (x-paca-timeout-s), so the service that runs out answers its own 504, and nothing works on for nobody."""
+    from services.matcher.settings import MatcherSettings
+    from services.robot_bridge.settings import BridgeSettings
+
+    orch_s = OrchestratorSettings()
+    assert BridgeSettings().request_timeout_s > orch_s.plan_timeout_s > orch_s.inference_timeout_s
+    assert orch_s.inference_timeout_s > max(GeneratorSettings().request_timeout_s,
+                                            AttentionSettings().request_timeout_s)
+    assert orch_s.match_timeout_s > MatcherSettings().request_timeout_s
+
+    g, a, m = services
+    slow = dict(prompt=PROMPT, steps=200, work_size=256, frame=frame(size=256))  # minutes of work on a CPU
+    for settings, headers in ((dict(), {"x-paca-timeout-s": "3"}), (dict(plan_timeout_s=3.0), {})):
+        app = orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a, matcher_url=m, **settings))
+        with live_server(app) as o:
+            t0 = time.monotonic()
+            r = httpx.post(o + "/v1/rearrange", json=slow, headers=headers, timeout=60)
+            took = time.monotonic() - t0
+            assert r.status_code == 504 and r.json()["service"] in ("generator", "attention"), r.text
+            assert "deadline" in r.json()["detail"], r.text  # the service's own answer, not our read timeout
+            assert took < 8, took
+            deadline = time.monotonic() + 10
+            while ENGINE.in_flight or ENGINE.queue_depth:
+                assert time.monotonic() < deadline, "the model services still work for a plan that ran out"
+                time.sleep(0.05)
+
+
+@pytest.mark.parametrize("value", ["soon", "0", "-3", "nan", "inf"])
+def test_a_bad_timeout_header_is_400_naming_it(orch, services, value):
+    g, a, _ = services
+    for url, path, body in ((orch, "/v1/rearrange", dict(prompt=PROMPT, steps=2, frame=frame())),
+                            (g, "/v1/generate", dict(prompt=PROMPT, steps=2))):
+        r = httpx.post(url + path, json=body, headers={"x-paca-timeout-s": value}, timeout=60)
+        assert r.status_code == 400 and "x-paca-timeout-s" in r.json()["detail"], (path, r.text)

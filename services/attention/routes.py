@@ -13,6 +13,7 @@ from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_ou
 from services.common.app import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
+from services.common.timeouts import caller_timeout
 
 router = APIRouter(prefix="/v1", tags=["attention"])
 
@@ -33,6 +34,7 @@ def _response(result: RealResult, req: InvertRequest) -> InvertResponse:
 async def invert(req: InvertRequest, request: Request, engine: EngineDep, settings: SettingsDep) -> InvertResponse:
     """The real scene's representation: DDIM inversion, then reconstruction with capture, at the working
     size; the results are on the frame's pixels."""
+    timeout_s = caller_timeout(request, settings.request_timeout_s)  # a bad header is refused before any work
     if engine.models is None:
         raise NotReady(engine.error or "models are still loading")
     image = await run_in_threadpool(codec.decode_rgb, req.image, "image")
@@ -44,7 +46,7 @@ async def invert(req: InvertRequest, request: Request, engine: EngineDep, settin
     check_cost(req.steps, framing.work, 2, settings.max_cost, "2 x steps x work_size^2 (inversion and reconstruction)")
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await unless_disconnected(request, engine.run(
-        lambda m: real_program(m, capture=capture, **args), settings.request_timeout_s,
+        lambda m: real_program(m, capture=capture, **args), timeout_s,
         group=request.state.request_id))
     return await run_in_threadpool(_response, result, req)
 

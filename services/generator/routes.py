@@ -13,6 +13,7 @@ from proto.http import GenerateRequest, GenerateResponse, framing_out, represent
 from services.common.app import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
+from services.common.timeouts import caller_timeout
 
 router = APIRouter(prefix="/v1", tags=["generator"])
 
@@ -35,6 +36,7 @@ async def generate(req: GenerateRequest, request: Request, engine: EngineDep,
                    settings: SettingsDep) -> GenerateResponse:
     """The goal scene for a prompt (3dof) or a prompt and the real RGB's line map (6dof), drawn at the
     working size; the results are on the frame's pixels."""
+    timeout_s = caller_timeout(request, settings.request_timeout_s)  # a bad header is refused before any work
     if engine.models is None:
         raise NotReady(engine.error or "models are still loading")
     image = await run_in_threadpool(codec.decode_rgb, req.image, "image") if req.image else None
@@ -47,7 +49,7 @@ async def generate(req: GenerateRequest, request: Request, engine: EngineDep,
     capture = CaptureOptions(tau_region=req.tau_region, tau_core=req.tau_core)
     result = await unless_disconnected(request, engine.run(
         lambda m: goal_program(m, seed=req.seed, depth=req.return_depth, capture=capture, **args),
-        settings.request_timeout_s, group=request.state.request_id))
+        timeout_s, group=request.state.request_id))
     return await run_in_threadpool(_response, result, req)
 
 

@@ -21,6 +21,7 @@ from starlette.concurrency import run_in_threadpool
 
 from paca import codec
 from paca.attention.tokens import split_objects
+from paca.deadline import scope as deadline_scope
 from paca.errors import InputError
 from paca.framing import check_frame_side
 from paca.limits import check_cost
@@ -40,6 +41,7 @@ from proto.http import (
 )
 from proto.http import Goal as GoalHandle
 from services.common.app import Metrics, field_errors, install, unless_disconnected
+from services.common.timeouts import caller_timeout
 from services.orchestrator.clients import (
     AttentionClient,
     DependencyError,
@@ -138,7 +140,10 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
     passes = 2 + (req.goal_attempts if req.goal is None else 0)
     check_cost(req.steps, req.work_size or settings.default_work_size, passes, settings.max_cost,
                "(goal_attempts + 2) x steps x work_size^2" if req.goal is None else "2 x steps x work_size^2")
-    return await unless_disconnected(request, _rearrange(req, request.state.request_id, clients))
+    # One budget for every call of the plan: the caller's, if it waits less than ours (the bridge sends its own).
+    budget = caller_timeout(request, settings.plan_timeout_s)
+    with deadline_scope(time.monotonic() + budget):
+        return await unless_disconnected(request, _rearrange(req, request.state.request_id, clients))
 
 
 async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> RearrangeResponse:

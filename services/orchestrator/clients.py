@@ -8,11 +8,13 @@ the service may still be computing, and asking again would double its load.
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import TypeVar
 
 import httpx
 from pydantic import BaseModel
 
+from paca import deadline as paca_deadline
 from proto.http import (
     GenerateRequest,
     GenerateResponse,
@@ -22,6 +24,7 @@ from proto.http import (
     MatchResponse,
 )
 from services.common.app import REQUEST_ID, response_detail
+from services.common.timeouts import TIMEOUT_HEADER, margin
 
 R = TypeVar("R", bound=BaseModel)
 
@@ -39,6 +42,13 @@ class DependencyUnavailable(DependencyError):
 
 class DependencyTimeout(DependencyError):
     """504: the service did not answer in time."""
+
+
+class PlanTimeout(DependencyTimeout):
+    """504: the plan's own budget ran out between two calls."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__("orchestrator", detail)
 
 
 class DependencyRejected(DependencyError):
@@ -60,20 +70,33 @@ class ServiceClient:
         self.retries = retries
         self.backoff_s = backoff_s
 
+    def _budget(self) -> float:
+        """Seconds this call may take: its own timeout, or what is left of the plan's (`paca.deadline.scope`)."""
+        deadline = paca_deadline.current()
+        left = self.timeout.read if deadline is None else min(self.timeout.read, deadline - time.monotonic())
+        if left <= 0:
+            raise PlanTimeout(f"the plan's time ran out before the {self.name} was asked (PACA_PLAN_TIMEOUT_S, "
+                              f"or the caller's {TIMEOUT_HEADER})")
+        return left
+
     async def _post(self, path: str, body: BaseModel, out: type[R], request_id: str) -> R:
-        headers = {"content-type": "application/json", REQUEST_ID: request_id, **self.auth}
         content = body.model_dump_json(exclude_none=True)
         for attempt in range(self.retries + 1):
             last = attempt == self.retries
+            budget = self._budget()
+            # The service works to a little less than we wait, so its own 504 (naming it) comes back in time.
+            headers = {"content-type": "application/json", REQUEST_ID: request_id, **self.auth,
+                       TIMEOUT_HEADER: f"{budget - margin(budget):.3f}"}
+            timeout = httpx.Timeout(budget, connect=min(self.timeout.connect, budget))
             try:
-                r = await self.http.post(self.base_url + path, content=content, headers=headers, timeout=self.timeout)
+                r = await self.http.post(self.base_url + path, content=content, headers=headers, timeout=timeout)
             except (httpx.ConnectError, httpx.ConnectTimeout) as exc:
                 if last:
                     raise DependencyUnavailable(self.name, f"unreachable at {self.base_url} ({exc!r})") from exc
                 await asyncio.sleep(self.backoff_s * 2**attempt)
                 continue
             except httpx.TimeoutException as exc:
-                raise DependencyTimeout(self.name, f"no answer within {self.timeout.read:g} s") from exc
+                raise DependencyTimeout(self.name, f"no answer within {budget:g} s") from exc
             except httpx.TransportError as exc:
                 raise DependencyUnavailable(self.name, f"connection failed ({exc!r})") from exc
             if r.status_code == 429 and not last:

@@ -13,8 +13,13 @@ class OrchestratorSettings(ServiceSettings):
     attention_url: str = "http://127.0.0.1:8002"
     matcher_url: str = "http://127.0.0.1:8003"
     connect_timeout_s: float = Field(5.0, gt=0)
-    inference_timeout_s: float = Field(600.0, gt=0, description="generator and attention requests")
-    match_timeout_s: float = Field(60.0, gt=0)
+    inference_timeout_s: float = Field(360.0, gt=0, description="one generator or attention request; longer "
+                                       "than their PACA_REQUEST_TIMEOUT_S (300), so they answer their own 504")
+    match_timeout_s: float = Field(90.0, gt=0, description="one matcher request; longer than its "
+                                   "PACA_REQUEST_TIMEOUT_S (60)")
+    plan_timeout_s: float = Field(1800.0, gt=0, description="one /v1/rearrange, every call of it (less if the "
+                                  "caller's x-paca-timeout-s says so); shorter than the bridge's "
+                                  "PACA_REQUEST_TIMEOUT_S (1900)")
     retries: int = Field(2, ge=0, description="retries of a request that never reached its service")
     default_work_size: int = Field(512, gt=0, description="the working side the cost budget assumes when a "
                                                           "request names none (SD 1.5's)")
