@@ -31,15 +31,32 @@ def b64decode(data: str, field: str) -> bytes:
         raise InputError(field, f"is not valid base64 ({exc})") from exc
 
 
-def _open(raw: bytes, field: str) -> Image.Image:
+_UNREADABLE = (UnidentifiedImageError, OSError, Image.DecompressionBombError, SyntaxError)
+
+
+def _header(raw: bytes, field: str) -> Image.Image:
+    """The image with its header read and no pixel decoded: format and pixel count checked."""
     try:
         img = Image.open(io.BytesIO(raw))
-        if img.format not in ("PNG", "JPEG", "MPO"):  # MPO: the multi-picture JPEG many cameras write
-            raise InputError(field, f"must be PNG or JPEG, got {img.format}")
-        if img.width * img.height > MAX_PIXELS:
-            raise InputError(field, f"is {img.width}x{img.height}, more than {MAX_PIXELS} pixels")
+    except _UNREADABLE as exc:
+        raise InputError(field, f"is not a decodable PNG or JPEG image ({exc})") from exc
+    if img.format not in ("PNG", "JPEG", "MPO"):  # MPO: the multi-picture JPEG many cameras write
+        raise InputError(field, f"must be PNG or JPEG, got {img.format}")
+    if img.width * img.height > MAX_PIXELS:
+        raise InputError(field, f"is {img.width}x{img.height}, more than {MAX_PIXELS} pixels")
+    return img
+
+
+def image_size(data: str, field: str) -> tuple[int, int]:
+    """(width, height) of a base64 image from its header alone, before paying for its pixels."""
+    return _header(b64decode(data, field), field).size
+
+
+def _open(raw: bytes, field: str) -> Image.Image:
+    img = _header(raw, field)
+    try:
         img.load()
-    except (UnidentifiedImageError, OSError, Image.DecompressionBombError, SyntaxError) as exc:
+    except _UNREADABLE as exc:
         raise InputError(field, f"is not a decodable PNG or JPEG image ({exc})") from exc
     return ImageOps.exif_transpose(img)  # JPEGs from cameras: the orientation they are shown in
 

@@ -11,6 +11,7 @@ MIN_STEPS, MAX_STEPS = 2, 200
 MAX_SIDE = 1024  # default; services may lower it
 GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS = 3, 8  # goals generated (seeds s, s+1, ...) until one places every object
 MAX_COST = 1000.0  # megapixel-steps one request may ask for (see check_cost)
+MAX_INSTANCES_PER_WORD = 16  # connected components of one word the matcher fits; the smallest past it are reported
 
 
 def check_mode(mode: str) -> None:

@@ -14,6 +14,7 @@ from pydantic import BaseModel, Field
 
 from paca import codec
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
+from paca.errors import InputError
 from paca.framing import MAX_FRAME_SIDE, MIN_FRAME_SIDE, Framing
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
 
@@ -154,6 +155,9 @@ class GoalSide(BaseModel):
 
 class MatchRequest(BaseModel):
     mode: Mode = "3dof"
+    objects: list[str] | None = Field(None, description=(
+        "the task's object words (a kept goal's `objects`): when given, every representation of either side "
+        "must be of one of them"))
     intrinsics: Intrinsics | None = Field(None, description="required for 6dof and for metres in 3dof")
     real: RealSide
     goal: GoalSide
@@ -202,19 +206,72 @@ class MatchResponse(BaseModel):
     timings: dict[str, float] = {}
 
 
-def decode_side(objects: dict[str, RepresentationIn], side: str) -> dict[str, dict[str, np.ndarray | None]]:
+class FrameSize:
+    """The frame every mask and depth of a match must match, read from the first one's PNG header; each
+    later image's header is checked against it before its pixels are decoded (a 64 px frame's request
+    cannot make the matcher decode 4096 px masks)."""
+
+    def __init__(self) -> None:
+        self.size: tuple[int, int] | None = None
+        self.source = ""
+
+    def check(self, data: str, field: str) -> str:
+        w, h = codec.image_size(data, field)
+        if self.size is None:
+            if not (MIN_FRAME_SIDE <= w <= MAX_FRAME_SIDE and MIN_FRAME_SIDE <= h <= MAX_FRAME_SIDE):
+                raise InputError(field, f"is {w}x{h} pixels; a frame's sides are {MIN_FRAME_SIDE} to "
+                                        f"{MAX_FRAME_SIDE} pixels")
+            self.size, self.source = (w, h), field
+        elif (w, h) != self.size:
+            raise InputError(field, f"is {w}x{h} pixels, not the frame's {self.size[0]}x{self.size[1]} "
+                                    f"(the size of {self.source})")
+        return data
+
+
+def check_words(req: MatchRequest) -> None:
+    """With `objects`, a representation of any other word is refused, before anything is decoded."""
+    if req.objects is None:
+        return
+    named = set(req.objects)
+    shown = ", ".join(repr(w) for w in req.objects[:8]) + (", ..." if len(req.objects) > 8 else "")
+    for side, reps in (("real", req.real.objects), ("goal", req.goal.objects)):
+        for word in reps:
+            if word not in named:
+                raise InputError(f"{side}.objects.{word}", f"{word!r} is not one of the request's objects [{shown}]")
+
+
+def decode_side(objects: dict[str, RepresentationIn], side: str,
+                frame: FrameSize | None = None) -> dict[str, dict[str, np.ndarray | None]]:
+    frame = frame or FrameSize()
     out: dict[str, dict[str, np.ndarray | None]] = {}
     for word, rep in objects.items():
         base = f"{side}.objects.{word}"
-        out[word] = {"region": codec.decode_mask(rep.region, f"{base}.region"),
-                     "core": codec.decode_mask(rep.core, f"{base}.core") if rep.core else None}
+        out[word] = {"region": codec.decode_mask(frame.check(rep.region, f"{base}.region"), f"{base}.region"),
+                     "core": codec.decode_mask(frame.check(rep.core, f"{base}.core"), f"{base}.core")
+                     if rep.core else None}
     return out
 
 
-def decode_goal_depth(data: str, kind: str) -> np.ndarray:
+def decode_goal_depth(data: str, kind: str, frame: FrameSize | None = None) -> np.ndarray:
+    if frame is not None:
+        frame.check(data, "goal.depth")
     if kind == "relative":
         return codec.decode_relative_depth(data, "goal.depth")
     return codec.decode_depth_mm(data, "goal.depth")
+
+
+def decode_match(req: MatchRequest) -> tuple[dict, dict, np.ndarray | None, np.ndarray | None]:
+    """Real and goal representations, real and goal depth: words checked first, then every image's size
+    from its header against the frame's (real.depth's, else the first mask's), each before it is decoded."""
+    check_words(req)
+    frame = FrameSize()
+    real_depth = None
+    if req.real.depth:
+        real_depth = codec.decode_depth_mm(frame.check(req.real.depth, "real.depth"), "real.depth")
+    real = decode_side(req.real.objects, "real", frame)
+    goal = decode_side(req.goal.objects, "goal", frame)
+    goal_depth = decode_goal_depth(req.goal.depth, req.goal.depth_kind, frame) if req.goal.depth else None
+    return real, goal, real_depth, goal_depth
 
 
 def match_response(result, timings: dict[str, float]) -> MatchResponse:

@@ -89,8 +89,9 @@ def in_place_bonus(real: Instance, goal: Instance) -> float:
     again; an object in place stays. With as many instances on both sides, shape and size still say
     which is which (a small apple standing where the goal wants the big one is not in place).
     """
-    union = np.logical_or(real.region, goal.region).sum()
-    overlap = np.logical_and(real.region, goal.region).sum() / union if union else 0.0
+    shared = real.intersection(goal)
+    union = real.area + goal.area - shared
+    overlap = shared / union if union else 0.0
     return IN_PLACE_BONUS if overlap >= IN_PLACE_IOU else 0.0
 
 

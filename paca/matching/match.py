@@ -11,11 +11,11 @@ import cv2
 import numpy as np
 
 from paca.errors import InputError
-from paca.limits import check_mode
+from paca.limits import MAX_INSTANCES_PER_WORD, check_mode
 from paca.matching import spatial
 from paca.matching import types as reasons
 from paca.matching.assign import assign
-from paca.matching.instances import Instance, principal_axes, split_instances, split_merged
+from paca.matching.instances import Instance, capped_instances, principal_axes, split_merged
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
 from paca.matching.types import DepthAlignment, Intrinsics, MatchResult, ObjectMatch, Pose, Unmatched
@@ -26,6 +26,9 @@ class MatchConfig:
     """Tunables of the matcher; the defaults suit 128-512 px images of a table seen from ~0.3-1 m."""
 
     min_area: int = 20
+    # Components of one word past this many (the smallest) are reported too_many_instances, not matched:
+    # each kept one costs a fit, and a few KB of PNG can draw thousands.
+    max_instances_per_word: int | None = MAX_INSTANCES_PER_WORD
     shared_pick_m: float = 0.01  # picks closer than this are one object's
     travel_weight: float = 0.05
     core_weight: float = 0.5
@@ -163,9 +166,9 @@ class _Geometry:
         """
         n, offset = self.plane.normal, self.plane.offset
         if depth is None:
-            pts = spatial.lift_mask(inst.region, self.depth, self.k)
-            return int(np.count_nonzero(pts @ n + offset >= -drop)) / max(int(inst.region.sum()), 1)
-        pts = spatial.lift_mask(inst.region, depth, self.k)
+            pts = spatial.lift_mask(inst.mask, self.depth, self.k, inst.origin)
+            return int(np.count_nonzero(pts @ n + offset >= -drop)) / max(inst.area, 1)
+        pts = spatial.lift_mask(inst.mask, depth, self.k, inst.origin)
         base = pts - np.outer(pts @ n + offset, n)
         base = base[base[:, 2] > 0]
         h, w = self.depth.shape
@@ -256,8 +259,17 @@ def match(
         raise InputError("intrinsics", "required to turn real.depth into metres")
 
     result = MatchResult(mode=mode)
-    inst_r = {w: split_instances(w, r, c, cfg.min_area) for w, (r, c) in reps_r.items()}
-    inst_g = {w: split_instances(w, r, c, cfg.min_area) for w, (r, c) in reps_g.items()}
+    inst_r: dict[str, list[Instance]] = {}
+    inst_g: dict[str, list[Instance]] = {}
+    capped: list[Unmatched] = []
+    for side, reps, insts in (("real", reps_r, inst_r), ("goal", reps_g, inst_g)):
+        for w, (r, c) in reps.items():
+            insts[w], past = capped_instances(w, r, c, cfg.min_area, cfg.max_instances_per_word)
+            if past:  # one entry for all of them: thousands of entries would be the amplification again
+                capped.append(Unmatched(w, side, None, reasons.TOO_MANY_INSTANCES, (
+                    f"{len(past)} of its {len(insts[w]) + len(past)} components of at least {cfg.min_area} px "
+                    f"({min(past)}-{max(past)} px) are past the cap of {cfg.max_instances_per_word} per word: "
+                    "the largest are matched")))
 
     # Table pixels: outside every region of either side, with a safety margin for soft mask edges.
     union = np.zeros(hw, dtype=np.uint8)
@@ -311,8 +323,7 @@ def match(
             inst_r[word] = split_merged(rs, len(gs), depth_r, cfg.min_area, cfg.split_jump)
         elif len(gs) < len(rs):
             inst_g[word] = split_merged(gs, len(rs), aligned_goal, cfg.min_area, cfg.split_jump)
-    for side, insts in (("real", inst_r), ("goal", inst_g)):
-        result.instance_regions[side] = {w: [i.region for i in v] for w, v in insts.items()}
+    result.instances = {"real": inst_r, "goal": inst_g}
 
     if mode == "6dof":
         # Metric top views for the assignment: perspective changes image sizes more than objects differ.
@@ -365,6 +376,7 @@ def match(
                 result.unmatched.append(m)
             else:
                 result.objects.append(m)
+    result.unmatched += capped
     _one_move_per_object(result, {(i.word, i.index): i for insts in inst_r.values() for i in insts}, cfg)
     return result
 
@@ -386,11 +398,10 @@ def _one_move_per_object(result: MatchResult, real: dict[tuple[str, int], Instan
 
 
 def _same_pick(a: ObjectMatch, b: ObjectMatch, real: dict[tuple[str, int], Instance], cfg: MatchConfig) -> bool:
-    def inside(m: ObjectMatch, region: np.ndarray) -> bool:
-        u, v = (round(c) for c in m.pick_pixel)
-        return 0 <= v < region.shape[0] and 0 <= u < region.shape[1] and bool(region[v, u])
+    def inside(m: ObjectMatch, inst: Instance) -> bool:
+        return inst.contains(*(round(c) for c in m.pick_pixel))
 
-    if inside(a, real[b.word, b.instance].region) and inside(b, real[a.word, a.instance].region):
+    if inside(a, real[b.word, b.instance]) and inside(b, real[a.word, a.instance]):
         return True
     gap = float(np.linalg.norm(np.subtract(a.pick.position, b.pick.position)))
     return a.units == b.units == "m" and gap < cfg.shared_pick_m
@@ -431,7 +442,7 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
         normal = np.array([0.0, 0.0, -1.0])
         frame = grasp_frame(normal, np.array([axis_img[0], axis_img[1], 0.0]))
         return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal, None, "px")
-    pts = spatial.lift_mask(r.region, geo.depth, geo.k)
+    pts = spatial.lift_mask(r.mask, geo.depth, geo.k, r.origin)
     if len(pts) < 3:
         pts = spatial.ray_plane(r.pixels[:, 0], r.pixels[:, 1], geo.k, geo.plane.normal, geo.plane.offset)
     t = _planar_to_metric(fit, r, geo, pts)
@@ -450,15 +461,15 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
 
 def depth_points_needed(inst: Instance, cfg: MatchConfig) -> int:
     """How many of the instance's pixels must have depth for its 6-DoF fit (see MatchConfig)."""
-    share = math.ceil(cfg.min_depth_share * int(inst.region.sum()))
+    share = math.ceil(cfg.min_depth_share * inst.area)
     return max(cfg.min_depth_floor, min(cfg.min_depth_points, share))
 
 
 def _match_6dof(
     r: Instance, g: Instance, cost: float, geo: _Geometry, goal_depth: np.ndarray, cfg: MatchConfig
 ) -> ObjectMatch | Unmatched:
-    src = spatial.lift_mask(r.region, geo.depth, geo.k)
-    dst = spatial.lift_mask(g.region, goal_depth, geo.k)
+    src = spatial.lift_mask(r.mask, geo.depth, geo.k, r.origin)
+    dst = spatial.lift_mask(g.mask, goal_depth, geo.k, g.origin)
     for points, inst, what in ((src, r, f"{len(src)} region pixels with real depth"),
                                (dst, g, f"goal instance {g.index} has {len(dst)} pixels with positive aligned depth")):
         if len(points) < (need := depth_points_needed(inst, cfg)):
@@ -471,10 +482,10 @@ def _match_6dof(
         geo.plane,
         voxel=cfg.voxel,
         cell=cell,
-        real_core=spatial.lift_mask_dense(r.core, geo.depth, geo.k, cell),
-        goal_core=spatial.lift_mask_dense(g.core, goal_depth, geo.k, cell),
-        real_footprint=spatial.lift_mask_dense(r.region, geo.depth, geo.k, cell),
-        goal_footprint=spatial.lift_mask_dense(g.region, goal_depth, geo.k, cell),
+        real_core=spatial.lift_mask_dense(r.core_mask, geo.depth, geo.k, cell, origin=r.origin),
+        goal_core=spatial.lift_mask_dense(g.core_mask, goal_depth, geo.k, cell, origin=g.origin),
+        real_footprint=spatial.lift_mask_dense(r.mask, geo.depth, geo.k, cell, origin=r.origin),
+        goal_footprint=spatial.lift_mask_dense(g.mask, goal_depth, geo.k, cell, origin=g.origin),
         twin_share=cfg.twin_share,
     )
     normal = geo.plane.normal

@@ -35,12 +35,15 @@ def rot2(theta: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def boundary_points(mask: np.ndarray, max_points: int = 2000) -> np.ndarray:
-    """Outline pixels of a mask as (N, 2) [u, v]; ICP on outlines converges where filled masks stall."""
+def boundary_points(mask: np.ndarray, max_points: int = 2000, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Outline pixels of a mask as (N, 2) [u, v]; ICP on outlines converges where filled masks stall.
+
+    `origin` (row, column) is where the mask lies in the frame, for a mask cut to an instance's box.
+    """
     m = mask.astype(np.uint8)
     edge = m & ~cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     vv, uu = np.nonzero(edge)
-    pts = np.stack([uu, vv], axis=1).astype(np.float64)
+    pts = np.stack([uu + origin[1], vv + origin[0]], axis=1).astype(np.float64)
     if len(pts) > max_points:
         pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
     return pts
@@ -145,8 +148,8 @@ def fit_planar(
     (a mug's handle): among near-equal residuals ICP picks a turn from noise, and a robot told to
     turn an apple by that never sees it "in place".
     """
-    src_b, dst_b = boundary_points(real.region, max_points), boundary_points(goal.region, max_points)
-    src_c, dst_c = boundary_points(real.core, max_points // 2), boundary_points(goal.core, max_points // 2)
+    src_b, dst_b = (boundary_points(i.mask, max_points, i.origin) for i in (real, goal))
+    src_c, dst_c = (boundary_points(i.core_mask, max_points // 2, i.origin) for i in (real, goal))
     use_core = len(src_c) >= 3 and len(dst_c) >= 3
     sets = [(src_b, dst_b)] + ([(src_c, dst_c)] if use_core else [])
     scale = math.sqrt(max(real.area, goal.area))

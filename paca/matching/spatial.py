@@ -27,21 +27,35 @@ def project(points: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     return points[:, 0] / z * k.fx + k.cx, points[:, 1] / z * k.fy + k.cy
 
 
-def lift_mask(mask: np.ndarray, depth: np.ndarray, k: Intrinsics) -> np.ndarray:
-    """Points of the mask pixels that have a depth reading (> 0 and finite)."""
+def _window(mask: np.ndarray, depth: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
+    """The part of a frame-sized `depth` under a mask that starts at `origin` (row, column)."""
+    (v0, u0), (h, w) = origin, mask.shape
+    return depth[v0:v0 + h, u0:u0 + w]
+
+
+def lift_mask(mask: np.ndarray, depth: np.ndarray, k: Intrinsics, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Points of the mask pixels that have a depth reading (> 0 and finite).
+
+    The mask may be an instance's box at `origin` (row, column) of the frame `depth` covers.
+    """
+    depth = _window(mask, depth, origin)
     sel = mask & np.isfinite(depth) & (depth > 0)
     vv, uu = np.nonzero(sel)
-    return backproject(uu.astype(np.float64), vv.astype(np.float64), depth[vv, uu].astype(np.float64), k)
+    return backproject((uu + origin[1]).astype(np.float64), (vv + origin[0]).astype(np.float64),
+                       depth[vv, uu].astype(np.float64), k)
 
 
 def lift_mask_dense(
-    mask: np.ndarray, depth: np.ndarray, k: Intrinsics, spacing: float, max_jump: float = 0.05, max_steps: int = 12
+    mask: np.ndarray, depth: np.ndarray, k: Intrinsics, spacing: float, max_jump: float = 0.05, max_steps: int = 12,
+    origin: tuple[int, int] = (0, 0),
 ) -> np.ndarray:
     """Mask points plus points interpolated between image neighbours, at most `spacing` apart.
 
     Seen obliquely, neighbouring pixels land centimetres apart on the table; filling between
     neighbours on the same surface (depth jump below max_jump) makes a hole-free footprint.
+    `origin` as in lift_mask.
     """
+    depth = _window(mask, depth, origin)
     sel = mask & np.isfinite(depth) & (depth > 0)
     rows, cols = np.flatnonzero(sel.any(axis=1)), np.flatnonzero(sel.any(axis=0))
     if not len(rows):
@@ -52,7 +66,8 @@ def lift_mask_dense(
     box = (slice(rows[0], rows[-1] + 1, step), slice(cols[0], cols[-1] + 1, step))
     sel, depth = sel[box], depth[box]
     h, w = sel.shape
-    vv, uu = np.mgrid[box]
+    (v0, u0) = origin
+    vv, uu = np.mgrid[rows[0] + v0:rows[-1] + 1 + v0:step, cols[0] + u0:cols[-1] + 1 + u0:step]
     z = np.where(sel, depth, 0.0).astype(np.float64)
     xyz = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=-1)
     out = [xyz[sel]]
@@ -309,11 +324,12 @@ def footprint(
     `plane` (for the goal: its depth aligned to the real one on the table). None with under `min_points`
     depth readings.
     """
-    pts = lift_mask(inst.region, depth, k)
+    pts = lift_mask(inst.mask, depth, k, inst.origin)
     if len(pts) < min_points:
         return None
-    dense = lift_mask_dense(inst.region, depth, k, cell)
-    core = lift_mask_dense(inst.core, depth, k, cell) if inst.core.any() else np.empty((0, 3))
+    dense = lift_mask_dense(inst.mask, depth, k, cell, origin=inst.origin)
+    core = (lift_mask_dense(inst.core_mask, depth, k, cell, origin=inst.origin) if inst.core_mask.any()
+            else np.empty((0, 3)))
     (m_region, m_core), _, cell = _footprints([dense, core], plane, cell)
     heights = pts @ plane.normal + plane.offset
     shape = describe(inst.word, inst.index, m_region, m_core & m_region)

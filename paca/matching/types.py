@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 
 import numpy as np
+
+from paca.matching.instances import Instance
 
 NO_GOAL_INSTANCE = "no_goal_instance"
 NO_REAL_INSTANCE = "no_real_instance"
@@ -15,6 +18,7 @@ WORD_NOT_IN_GOAL = "word_not_in_goal"
 WORD_NOT_IN_REAL = "word_not_in_real"
 OFF_TABLE = "off_table"  # the goal puts the object where the real view shows nothing to rest it on
 SHARED_PICK = "shared_pick"  # its pick is another entry's object: that entry moves it
+TOO_MANY_INSTANCES = "too_many_instances"  # components of a word past MatchConfig.max_instances_per_word
 REASONS: tuple[str, ...] = (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -25,6 +29,7 @@ REASONS: tuple[str, ...] = (
     WORD_NOT_IN_REAL,
     OFF_TABLE,
     SHARED_PICK,
+    TOO_MANY_INSTANCES,
 )
 
 
@@ -97,7 +102,10 @@ class ObjectMatch:
 
 @dataclass
 class Unmatched:
-    """An instance (or a whole side's word, instance None) that gets no move, and why (one of REASONS)."""
+    """An instance (or a whole side's word, instance None) that gets no move, and why (one of REASONS).
+
+    too_many_instances has instance None: one entry stands for all of a word's components past the cap.
+    """
 
     word: str
     side: str
@@ -129,9 +137,10 @@ class DepthAlignment:
 class MatchResult:
     """Everything the matcher found: matched objects, unmatched instances, and (6-DoF) the depth fit.
 
-    `instance_regions[side][word][i]` is the mask of instance i ("real" or "goal"), what the indices
-    in `objects` and `unmatched` refer to: split_instances' components, except where touching objects
-    were split because the other side had more instances of the word. Not in to_dict (masks).
+    `instances[side][word][i]` is instance i ("real" or "goal"), what the indices in `objects` and
+    `unmatched` refer to: split_instances' components (at most max_instances_per_word), except where
+    touching objects were split because the other side had more instances of the word;
+    `instance_regions` has their masks on the whole frame. Neither is in to_dict.
     """
 
     mode: str
@@ -139,7 +148,12 @@ class MatchResult:
     unmatched: list[Unmatched] = field(default_factory=list)
     depth_alignment: DepthAlignment | None = None
     table_plane: tuple[np.ndarray, float] | None = None
-    instance_regions: dict[str, dict[str, list[np.ndarray]]] = field(default_factory=dict)
+    instances: dict[str, dict[str, list[Instance]]] = field(default_factory=dict)
+
+    @cached_property
+    def instance_regions(self) -> dict[str, dict[str, list[np.ndarray]]]:
+        """Each instance's region on the whole frame (built when asked: frame-sized masks)."""
+        return {side: {w: [i.region for i in v] for w, v in words.items()} for side, words in self.instances.items()}
 
     def to_dict(self) -> dict:
         """JSON-ready view."""

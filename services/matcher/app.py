@@ -9,9 +9,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
-from paca import codec
-from paca.matching import match
-from proto.http import MatchRequest, MatchResponse, decode_goal_depth, decode_side, match_response
+from paca.matching import MatchConfig, match
+from proto.http import MatchRequest, MatchResponse, decode_match, match_response
 from services.common.app import Metrics, install
 from services.common.engine import DeadlineExceeded
 from services.matcher.settings import MatcherSettings
@@ -27,25 +26,28 @@ def get_slots(request: Request) -> asyncio.Semaphore:
     return request.app.state.slots
 
 
+def get_config(request: Request) -> MatchConfig:
+    return request.app.state.match_config
+
+
 SettingsDep = Annotated[MatcherSettings, Depends(get_settings)]
 SlotsDep = Annotated[asyncio.Semaphore, Depends(get_slots)]
+ConfigDep = Annotated[MatchConfig, Depends(get_config)]
 
 
-def _match(req: MatchRequest) -> MatchResponse:
+def _match(req: MatchRequest, config: MatchConfig) -> MatchResponse:
     t0 = time.perf_counter()
-    real = decode_side(req.real.objects, "real")
-    goal = decode_side(req.goal.objects, "goal")
-    real_depth = codec.decode_depth_mm(req.real.depth, "real.depth") if req.real.depth else None
-    goal_depth = decode_goal_depth(req.goal.depth, req.goal.depth_kind) if req.goal.depth else None
+    real, goal, real_depth, goal_depth = decode_match(req)
     t1 = time.perf_counter()
     k = req.intrinsics
     result = match(goal, real, mode=req.mode, real_depth=real_depth, goal_depth=goal_depth,
-                   intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind)
+                   intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind,
+                   config=config)
     return match_response(result, {"decode": t1 - t0, "match": time.perf_counter() - t1})
 
 
 @router.post("/match")
-async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep) -> MatchResponse:
+async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep, config: ConfigDep) -> MatchResponse:
     """Pair goal and real instances per word; pick and place poses for each pair."""
     deadline = asyncio.get_running_loop().time() + settings.request_timeout_s
     try:
@@ -55,7 +57,7 @@ async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep)
         raise DeadlineExceeded(f"waited past the {settings.request_timeout_s:g} s deadline") from exc
     # The slot is freed when the computation ends, not when the caller stops waiting for it: a
     # match past its deadline still holds a CPU, so it still counts against max_concurrency.
-    work = asyncio.ensure_future(run_in_threadpool(_match, req))
+    work = asyncio.ensure_future(run_in_threadpool(_match, req, config))
     work.add_done_callback(lambda _: slots.release())
     try:
         async with asyncio.timeout_at(deadline):
@@ -69,6 +71,7 @@ def create_app(settings: MatcherSettings | None = None) -> FastAPI:
     app = FastAPI(title="PACA matcher", version="0.1.0")
     app.state.settings = settings
     app.state.slots = asyncio.Semaphore(settings.max_concurrency)
+    app.state.match_config = MatchConfig(max_instances_per_word=settings.max_instances_per_word)
     install(app, Metrics("matcher"), lambda: (True, "stateless; no model to load"), settings)
     app.include_router(router)
     return app

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from pydantic import AliasChoices, Field
 
+from paca.limits import MAX_INSTANCES_PER_WORD
 from services.common.settings import ServiceSettings
 
 
@@ -11,3 +12,6 @@ class MatcherSettings(ServiceSettings):
     port: int = Field(8003, validation_alias=AliasChoices("PACA_MATCHER_PORT", "PACA_PORT"))
     max_concurrency: int = Field(2, ge=1, description="matches computed at once; more wait")
     request_timeout_s: float = Field(60.0, gt=0)
+    max_instances_per_word: int = Field(MAX_INSTANCES_PER_WORD, ge=1, description=(
+        "connected components of one word that are matched, the largest; the rest are reported "
+        "too_many_instances (each costs a fit, and a tiny PNG can hold thousands)"))
