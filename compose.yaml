@@ -116,6 +116,7 @@ services:
     environment:
       <<: *env
       PACA_MAX_CONCURRENCY:
+      PACA_MAX_INSTANCES_PER_WORD:
     expose:
       - "8003"
     healthcheck:
@@ -131,6 +132,7 @@ services:
       PACA_ATTENTION_URL: http://attention:8002
       PACA_MATCHER_URL: http://matcher:8003
       PACA_INFERENCE_TIMEOUT_S:
+      PACA_PLAN_TIMEOUT_S:
       PACA_RETRIES:
     ports:
       - "${PACA_ORCHESTRATOR_PUBLISH:-8000}:8000"

@@ -126,3 +126,13 @@ def test_empty_request_is_422(url):
     assert r.status_code == 422
     assert {tuple(d["loc"]) for d in r.json()["detail"]} == {("body", "real"), ("body", "goal")}
     assert httpx.get(url + "/readyz").status_code == 200
+
+
+@pytest.mark.parametrize("value", ["0.0001", "later"])
+def test_the_callers_budget_bounds_the_match(url, oblique, value):
+    """x-paca-timeout-s: the matcher works to its caller's budget when that is shorter, and refuses a bad one."""
+    r = httpx.post(url + "/v1/match", json=_base(*oblique[:2]), headers={"x-paca-timeout-s": value}, timeout=60)
+    if value == "later":
+        assert r.status_code == 400 and "x-paca-timeout-s" in r.json()["detail"], r.text
+    else:
+        assert r.status_code == 504 and "0.0001 s deadline" in r.json()["detail"], r.text

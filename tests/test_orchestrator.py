@@ -234,7 +234,7 @@ def test_timeouts_shrink_down_the_chain(services):
 
 @pytest.mark.parametrize("value", ["soon", "0", "-3", "nan", "inf"])
 def test_a_bad_timeout_header_is_400_naming_it(orch, services, value):
-    g, a, _ = services
+    g, _, _ = services
     for url, path, body in ((orch, "/v1/rearrange", dict(prompt=PROMPT, steps=2, frame=frame())),
                             (g, "/v1/generate", dict(prompt=PROMPT, steps=2))):
         r = httpx.post(url + path, json=body, headers={"x-paca-timeout-s": value}, timeout=60)

@@ -13,6 +13,7 @@ from paca.matching import MatchConfig, match
 from proto.http import MatchRequest, MatchResponse, decode_match, match_response
 from services.common.app import Metrics, install
 from services.common.engine import DeadlineExceeded
+from services.common.timeouts import caller_timeout
 from services.matcher.settings import MatcherSettings
 
 router = APIRouter(prefix="/v1", tags=["matcher"])
@@ -47,14 +48,16 @@ def _match(req: MatchRequest, config: MatchConfig) -> MatchResponse:
 
 
 @router.post("/match")
-async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep, config: ConfigDep) -> MatchResponse:
+async def match_route(req: MatchRequest, request: Request, settings: SettingsDep, slots: SlotsDep,
+                      config: ConfigDep) -> MatchResponse:
     """Pair goal and real instances per word; pick and place poses for each pair."""
-    deadline = asyncio.get_running_loop().time() + settings.request_timeout_s
+    timeout_s = caller_timeout(request, settings.request_timeout_s)
+    deadline = asyncio.get_running_loop().time() + timeout_s
     try:
         async with asyncio.timeout_at(deadline):
             await slots.acquire()
     except TimeoutError as exc:
-        raise DeadlineExceeded(f"waited past the {settings.request_timeout_s:g} s deadline") from exc
+        raise DeadlineExceeded(f"waited past the {timeout_s:g} s deadline") from exc
     # The slot is freed when the computation ends, not when the caller stops waiting for it: a
     # match past its deadline still holds a CPU, so it still counts against max_concurrency.
     work = asyncio.ensure_future(run_in_threadpool(_match, req, config))
@@ -63,7 +66,7 @@ async def match_route(req: MatchRequest, settings: SettingsDep, slots: SlotsDep,
         async with asyncio.timeout_at(deadline):
             return await asyncio.shield(work)
     except TimeoutError as exc:
-        raise DeadlineExceeded(f"no result within the {settings.request_timeout_s:g} s deadline") from exc
+        raise DeadlineExceeded(f"no result within the {timeout_s:g} s deadline") from exc
 
 
 def create_app(settings: MatcherSettings | None = None) -> FastAPI:

@@ -170,7 +170,7 @@ async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> Rearr
 
     async def match_goal(g: GoalHandle) -> tuple[MatchResponse | None, list[UnmatchedOut], str | None]:
         """The matcher's plan; or None, its refusal of the representations as unmatched objects, and why."""
-        match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics,
+        match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics, objects=objects,
                                  real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
                                  goal=GoalSide(objects=g.representations, depth=g.depth, depth_kind="relative"))
         try:
