@@ -11,6 +11,10 @@ MIN_STEPS, MAX_STEPS = 2, 200
 MAX_SIDE = 1024  # default; services may lower it
 GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS = 3, 8  # goals generated (seeds s, s+1, ...) until one places every object
 MAX_COST = 1000.0  # megapixel-steps one request may ask for (see check_cost)
+# A pinhole camera's intrinsics in pixels. Past these there is no lens, only overflow: a focal length of
+# 1e-300 px sends every pixel to infinity.
+MIN_FOCAL_PX, MAX_FOCAL_PX = 1.0, 1e6
+MAX_PRINCIPAL_PX = 16384.0  # |cx|, |cy|: four of the largest frames away from the image
 MAX_INSTANCES_PER_WORD = 16  # connected components of one word the matcher fits; the smallest past it are reported
 
 
@@ -40,6 +44,14 @@ def check_work_size(models, work_size: int | None, max_side: int = MAX_SIDE) -> 
     return work_size
 
 
+def check_intrinsics(fx: float, fy: float, cx: float, cy: float, field: str = "intrinsics") -> None:
+    for name, v, lo, hi in (("fx", fx, MIN_FOCAL_PX, MAX_FOCAL_PX), ("fy", fy, MIN_FOCAL_PX, MAX_FOCAL_PX),
+                            ("cx", cx, -MAX_PRINCIPAL_PX, MAX_PRINCIPAL_PX),
+                            ("cy", cy, -MAX_PRINCIPAL_PX, MAX_PRINCIPAL_PX)):
+        if not lo <= v <= hi:  # NaN too
+            raise InputError(f"{field}.{name}", f"must be between {lo:g} and {hi:g} pixels, got {v}")
+
+
 def check_record_steps(record_steps: tuple[int, ...], steps: int) -> None:
     bad = [s for s in record_steps if not 0 <= s < steps]
     if bad or len(record_steps) != 2:
@@ -56,6 +68,7 @@ def check_cost(steps: int, work_side: int, passes: int, budget: float, fields: s
     """Refuse work no single request should buy (e.g. 8 goals x 200 steps at 1024^2), naming what sets it."""
     cost = request_cost(steps, work_side, passes)
     if cost > budget:
-        raise InputError("steps", f"{fields} = {passes} x {steps} x {work_side}^2 = {cost:.0f} megapixel-steps, "
+        shown = f"{cost:.0f}" if cost >= 1 else f"{cost:.2g}"  # not "0 over a budget of 0.05"
+        raise InputError("steps", f"{fields} = {passes} x {steps} x {work_side}^2 = {shown} megapixel-steps, "
                                   f"over this service's budget of {budget:g} (PACA_MAX_COST): ask for fewer "
                                   "steps or goal_attempts, or a smaller work_size")

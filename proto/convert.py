@@ -26,7 +26,7 @@ from paca import codec
 from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.framing import undistort
-from paca.limits import GOAL_ATTEMPTS, check_mode
+from paca.limits import GOAL_ATTEMPTS, check_intrinsics, check_mode
 from paca.matching.poses import quaternion_from_matrix
 from proto import paca_pb2 as pb
 from proto.http import Frame, Goal, Intrinsics, ObjectPlanOut, RearrangeRequest, RearrangeResponse, Tolerance
@@ -219,8 +219,7 @@ def intrinsics_from_calibration(cal: pb.CameraCalibration) -> Intrinsics | None:
     if len(cal.K) != 9:
         raise InputError("rgbd.calibration.K", f"must hold 9 values (3x3 row-major), got {len(cal.K)}")
     fx, fy, cx, cy = cal.K[0], cal.K[4], cal.K[2], cal.K[5]
-    if fx <= 0 or fy <= 0:
-        raise InputError("rgbd.calibration.K", f"focal lengths must be positive, got fx={fx}, fy={fy}")
+    check_intrinsics(fx, fy, cx, cy, "rgbd.calibration.K")
     return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
 
 

@@ -16,7 +16,15 @@ from paca import codec
 from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
 from paca.errors import InputError
 from paca.framing import MAX_FRAME_SIDE, MIN_FRAME_SIDE, Framing
-from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
+from paca.limits import (
+    GOAL_ATTEMPTS,
+    MAX_FOCAL_PX,
+    MAX_GOAL_ATTEMPTS,
+    MAX_PRINCIPAL_PX,
+    MAX_STEPS,
+    MIN_FOCAL_PX,
+    MIN_STEPS,
+)
 
 Mode = Literal["3dof", "6dof"]
 MAX_PROMPT_CHARS = 1000  # far above 77 CLIP tokens; keeps tokenising a hostile prompt cheap
@@ -51,10 +59,11 @@ class FramingOut(BaseModel):
     """Which part of the frame the model saw, and at what size. Every mask, map, depth and image of the
     response is on the frame's own pixels; pixels outside `seen` were not seen (masks 0, depth no value)."""
 
-    frame: list[int] = Field(description="[width, height] of the frame")
-    work: list[int] = Field(description="[width, height] the model ran at")
+    frame: list[int] = Field(min_length=2, max_length=2, description="[width, height] of the frame")
+    work: list[int] = Field(min_length=2, max_length=2, description="[width, height] the model ran at")
     fit: Fit
-    seen: list[int] = Field(description="[x0, y0, x1, y1] of the frame pixels the model saw (x1, y1 exclusive)")
+    seen: list[int] = Field(min_length=4, max_length=4, description=(
+        "[x0, y0, x1, y1] of the frame pixels the model saw (x1, y1 exclusive)"))
     scale: float = Field(description="working pixels per frame pixel")
 
 
@@ -135,10 +144,10 @@ class RepresentationIn(BaseModel):
 
 
 class Intrinsics(BaseModel):
-    fx: float = Field(gt=0, description="focal length in pixels")
-    fy: float = Field(gt=0, description="focal length in pixels")
-    cx: float
-    cy: float
+    fx: float = Field(ge=MIN_FOCAL_PX, le=MAX_FOCAL_PX, description="focal length in pixels")
+    fy: float = Field(ge=MIN_FOCAL_PX, le=MAX_FOCAL_PX, description="focal length in pixels")
+    cx: float = Field(ge=-MAX_PRINCIPAL_PX, le=MAX_PRINCIPAL_PX, description="principal point in pixels")
+    cy: float = Field(ge=-MAX_PRINCIPAL_PX, le=MAX_PRINCIPAL_PX, description="principal point in pixels")
 
 
 class RealSide(BaseModel):

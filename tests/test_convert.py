@@ -50,6 +50,10 @@ def test_calibration_k_gives_fx_fy_cx_cy():
     assert convert.intrinsics_from_calibration(pb.CameraCalibration()) is None
     with pytest.raises(InputError, match="9 values"):
         convert.intrinsics_from_calibration(pb.CameraCalibration(K=[1.0, 2.0]))
+    # a focal length of 5e-324 px passed "positive" and sent every pixel to infinity in the matcher
+    with pytest.raises(InputError) as err:
+        convert.intrinsics_from_calibration(pb.CameraCalibration(K=[5e-324, 0, 32, 0, 600, 32, 0, 0, 1]))
+    assert err.value.field == "rgbd.calibration.K.fx"
 
 
 def test_raw_16uc1_with_scale_0_0001_converts_to_millimetres():

@@ -6,6 +6,8 @@ import time
 import httpx
 import pytest
 
+from paca.errors import InputError
+from paca.limits import check_cost
 from paca.models import ModelSpec
 from services.attention.app import create_app as attention_app
 from services.attention.settings import AttentionSettings
@@ -93,6 +95,12 @@ def test_the_orchestrator_passes_the_key_on(keyed):
     assert r.status_code == 200, r.text
     plan = r.json()
     assert {o["word"] for o in plan["objects"]} | {u["word"] for u in plan["unmatched"]} == set(PROMPT.split(", "))
+
+
+def test_a_small_budget_shows_what_a_request_costs():
+    with pytest.raises(InputError) as err:
+        check_cost(3, 64, 5, 0.05, "(goal_attempts + 2) x steps x work_size^2")
+    assert "= 0.061 megapixel-steps, over this service's budget of 0.05" in err.value.message  # was "= 0"
 
 
 def test_a_request_over_the_cost_budget_is_422_naming_its_fields(keyed):

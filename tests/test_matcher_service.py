@@ -106,6 +106,8 @@ def _base(real, goal) -> dict:
         (lambda b: b["real"].update(depth=None), ["real", "depth"]),
         (lambda b: b["intrinsics"].update(fx=0), ["intrinsics", "fx"]),
         (lambda b: b["intrinsics"].update(fy=-300), ["intrinsics", "fy"]),
+        (lambda b: b["intrinsics"].update(fx=5e-324), ["intrinsics", "fx"]),  # was a 500: points at infinity
+        (lambda b: b["intrinsics"].update(cx=1e308), ["intrinsics", "cx"]),
         (lambda b: b.update(intrinsics=None), ["intrinsics"]),
         (lambda b: b.update(mode="9dof"), ["mode"]),
         (lambda b: b["goal"].update(depth_kind="absolute"), ["goal", "depth_kind"]),

@@ -548,6 +548,8 @@ def small():
         (lambda g, r, kw: kw.update(goal_depth=np.full((96, 96), 0.3)), "goal.depth"),
         (lambda g, r, kw: kw.update(intrinsics=(0.0, 80.0, 48.0, 48.0)), "intrinsics.fx"),
         (lambda g, r, kw: kw.update(intrinsics={"fx": 80.0, "fy": -1.0, "cx": 48.0, "cy": 48.0}), "intrinsics.fy"),
+        (lambda g, r, kw: kw.update(intrinsics=(5e-324, 80.0, 48.0, 48.0)), "intrinsics.fx"),  # overflowed
+        (lambda g, r, kw: kw.update(intrinsics=(80.0, 80.0, 48.0, -1e308)), "intrinsics.cy"),
         (lambda g, r, kw: kw.update(intrinsics=None), "intrinsics"),
         (lambda g, r, kw: kw.update(mode="4dof"), "mode"),
         (lambda g, r, kw: (g.clear(), r.clear()), "real.objects"),

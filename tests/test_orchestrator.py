@@ -91,6 +91,13 @@ def turned_jpeg(w: int, h: int) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def kept_goal(**framing) -> dict:
+    """A goal as a client sends it back, with its framing's fields replaced."""
+    return dict(prompt=PROMPT, objects=PROMPT.split(", "), mode="3dof", seed=0,
+                image=codec.encode_rgb(np.zeros((64, 64, 3), np.uint8)), representations={},
+                framing=dict(frame=[64, 64], work=[64, 64], fit="crop", seen=[0, 0, 64, 64], scale=1.0) | framing)
+
+
 @pytest.mark.parametrize(
     ("patch", "loc"),
     [
@@ -105,6 +112,9 @@ def turned_jpeg(w: int, h: int) -> str:
         (lambda b: b["frame"].update(depth=codec.encode_depth_mm(np.ones((32, 32)))), ["frame", "depth"]),
         (lambda b: b["frame"].update(depth=codec.encode_depth_mm(np.zeros((64, 64)))), ["frame", "depth"]),
         (lambda b: b["frame"]["intrinsics"].update(fx=0), ["frame", "intrinsics", "fx"]),
+        (lambda b: b["frame"]["intrinsics"].update(fy=5e-324), ["frame", "intrinsics", "fy"]),  # was a 500
+        (lambda b: b.update(goal=kept_goal(frame=[])), ["goal", "framing", "frame"]),  # was a 500 (IndexError)
+        (lambda b: b.update(goal=kept_goal(seen=[0, 0])), ["goal", "framing", "seen"]),
         (lambda b: b.update(objects=["banana"]), ["objects", 0]),
         (lambda b: b.update(mode="4dof"), ["mode"]),
         (lambda b: b.update(steps=1), ["steps"]),

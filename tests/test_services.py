@@ -109,6 +109,7 @@ GEN_OK = dict(prompt=PROMPT, steps=4, height=64, width=64)
         (dict(width=5000), "width"),
         (dict(work_size=100), "work_size"),  # not a multiple of 8
         (dict(work_size=1024), "work_size"),  # over this service's max_side of 512
+        (dict(work_size=8, height=None, width=None), "work_size"),  # the frame it implies is under 16 px
         (dict(mode="2dof"), "mode"),
         (dict(mode="6dof"), "image"),
         (dict(steps=1), "steps"),

@@ -14,7 +14,7 @@ from paca.attention.tokens import map_words_to_tokens
 from paca.batching import Program, run_program
 from paca.denoise import CaptureOptions, denoise_program, frame_representations, pipeline_for
 from paca.errors import InputError
-from paca.framing import FIT, Framing
+from paca.framing import FIT, MIN_FRAME_SIDE, Framing
 from paca.goal.lines import LineMap, framed_line_map
 from paca.limits import check_mode, check_steps, check_work_size
 from paca.models import Models, ensure_depth
@@ -62,6 +62,9 @@ def check_goal_args(models: Models, prompt: str, objects: list[str], mode: str, 
             if value is not None and value != side:
                 raise InputError(name, f"is {value}, but the image's {name} is {side}: leave it out")
         height, width = image.shape[:2]
+    elif (height is None or width is None) and work < MIN_FRAME_SIDE:
+        raise InputError("work_size", f"is {work}, and without an image, height and width the frame is work_size "
+                                      f"square: a frame's sides are at least {MIN_FRAME_SIDE} pixels")
     framing = Framing.of(height or work, width or work, work, fit, field="image" if image is not None else None)
     map_words_to_tokens(pipeline_for(models, mode).tokenizer, prompt, objects)
     return framing

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from paca.errors import InputError
-from paca.limits import MAX_INSTANCES_PER_WORD, check_mode
+from paca.limits import MAX_INSTANCES_PER_WORD, check_intrinsics, check_mode
 from paca.matching import spatial
 from paca.matching import types as reasons
 from paca.matching.assign import assign
@@ -73,12 +73,7 @@ def parse_intrinsics(value: Any, field: str = "intrinsics") -> Intrinsics:
         k = Intrinsics(float(value.fx), float(value.fy), float(value.cx), float(value.cy))
     else:
         raise InputError(field, f"expected fx, fy, cx, cy, got {type(value).__name__}")
-    for name in ("fx", "fy", "cx", "cy"):
-        v = getattr(k, name)
-        if not math.isfinite(v):
-            raise InputError(f"{field}.{name}", f"must be finite, got {v}")
-        if name in ("fx", "fy") and v <= 0:
-            raise InputError(f"{field}.{name}", f"focal length must be positive, got {v}")
+    check_intrinsics(k.fx, k.fy, k.cx, k.cy, field)
     return k
 
 

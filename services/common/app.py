@@ -28,6 +28,7 @@ from prometheus_client import (
     Histogram,
     generate_latest,
 )
+from pydantic import BaseModel, Field
 from starlette.datastructures import Headers, MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -62,6 +63,54 @@ async def unless_disconnected(request: Request, work: Awaitable[T], poll_s: floa
     finally:
         if not task.done():
             task.cancel()
+
+
+class ErrorOut(BaseModel):
+    """Every refusal but a 422 (whose `detail` is a list of field errors)."""
+
+    detail: str = Field(description="what failed, naming the part")
+    service: str | None = Field(None, description="the orchestrator's dependency that failed, on its 503 and 504")
+
+
+class ReadyOut(BaseModel):
+    status: str = Field(description="'ready' or 'not ready'")
+    service: str
+    detail: str
+
+
+# What `install` answers besides FastAPI's 422, as documented for every /v1 route.
+REFUSALS = {
+    400: "the body is not UTF-8 JSON, or Content-Length is not a number",
+    401: "missing or wrong API key (Authorization: Bearer <key>)",
+    413: "request body over PACA_MAX_BODY_BYTES",
+    429: "the model's queue is full: retry later",
+    503: "not ready, out of memory, or (orchestrator) a service it calls is unavailable",
+    504: "no result within the deadline",
+}
+
+
+def document_refusals(app: FastAPI, codes: tuple[int, ...]) -> None:
+    """Add the refusals to each /v1 operation of the app's OpenAPI, so clients and fuzzers know them.
+
+    They come from the Guard and the exception handlers, which FastAPI cannot see from the routes.
+    """
+    build = app.openapi
+    ref = {"$ref": "#/components/schemas/ErrorOut"}
+
+    def openapi() -> dict[str, Any]:
+        schema = build()  # FastAPI's, cached until the routes change
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        if "ErrorOut" not in components:
+            components["ErrorOut"] = ErrorOut.model_json_schema()
+            for path, item in schema.get("paths", {}).items():
+                if path.startswith("/v1/"):
+                    for op in item.values():
+                        op.setdefault("responses", {}).update(
+                            {str(c): {"description": REFUSALS[c], "content": {"application/json": {"schema": ref}}}
+                             for c in codes})
+        return schema
+
+    app.openapi = openapi
 
 
 class Metrics:
@@ -232,8 +281,9 @@ class RequestIdAndMetrics:
 
 def install(app: FastAPI, metrics: Metrics,
             ready: Callable[[], tuple[bool, str]] | Callable[[], Awaitable[tuple[bool, str]]],
-            settings: ServiceSettings | None = None) -> None:
-    """Health routes, middleware and exception handlers shared by every service."""
+            settings: ServiceSettings | None = None, refusals: tuple[int, ...] = (400, 401, 413, 504)) -> None:
+    """Health routes, middleware and exception handlers shared by every service; `refusals`: the status
+    codes its /v1 routes may answer besides 200 and 422 (see REFUSALS)."""
     app.state.metrics = metrics
     settings = settings or ServiceSettings()
 
@@ -241,16 +291,20 @@ def install(app: FastAPI, metrics: Metrics,
     async def healthz() -> dict:
         return {"status": "ok", "service": metrics.service}
 
-    @app.get("/readyz", tags=["health"])
+    @app.get("/readyz", tags=["health"], response_model=ReadyOut,
+             responses={503: {"model": ReadyOut, "description": "not ready yet (or no longer)"}})
     async def readyz() -> JSONResponse:
         ok, why = await ready() if inspect.iscoroutinefunction(ready) else ready()
         return JSONResponse({"status": "ready" if ok else "not ready", "service": metrics.service,
                              "detail": why}, status_code=200 if ok else 503)
 
-    @app.get("/metrics", tags=["health"])
+    metrics_refusals = {401: {"model": ErrorOut, "description": REFUSALS[401]}} if settings.protect_metrics else None
+
+    @app.get("/metrics", tags=["health"], response_class=PlainTextResponse, responses=metrics_refusals)
     async def metrics_route() -> Response:
         return PlainTextResponse(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
+    document_refusals(app, refusals)
     app.add_middleware(Guard, api_key=settings.api_key, max_body_bytes=settings.max_body_bytes,
                        protect_metrics=settings.protect_metrics)
     app.add_middleware(RequestIdAndMetrics, metrics=metrics)  # outermost: refusals are counted too

@@ -47,7 +47,7 @@ def model_app(name: str, settings: ModelServiceSettings, engine: Engine | None, 
             return True, f"model {engine.models.info['model']} loaded on {engine.models.info['device']}"
         return False, engine.error or "model loading"
 
-    install(app, metrics, ready, settings)
+    install(app, metrics, ready, settings, refusals=(400, 401, 413, 429, 503, 504))
     routes(app)
     return app
 

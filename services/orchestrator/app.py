@@ -249,7 +249,7 @@ def create_app(settings: OrchestratorSettings | None = None) -> FastAPI:
         checks = await asyncio.gather(*(c.ready() for c in app.state.clients.all()))
         return all(ok for ok, _ in checks), "; ".join(d for _, d in checks)
 
-    install(app, metrics, ready, settings)
+    install(app, metrics, ready, settings, refusals=(400, 401, 413, 503, 504))
 
     @app.exception_handler(DependencyRejected)
     async def on_rejected(request: Request, exc: DependencyRejected) -> JSONResponse:
