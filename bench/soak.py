@@ -11,7 +11,8 @@ drop). On a schedule the orchestrator, the model services, the matcher and the r
 It reports tasks started and ended (every task must end in a final state), plans lost or duplicated
 (a plan iteration missing or twice within a task), hostile messages that had any effect (a spoofed plan
 or status reaching a robot, a robot's task replaced by a spoof, a robot entry the hostile client made),
-and each process's resident memory at start and end.
+and each process's resident memory: idle at start, after two minutes of work (imports and pools
+warmed), and at the end (a restarted part's is its latest start's).
 
     .venv/bin/python bench/soak.py --minutes 10     # the issue's run; --minutes 2 for a quick one
 """
@@ -73,7 +74,7 @@ class Part:
     def __init__(self, name: str, args: list[str], env: dict[str, str], ready_url: str | None) -> None:
         self.name, self.args, self.env, self.ready_url = name, args, env, ready_url
         self.proc: subprocess.Popen | None = None
-        self.first_rss = self.last_rss = float("nan")
+        self.first_rss = self.warm_rss = self.last_rss = float("nan")
         self.restarts = 0
 
     def start(self, timeout_s: float = 180) -> None:
@@ -141,7 +142,7 @@ def robot_loop(robot_id: str, site: Path, endpoint: str, stop: threading.Event, 
         expected = list(range(max(own) + 1)) if own else []
         with tally.lock:
             tally.plans += len(own)
-            tally.duplicated += len(own) - len(set(own))
+            tally.duplicated += len(own) - len(set(own)) + res.repeated_plans
             tally.lost += len(set(expected) - set(own))
             if res.final_state is None:
                 tally.unended.append(task_id)
@@ -259,7 +260,12 @@ def main() -> int:
     victims = ["orchestrator", "models", "matcher", "router"]
     t_end = time.monotonic() + 60 * args.minutes
     next_kill, turn = time.monotonic() + args.kill_every, 0
+    warm_at = time.monotonic() + min(120.0, 30 * args.minutes)
     while time.monotonic() < t_end:
+        if warm_at is not None and time.monotonic() >= warm_at:  # every part has served plans by now
+            for part in parts.values():
+                part.warm_rss = rss_mb(part.proc.pid)
+            warm_at = None
         if time.monotonic() >= next_kill:
             part = parts[victims[turn % len(victims)]]
             print(f"{time.strftime('%H:%M:%S')} kill {part.name}", flush=True)
@@ -290,10 +296,11 @@ def main() -> int:
     print(f"| hostile messages sent | {sum(hostile_counts.values())} "
           f"({', '.join(f'{k} {v}' for k, v in sorted(hostile_counts.items()))}) |")
     print(f"| hostile messages with an effect | {len(tally.hostile_effects)} {tally.hostile_effects[:3]} |")
-    print("\n| process | restarts | RSS at start (MB) | RSS at end (MB) | end / start |\n|---|---|---|---|---|")
+    print("\n| process | restarts | RSS idle at start (MB) | after 2 min of work | at end | end / after 2 min |"
+          "\n|---|---|---|---|---|---|")
     for part in parts.values():
-        print(f"| {part.name} | {part.restarts} | {part.first_rss:.0f} | {part.last_rss:.0f} | "
-              f"{part.last_rss / part.first_rss:.2f} |")
+        print(f"| {part.name} | {part.restarts} | {part.first_rss:.0f} | {part.warm_rss:.0f} | {part.last_rss:.0f} | "
+              f"{part.last_rss / part.warm_rss:.2f} |")
     ok = not tally.unended and tally.lost == 0 and tally.duplicated == 0 and not tally.hostile_effects
     return 0 if ok else 1
 

@@ -532,3 +532,28 @@ def test_an_outage_longer_than_the_retry_budget_ends_the_task(router):
     assert [s.final for s in errors[:-1]] == [False] * (len(errors) - 1) and errors[-1].final
     assert "unavailable for 1.5 s (PACA_RETRY_BUDGET_S)" in errors[-1].message and "giving up" in errors[-1].message
     assert 2 <= len(errors) <= 8, [s.message for s in errors]  # 0.2, 0.4, 0.4, ... s apart within 1.5 s
+
+
+def test_a_plan_the_robot_may_have_missed_is_sent_again_before_its_status():
+    """Zenoh keeps nothing: a plan put while the robot's token was gone goes out again when it is back, once."""
+    from services.common.app import Metrics
+    from services.robot_bridge.bridge import Bridge
+
+    async def scenario() -> list[tuple[str, bytes]]:
+        sent: list[tuple[str, bytes]] = []
+        b = Bridge(BridgeSettings(liveliness_grace_s=60), http=None, metrics=Metrics("robot_bridge"),
+                   publish=lambda key, data: sent.append((key, data)))
+        b.on_link(True)
+        b.on_alive("away", True)
+        robot = b.robots["away"]
+        robot.last_status = convert.make_status("away", "t", pb.STATE_PLANNED, "plan 0")
+        b.on_alive("away", False)  # the router restarts: its token goes
+        robot.unsent_plan = b"plan 0 bytes"  # what _run keeps when it publishes to an absent robot
+        b.on_alive("away", True)
+        b.on_alive("away", False)
+        b.on_alive("away", True)  # a second break: the plan is not sent a third time
+        return sent
+
+    sent = asyncio.run(scenario())
+    assert [k.rsplit("/", 1)[1] for k, _ in sent] == ["plan", "status", "status"], sent
+    assert sent[0][1] == b"plan 0 bytes"

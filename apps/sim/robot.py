@@ -39,6 +39,7 @@ class SimResult:
     plans: list[pb.Plan] = field(default_factory=list)
     statuses: list[pb.Status] = field(default_factory=list)
     moves: int = 0  # object moves executed
+    repeated_plans: int = 0  # plans of its task received again (after a link break), not executed again
     frames: int = 0  # frames sent
     elapsed_s: float = 0.0
     judged: Scene | None = None  # the table as the latest plan saw it, before that plan was executed
@@ -178,7 +179,15 @@ class SimRobot:
             self.on_event(f"{self.robot_id}: unreadable plan ({exc})")
             return
         with self._lock:
-            self.result.plans.append(plan)
+            again = plan.task_id == self.task.task_id and any(
+                p.task_id == plan.task_id and p.iteration == plan.iteration for p in self.result.plans)
+            if again:
+                self.result.repeated_plans += 1
+            else:
+                self.result.plans.append(plan)
+        if again:  # sent again after a link break that it did survive: executed once only
+            self.on_event(f"{self.robot_id}: plan {plan.iteration} again, ignored")
+            return
         moves = sum(1 for o in plan.objects if not o.within_tolerance)
         self.on_event(f"{self.robot_id}: plan {plan.iteration} for frame {plan.frame_sequence}: "
                       f"{len(plan.objects)} objects ({moves} to move), {len(plan.unmatched)} unmatched"

@@ -109,6 +109,7 @@ class Robot:
         self.ended: deque[str] = deque(maxlen=32)  # task ids that reached a final state
         self.last_error: dict[str, float] = {}
         self.last_seen = time.monotonic()  # its last frame, task or token change
+        self.unsent_plan: bytes | None = None  # the latest plan, while the robot may not have received it
 
     @property
     def busy(self) -> bool:
@@ -191,8 +192,12 @@ class Bridge:
         robot.last_seen = time.monotonic()
         if alive:
             robot.absent_since = None
-            if was is False and robot.last_status is not None:  # back after a break: it may have missed this
-                self._send(robot, robot.last_status)
+            if was is False:  # back after a break: what it may have missed, the plan before its status
+                if robot.unsent_plan is not None:
+                    self._publish(robot.id, "plan", robot.unsent_plan)
+                    robot.unsent_plan = None
+                if robot.last_status is not None:
+                    self._send(robot, robot.last_status)
         elif was is not False:
             robot.absent_since = time.monotonic()
             asyncio.get_running_loop().call_later(self.settings.liveliness_grace_s, self._check_absent, robot_id)
@@ -280,7 +285,7 @@ class Bridge:
             return
         if robot.busy:
             self._cancel(robot, f"replaced by task {task.task_id}")
-        robot.task = task
+        robot.task, robot.unsent_plan = task, None
         robot.worker = asyncio.create_task(self._run(robot, task), name=f"paca-bridge-{robot_id}")
 
     # -- helpers -----------------------------------------------------------------------------------------
@@ -395,7 +400,12 @@ class Bridge:
                 plan = convert.plan_from_response(resp, task_id=task.task_id, robot_id=robot.id, frame=frame,
                                                   iteration=iteration)
                 answered = robot.frame_no
-                self._publish(robot.id, "plan", plan.SerializeToString())
+                data = plan.SerializeToString()
+                self._publish(robot.id, "plan", data)
+                # Zenoh keeps nothing: a plan put while the robot (or our link) is away is lost, so it is sent
+                # again when the robot's token is back. Only then: a robot that got it would execute it twice.
+                reachable = self.link_up_since is not None and robot.present is not False
+                robot.unsent_plan = None if reachable else data
                 self.metrics.plans.labels(self._label(robot.id)).inc()
                 goal = resp.goal
                 moves = sum(1 for o in resp.objects if not o.within_tolerance)
