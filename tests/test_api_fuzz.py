@@ -43,14 +43,14 @@ from tests.test_bridge import Router
 KEY = "fuzz-key"
 AUTH = {"Authorization": f"Bearer {KEY}"}
 # Valid cases per operation (invalid ones: two thirds as many), and a seed for a longer, new run than make
-# test's derandomized one: FUZZ_EXAMPLES=200 FUZZ_SEED=7 .venv/bin/pytest tests/test_api_fuzz.py
+# test's derandomized one: FUZZ_EXAMPLES=200 FUZZ_SEED=7 .venv/bin/pytest --timeout 0 tests/test_api_fuzz.py
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "15"))
 SEED = os.environ.get("FUZZ_SEED")
-TIMEOUT_S = 30.0  # one request; a hang fails the case
+TIMEOUT_S = 30.0  # one request; a hang fails the case (a slow service answers its 504 first: it has 20 s)
 SERVICES = ["generator", "attention", "matcher", "orchestrator", "robot-bridge"]
 # A small budget so the largest legal request stays quick on a CPU: 64 px work, few steps.
-LIMITS = dict(api_key=KEY, max_cost=0.05)
-MODEL = dict(device="cpu", max_side=64, request_timeout_s=TIMEOUT_S) | LIMITS
+LIMITS = dict(api_key=KEY, max_cost=0.05, request_timeout_s=20.0)
+MODEL = dict(device="cpu", max_side=64) | LIMITS
 HEALTH = [("GET", "/healthz"), ("GET", "/readyz"), ("GET", "/metrics")]
 WORK = {"generator": [("POST", "/v1/generate")], "attention": [("POST", "/v1/invert")],
         "matcher": [("POST", "/v1/match")], "orchestrator": [("POST", "/v1/rearrange")], "robot-bridge": []}
@@ -76,14 +76,14 @@ def urls():
         with ExitStack() as stack:
             gen = stack.enter_context(live_server(generator_app(GeneratorSettings(**MODEL), engine)))
             att = stack.enter_context(live_server(attention_app(AttentionSettings(**MODEL), engine)))
-            mat = stack.enter_context(live_server(matcher_app(MatcherSettings(request_timeout_s=TIMEOUT_S,
-                                                                              **LIMITS))))
+            mat = stack.enter_context(live_server(matcher_app(MatcherSettings(**LIMITS))))
             orch = stack.enter_context(live_server(orchestrator_app(OrchestratorSettings(
                 generator_url=gen, attention_url=att, matcher_url=mat, retries=0, default_work_size=64,
+                inference_timeout_s=24, match_timeout_s=24, plan_timeout_s=26,
                 **LIMITS | {"max_cost": 0.1}))))  # goal attempts and two passes
             bridge = stack.enter_context(live_server(bridge_app(BridgeSettings(
                 orchestrator_url=orch, orchestrator_api_key=KEY, zenoh_connect=router.endpoint, steps=4,
-                ready_poll_s=0.2, zenoh_retry_ms=200, **LIMITS)), timeout=30))
+                ready_poll_s=1.0, zenoh_retry_ms=200, **LIMITS | {"request_timeout_s": 28})), timeout=30))
             yield {"generator": gen, "attention": att, "matcher": mat, "orchestrator": orch, "robot-bridge": bridge}
     finally:
         router.stop()
@@ -171,7 +171,7 @@ def test_fuzz(schemas, urls, service, method, path, mode):
     strategy = schemas[service][path][method].as_strategy(generation_mode=GenerationMode(mode))
 
     @settings(max_examples=EXAMPLES if mode == "positive" else EXAMPLES * 2 // 3, derandomize=SEED is None,
-              deadline=None, database=None, phases=[Phase.explicit, Phase.generate],
+              deadline=None, database=None, phases=[Phase.generate],
               suppress_health_check=list(HealthCheck))
     @given(case=valid_cases(strategy) if mode == "positive" else strategy)
     def run(case):

@@ -39,7 +39,8 @@ from paca.matching import (
     split_merged,
 )
 from paca.matching.assign import WEIGHTS, assign
-from paca.matching.spatial import MAX_FOOTPRINT_SIDE, _footprints
+from paca.matching.spatial import MAX_FOOTPRINT_SIDE, _footprints, lift_mask_dense
+from paca.matching.types import Intrinsics
 from paca.rearrange import is_done
 from paca.scenes import (
     COLOURS,
@@ -436,6 +437,19 @@ def test_footprint_raster_stays_bounded() -> None:
     cloud = np.array([[0.0, 0.0, 0.5], [30.0, 20.0, 0.5]])
     (mask,), _, cell = _footprints([cloud], plane, 0.0015)
     assert max(mask.shape) <= 1.01 * MAX_FOOTPRINT_SIDE and cell > 0.01 and mask.sum() >= 2
+
+
+def test_a_long_focal_length_still_lifts_a_mask_and_picks() -> None:
+    """The lifting stride grows with the focal length; at fx 5e5 px it passed every pixel of the mask (whose
+    bounding box's first pixel had no reading), the pick's footprint got no points and crashed (a 500)."""
+    mask = np.zeros((64, 64), bool)
+    mask[10:40, 10:40] = True
+    depth = np.full((64, 64), 0.8)
+    depth[10, 10] = 0.0
+    assert len(lift_mask_dense(mask, depth, Intrinsics(5e5, 5e5, 32.0, 32.0), 0.0015)) > 0
+    res = match({"apple": {"region": mask}}, {"apple": {"region": mask}}, mode="3dof", real_depth=depth,
+                intrinsics=(5e5, 5e5, 32.0, 32.0))
+    assert [m.word for m in res.objects] == ["apple"] and res.unmatched == []
 
 
 def test_6dof_matches_a_pen_smaller_than_the_depth_minimum() -> None:

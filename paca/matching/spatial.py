@@ -64,6 +64,8 @@ def lift_mask_dense(
     # Only the mask's bounding box: the cost follows the object, not the frame's resolution.
     # Pixels far finer than `spacing` (a 4K frame) add no coverage: every `step`-th is still under half of it.
     step = max(1, int(spacing * min(k.fx, k.fy) / (2.0 * float(np.median(depth[sel])))))
+    if not sel[rows[0]::step, cols[0]::step].any():
+        step = 1  # the stride passed every pixel (a long focal length, a sparse mask): no points is no footprint
     box = (slice(rows[0], rows[-1] + 1, step), slice(cols[0], cols[-1] + 1, step))
     sel, depth = sel[box], depth[box]
     h, w = sel.shape

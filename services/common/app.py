@@ -80,7 +80,7 @@ class ReadyOut(BaseModel):
 
 # What `install` answers besides FastAPI's 422, as documented for every /v1 route.
 REFUSALS = {
-    400: "the body is not UTF-8 JSON, or Content-Length is not a number",
+    400: "the body is not UTF-8 JSON, Content-Length is not a number, or x-paca-timeout-s is no positive number",
     401: "missing or wrong API key (Authorization: Bearer <key>)",
     413: "request body over PACA_MAX_BODY_BYTES",
     429: "the model's queue is full: retry later",
