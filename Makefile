@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench train-toy clean
+.PHONY: setup test lint demo bench soak train-toy clean
 
 setup: $(STAMP)
 
@@ -35,6 +35,10 @@ bench: setup
 	$(BIN)/python bench/frames.py
 	$(BIN)/python bench/serving.py
 	$(BIN)/python bench/toy.py --markdown
+
+# Four robots, a hostile client and services killed on a schedule, for 10 minutes (bench/RESULTS.md, Soak).
+soak: setup
+	$(BIN)/python bench/soak.py --minutes 10
 
 clean:
 	rm -rf out .pytest_cache
