@@ -452,6 +452,18 @@ def test_a_long_focal_length_still_lifts_a_mask_and_picks() -> None:
     assert [m.word for m in res.objects] == ["apple"] and res.unmatched == []
 
 
+def test_table_depth_on_one_line_is_refused_naming_real_depth() -> None:
+    """Table readings on one image row span no plane: RANSAC found none and indexing its empty result was a 500."""
+    mask = np.zeros((32, 32), bool)
+    mask[10:20, 10:20] = True
+    depth = np.zeros((32, 32))
+    depth[10:20, 10:20], depth[2, :] = 0.7, 0.8
+    with pytest.raises(InputError) as err:
+        match({"apple": {"region": mask}}, {"apple": {"region": mask}}, mode="3dof", real_depth=depth,
+              intrinsics=(30.0, 30.0, 16.0, 16.0))
+    assert err.value.field == "real.depth" and "span no plane" in err.value.message
+
+
 def test_6dof_matches_a_pen_smaller_than_the_depth_minimum() -> None:
     """A pen 21 pixels in a 64 px frame has fewer depth pixels than `min_depth_points` (30), all of them valid:
     half its pixels suffice, and its move is recovered to a centimetre."""

@@ -209,7 +209,9 @@ def fit_table_plane(
     o3d.utility.random.seed(seed)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     _, idx = pcd.segment_plane(distance_threshold=distance_threshold, ransac_n=3, num_iterations=300)
-    inl = points[np.asarray(idx)]
+    if len(idx) < 3:  # RANSAC found none: the points lie on one line (one row of readings)
+        raise ValueError(f"the {len(points)} table points with depth span no plane")
+    inl = points[np.asarray(idx, dtype=int)]
     centre = inl.mean(axis=0)
     _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)
     n = vt[2]
