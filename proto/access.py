@@ -127,31 +127,42 @@ def _sans(names: Iterable[str]):
     return out
 
 
-def make_ca(site: Path, name: str = "PACA site CA", days: int = 3650) -> None:
-    """The site's authority: `ca.pem` and `ca.key` in `site` (refuses to replace an existing one)."""
+def _certificate(subject: str, key, issuer, signer, days: int, *, ca: bool, extra: Iterable = ()):
+    """One X.509 v3 certificate: what a CA and a participant's certificate share, then `extra` extensions."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.x509.oid import NameOID
 
+    now = dt.datetime.now(dt.UTC)
+    builder = (x509.CertificateBuilder()
+               .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+               .issuer_name(issuer or x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+               .public_key(key.public_key()).serial_number(x509.random_serial_number())
+               .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
+               .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
+               .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=ca, crl_sign=ca,
+                                            content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                            key_agreement=False, encipher_only=False, decipher_only=False),
+                              critical=True)
+               .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False))
+    for extension in extra:
+        builder = builder.add_extension(extension, critical=False)
+    return builder.sign(signer, hashes.SHA256())
+
+
+def _pem_cert(cert) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return cert.public_bytes(serialization.Encoding.PEM)
+
+
+def make_ca(site: Path, name: str = "PACA site CA", days: int = 3650) -> None:
+    """The site's authority: `ca.pem` and `ca.key` in `site` (refuses to replace an existing one)."""
     site.mkdir(parents=True, exist_ok=True)
     if (site / "ca.key").exists():
         raise FileExistsError(f"{site} already has a CA (ca.key); enrol robots with it instead of making another")
     key = _key()
-    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
-    now = dt.datetime.now(dt.UTC)
-    cert = (x509.CertificateBuilder().subject_name(subject).issuer_name(subject).public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                         content_commitment=False, key_encipherment=False, data_encipherment=False,
-                                         key_agreement=False, encipher_only=False, decipher_only=False),
-                           critical=True)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-            .sign(key, hashes.SHA256()))
-    from cryptography.hazmat.primitives import serialization
-
-    (site / "ca.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    (site / "ca.pem").write_bytes(_pem_cert(_certificate(name, key, None, key, days, ca=True)))
     _write_private(site / "ca.key", _pem_key(key))
 
 
@@ -163,32 +174,21 @@ def issue(site: Path, folder: Path, common_name: str, hosts: Iterable[str] = (),
     certificate also carries its common name, so it serves as a client certificate for mutual TLS.
     """
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import ExtendedKeyUsageOID
 
-    ca_cert = x509.load_pem_x509_certificate((site / "ca.pem").read_bytes())
+    ca_pem = (site / "ca.pem").read_bytes()
+    ca_cert = x509.load_pem_x509_certificate(ca_pem)
     ca_key = serialization.load_pem_private_key((site / "ca.key").read_bytes(), password=None)
     key = _key()
-    now = dt.datetime.now(dt.UTC)
-    cert = (x509.CertificateBuilder()
-            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)]))
-            .issuer_name(ca_cert.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5)).not_valid_after(now + dt.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=False, crl_sign=False,
-                                         content_commitment=False, key_encipherment=False, data_encipherment=False,
-                                         key_agreement=False, encipher_only=False, decipher_only=False),
-                           critical=True)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                           critical=False)
-            .add_extension(x509.SubjectAlternativeName(_sans(dict.fromkeys([*hosts, common_name]))), critical=False)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
-            .sign(ca_key, hashes.SHA256()))
+    cert = _certificate(common_name, key, ca_cert.subject, ca_key, days, ca=False, extra=[
+        x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+        x509.SubjectAlternativeName(_sans(dict.fromkeys([*hosts, common_name]))),
+        x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key())])
     ident = TlsIdentity(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    ident.ca.write_bytes((site / "ca.pem").read_bytes())
-    ident.cert.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    ident.ca.write_bytes(ca_pem)
+    ident.cert.write_bytes(_pem_cert(cert))
     _write_private(ident.key, _pem_key(key))
     return ident
 
