@@ -557,3 +557,31 @@ def test_a_plan_the_robot_may_have_missed_is_sent_again_before_its_status():
     sent = asyncio.run(scenario())
     assert [k.rsplit("/", 1)[1] for k, _ in sent] == ["plan", "status", "status"], sent
     assert sent[0][1] == b"plan 0 bytes"
+
+
+def test_a_task_that_arrives_before_its_token_waits_for_it():
+    """A token and the task sent just after it travel apart: the task that wins the race waits PACA_TOKEN_WAIT_S
+    for the token (and then runs, once), and is refused, final and naming the token, when none comes."""
+    from services.common.app import Metrics
+    from services.robot_bridge.bridge import Bridge
+
+    async def scenario() -> tuple[list[str], list[pb.Status], dict]:
+        sent: list[tuple[str, bytes]] = []
+        b = Bridge(BridgeSettings(token_wait_s=0.3), http=None, metrics=Metrics("robot_bridge"),
+                   publish=lambda key, data: sent.append((key, data)))
+        b._run = lambda robot, task: asyncio.sleep(3600)  # the orchestrator is not the subject here
+        b.on_task("quick", convert.make_task(PROMPT, task_id="early").SerializeToString())
+        b.on_task("never", convert.make_task(PROMPT, task_id="lost").SerializeToString())
+        await asyncio.sleep(0.1)
+        b.on_alive("quick", True)
+        await asyncio.sleep(0.5)
+        taken = {r.id: r.task.task_id for r in b.robots.values() if r.busy}
+        for r in b.robots.values():
+            r.worker.cancel()
+        statuses = [pb.Status.FromString(d) for k, d in sent if k.endswith("/status")]
+        return sorted(b.robots), statuses, taken
+
+    tracked, statuses, taken = asyncio.run(scenario())
+    assert tracked == ["quick"] and taken == {"quick": "early"}
+    assert [(s.robot_id, s.task_id, s.state, s.final) for s in statuses] == [("never", "lost", pb.STATE_ERROR, True)]
+    assert "no liveliness token from robot never" in statuses[0].message

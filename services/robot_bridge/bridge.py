@@ -32,6 +32,7 @@ from services.robot_bridge.slots import FairSlots
 
 log = logging.getLogger("paca.robot_bridge")
 UNTRACKED_ERRORS = 1024  # (robot id, problem) pairs whose last error time is kept for untracked robots
+WAITING_TASKS = 64  # tasks kept while their robot's token is on its way; the oldest is refused first
 Publish = Callable[[str, bytes], None]
 
 
@@ -134,6 +135,8 @@ class Bridge:
         # When each error was last sent to a robot the bridge does not track (refused, or only ever malformed):
         # bounded, oldest first out, so one-off ids can neither flood the status keys nor grow this.
         self._untracked_errors: OrderedDict[tuple[str, str], float] = OrderedDict()
+        # The latest task of each robot whose token has not arrived yet (bounded; see `token_wait_s`).
+        self._waiting: OrderedDict[str, pb.Task] = OrderedDict()
         self.slots = FairSlots(settings.max_inflight)
         self.link_up_since: float | None = None
         self.orchestrator: tuple[bool, str] = (False, "orchestrator not asked yet")
@@ -192,6 +195,8 @@ class Bridge:
         robot.last_seen = time.monotonic()
         if alive:
             robot.absent_since = None
+            if (waiting := self._waiting.pop(robot_id, None)) is not None:
+                self._take(robot, waiting)
             if was is False:  # back after a break: what it may have missed, the plan before its status
                 if robot.unsent_plan is not None:
                     self._publish(robot.id, "plan", robot.unsent_plan)
@@ -273,11 +278,30 @@ class Bridge:
         except InputError as exc:
             self._malformed(robot_id, "task", exc, task_id=_task_id_of(payload))
             return
-        robot = self._known(robot_id, "task", task.task_id)
-        if robot is None:
+        if robot_id not in self.robots and len(self.robots) < self.settings.max_robots and self.settings.token_wait_s:
+            self._wait_for_token(robot_id, task)
             return
+        robot = self._known(robot_id, "task", task.task_id)
+        if robot is not None:
+            self._take(robot, task)
+
+    def _wait_for_token(self, robot_id: str, task: pb.Task) -> None:
+        """Keep the task `token_wait_s` for its robot's token (latest task only); refused if none comes."""
+        self._waiting[robot_id] = task
+        self._waiting.move_to_end(robot_id)
+        while len(self._waiting) > WAITING_TASKS:
+            old_id, old = self._waiting.popitem(last=False)
+            self._known(old_id, "task", old.task_id)
+        asyncio.get_running_loop().call_later(self.settings.token_wait_s, self._no_token, robot_id, task)
+
+    def _no_token(self, robot_id: str, task: pb.Task) -> None:
+        if self._waiting.get(robot_id) is task:
+            del self._waiting[robot_id]
+            self._known(robot_id, "task", task.task_id)
+
+    def _take(self, robot: Robot, task: pb.Task) -> None:
         robot.last_seen = time.monotonic()
-        task.task_id = task.task_id or f"{robot_id}-{uuid.uuid4().hex[:8]}"
+        task.task_id = task.task_id or f"{robot.id}-{uuid.uuid4().hex[:8]}"
         current = robot.task.task_id if robot.task is not None else None
         if task.task_id in robot.ended or (task.task_id == current and robot.busy):
             if robot.last_status is not None and robot.last_status.task_id == task.task_id:
@@ -286,7 +310,7 @@ class Bridge:
         if robot.busy:
             self._cancel(robot, f"replaced by task {task.task_id}")
         robot.task, robot.unsent_plan = task, None
-        robot.worker = asyncio.create_task(self._run(robot, task), name=f"paca-bridge-{robot_id}")
+        robot.worker = asyncio.create_task(self._run(robot, task), name=f"paca-bridge-{robot.id}")
 
     # -- helpers -----------------------------------------------------------------------------------------
     def _robot(self, robot_id: str) -> Robot | None:

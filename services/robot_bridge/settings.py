@@ -46,6 +46,9 @@ class BridgeSettings(ServiceSettings):
     retry_max_s: float = Field(15.0, gt=0, description="longest wait between retries")
     liveliness_grace_s: float = Field(3.0, ge=0, description="a robot's token may vanish this long (and our "
                                                             "zenoh link must be up this long) before its work stops")
+    token_wait_s: float = Field(2.0, ge=0, description="a task that arrives before its robot's liveliness token "
+                                "waits this long for it: a token and the task sent just after it may reach the "
+                                "bridge in either order")
     ready_poll_s: float = Field(2.0, gt=0, description="how often the orchestrator's /readyz is asked")
     error_interval_s: float = Field(1.0, ge=0, description="a refusal (malformed frame or task, robot limit, no "
                                     "token) is answered at most once per interval per robot and kind")
