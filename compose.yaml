@@ -22,7 +22,8 @@
 # Robots: zenoh on tls/<host>:7447 (keys paca/robots/{id}/...), mutual TLS only, each robot allowed its own keys.
 # The site's certificates and the router's rules come first: `paca certs init --host <this host> --robot r1`
 # writes deploy/zenoh/site/ (README, "Robots"); set PACA_ZENOH_SITE=./deploy/zenoh/site in .env. Compose
-# refuses to start without it.
+# refuses to start without it. Where TLS is not wanted, `paca certs init --auth password` makes logins instead
+# (tcp/<host>:7447, the same rules keyed on user names); then set PACA_ZENOH_CONNECT=tcp/zenoh:7447 in .env.
 # Every service: /healthz, /readyz, /metrics.
 # Settings come from PACA_* variables (services/*/settings.py); tests/test_compose.py checks that each one named
 # here is a field of that service's settings class. A variable listed without a value is passed through from
@@ -155,8 +156,9 @@ services:
       PACA_ORCHESTRATOR_URL: http://orchestrator:8000
       PACA_ORCHESTRATOR_API_KEY: ${PACA_API_KEY:?set PACA_API_KEY in .env (cp .env.example .env)}
       PACA_ZENOH_MODE: client
-      PACA_ZENOH_CONNECT: tls/zenoh:7447  # comma-separated endpoints
-      PACA_ZENOH_TLS: /zenoh/bridge  # the bridge's certificate (common name paca-bridge) from the site
+      # comma-separated endpoints; a password site (`paca certs init --auth password`) sets tcp/zenoh:7447 in .env
+      PACA_ZENOH_CONNECT: ${PACA_ZENOH_CONNECT:-tls/zenoh:7447}
+      PACA_ZENOH_IDENTITY: /zenoh/bridge  # the bridge's certificate or login (name paca-bridge) from the site
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
       PACA_GOAL_ATTEMPTS:

@@ -44,8 +44,8 @@ def _serve_all(args: argparse.Namespace) -> int:
     settings["orchestrator"] = settings["orchestrator"].model_copy(update={
         "generator_url": urls["generator"], "attention_url": urls["attention"], "matcher_url": urls["matcher"]})
     bridge = {"orchestrator_url": urls["orchestrator"], "zenoh_connect": router.router_listen}
-    if router.router_site is not None and settings["robot-bridge"].zenoh_tls is None:
-        bridge["zenoh_tls"] = router.router_site / "bridge"  # the site's own bridge identity
+    if router.router_site is not None and settings["robot-bridge"].zenoh_identity is None:
+        bridge["zenoh_identity"] = router.router_site / "bridge"  # the site's own bridge identity
     settings["robot-bridge"] = settings["robot-bridge"].model_copy(update=bridge)
     import importlib
 

@@ -129,7 +129,7 @@ def robot_loop(robot_id: str, site: Path, endpoint: str, stop: threading.Event, 
     while not stop.is_set():
         task_id = f"{robot_id}-t{k}"
         sim = SimRobot(robot_id, connect=endpoint, mode="3dof", seed=seed0 + k, rate_hz=2.0, task_id=task_id,
-                       tls=site / "robots" / robot_id, on_event=lambda line: None)
+                       identity=site / "robots" / robot_id, on_event=lambda line: None)
         with tally.lock:
             tally.started += 1
         try:
@@ -166,7 +166,7 @@ def hostile_loop(site: Path, endpoint: str, stop: threading.Event, counts: dict[
     while not stop.is_set():
         if session is None:
             try:
-                session = zenoh.open(zenoh_config("client", endpoint, tls=site / "robots" / HOSTILE))
+                session = zenoh.open(zenoh_config("client", endpoint, identity=site / "robots" / HOSTILE))
                 token = session.liveliness().declare_token(convert.robot_key(HOSTILE, "alive"))
             except zenoh.ZError:
                 session = None
@@ -232,7 +232,8 @@ def main() -> int:
         "PACA_ROUTER_LISTEN": endpoint, "PACA_ROUTER_SITE": str(site),
         "PACA_GENERATOR_URL": url["GENERATOR"], "PACA_ATTENTION_URL": url["ATTENTION"],
         "PACA_MATCHER_URL": url["MATCHER"], "PACA_ORCHESTRATOR_URL": url["ORCHESTRATOR"],
-        "PACA_ORCHESTRATOR_API_KEY": API_KEY, "PACA_ZENOH_CONNECT": endpoint, "PACA_ZENOH_TLS": str(site / "bridge"),
+        "PACA_ORCHESTRATOR_API_KEY": API_KEY, "PACA_ZENOH_CONNECT": endpoint,
+        "PACA_ZENOH_IDENTITY": str(site / "bridge"),
         "PACA_STEPS": str(args.steps), "PACA_MAX_ITERATIONS": "3", "PACA_GOAL_ATTEMPTS": "1",
         "PACA_MAX_PAYLOAD_BYTES": str(PAYLOAD_LIMIT), "PACA_RETRY_MAX_S": "2"}
     parts = {

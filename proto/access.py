@@ -8,10 +8,17 @@ receives only its own plan and status; only the bridge (`paca-bridge`) may put p
 Zenoh's rules name keys, not patterns of a name, so the router's configuration lists every enrolled
 robot: enrolling one (`paca certs robot ID`) rewrites it, and the router is restarted to read it.
 
+Where TLS is not wanted (`paca certs init --auth password`), each participant holds a user name and a
+random password instead (`login.json`; the user names are the same common names), the router checks them
+against its dictionary (`router/credentials.txt`) over plain tcp, and the same rules are keyed on the
+user name. The password crosses the wire in a challenge, but the traffic itself is not encrypted.
+
 A site folder, as `paca certs` writes it:
 
-    ca.pem, ca.key          the authority (keep ca.key off the robots and the router)
-    router/                 ca.pem, cert.pem, key.pem of the router (names: the hosts robots dial)
+    site.json               how the site authenticates (tls or password), the router's endpoints and hosts
+    ca.pem, ca.key          the authority (keep ca.key off the robots and the router; TLS sites only)
+    router/                 ca.pem, cert.pem, key.pem of the router (names: the hosts robots dial),
+                            or its login.json and credentials.txt (every participant's password)
     bridge/                 the bridge's
     robots/<id>/            one robot's: the folder to copy onto that robot
     router.json5            the router's configuration (paths as the router sees them: `root`)
@@ -22,6 +29,7 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import json
+import secrets
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +44,8 @@ BRIDGE_PUTS = ("plan", "status")  # what only the bridge sends, each robot recei
 DEFAULT_HOSTS = ("zenoh", "localhost", "127.0.0.1")  # the compose service name and loopback
 DEFAULT_DAYS = 825
 LISTEN = "tls/0.0.0.0:7447"
+LISTEN_PASSWORD = "tcp/0.0.0.0:7447"
+AUTHS = ("tls", "password")
 MAX_MESSAGE_BYTES = 64 * 2**20  # a 4096 px RGBD frame as PNGs is about 50 MB
 
 
@@ -65,7 +75,8 @@ class TlsIdentity:
     def check(self) -> TlsIdentity:
         missing = [p.name for p in (self.ca, self.cert, self.key) if not p.is_file()]
         if missing:
-            raise ValueError(f"TLS folder {self.folder} lacks {', '.join(missing)} (made by `paca certs`)")
+            raise ValueError(f"TLS folder {self.folder} lacks {', '.join(missing)} (made by `paca certs`; a "
+                             "password site's folder holds login.json instead)")
         return self
 
     def certificate(self):
@@ -82,17 +93,68 @@ class TlsIdentity:
         return self.certificate().not_valid_after_utc
 
 
-def check_tls_endpoints(endpoints: Iterable[str]) -> None:
-    plain = [e for e in endpoints if not e.startswith("tls/")]
-    if plain:
-        raise ValueError(f"with a TLS folder every zenoh endpoint must be tls/host:port, got {', '.join(plain)}")
+@dataclass(frozen=True)
+class Login:
+    """One participant's zenoh user name and password (`login.json`), for a site that does without TLS."""
+
+    folder: Path
+
+    @property
+    def path(self) -> Path:
+        return self.folder / "login.json"
+
+    def _read(self) -> dict:
+        try:
+            data = json.loads(self.path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"login file {self.path} is unreadable: {exc}") from exc
+        fields = ("user", "password")
+        if not isinstance(data, dict) or not all(isinstance(data.get(k), str) and data[k] for k in fields):
+            raise ValueError(f"login file {self.path} must hold a non-empty user and password (made by `paca certs`)")
+        return data
+
+    def check(self) -> Login:
+        self._read()
+        return self
+
+    @property
+    def user(self) -> str:
+        return self._read()["user"]
+
+    @property
+    def password(self) -> str:
+        return self._read()["password"]
 
 
-def check_tls(folder: str | Path, endpoints: Iterable[str]) -> TlsIdentity:
-    """A complete TLS folder, and only `tls/` endpoints beside it: refused at start, not at connect."""
-    ident = TlsIdentity(Path(folder)).check()
-    check_tls_endpoints(endpoints)
+Identity = TlsIdentity | Login
+
+
+def identity(folder: str | Path) -> Identity:
+    """A participant's folder from `paca certs`: a login where it holds `login.json`, else TLS files."""
+    folder = Path(folder)
+    return Login(folder).check() if (folder / "login.json").is_file() else TlsIdentity(folder).check()
+
+
+def check_endpoints(ident: Identity, endpoints: Iterable[str]) -> None:
+    """TLS identities speak only `tls/`, logins only `tcp/` (without a CA a TLS link cannot be verified)."""
+    protocol, kind = ("tls", "a TLS folder") if isinstance(ident, TlsIdentity) else ("tcp", "a login")
+    other = [e for e in endpoints if not e.startswith(f"{protocol}/")]
+    if other:
+        raise ValueError(f"with {kind} every zenoh endpoint must be {protocol}/host:port, got {', '.join(other)}")
+
+
+def check_identity(folder: str | Path, endpoints: Iterable[str]) -> Identity:
+    """A complete identity folder, and endpoints it can speak: refused at start, not at connect."""
+    ident = identity(folder)
+    check_endpoints(ident, endpoints)
     return ident
+
+
+def transport(ident: Identity, *, listen: bool) -> dict:
+    """The `transport` section that presents `ident`: mutual TLS links, or a user name and password."""
+    if isinstance(ident, TlsIdentity):
+        return {"link": tls_link(ident, listen=listen)}
+    return {"auth": {"usrpwd": {"user": ident.user, "password": ident.password}}}
 
 
 # -- certificates ---------------------------------------------------------------------------------------
@@ -193,17 +255,34 @@ def issue(site: Path, folder: Path, common_name: str, hosts: Iterable[str] = (),
     return ident
 
 
+def issue_login(folder: Path, user: str) -> Login:
+    """A user name and a fresh random password for a password site, written as a `Login` folder."""
+    login = Login(folder)
+    _write_private(login.path, json.dumps({"user": user, "password": secrets.token_urlsafe(24)}).encode())
+    return login
+
+
+def write_credentials(site: Path) -> Path:
+    """The router's dictionary of a password site: every enrolled participant's `user:password`, one a line."""
+    logins = [Login(site / "bridge"), *(Login(site / "robots" / r) for r in robots(site))]
+    path = site / "router" / "credentials.txt"
+    _write_private(path, "".join(f"{login.user}:{login.password}\n" for login in logins).encode())
+    return path
+
+
 # -- the router's rules ---------------------------------------------------------------------------------
 def _rule(rule_id: str, flow: str, messages: list[str], keys: list[str]) -> dict:
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": keys}
 
 
-def access_control(robot_ids: Iterable[str]) -> dict:
+def access_control(robot_ids: Iterable[str], auth: str = "tls") -> dict:
     """The router's `access_control` section: deny by default, then each participant's own keys.
 
     Ingress rules say what a participant may send or declare; egress rules what the router hands it.
     Denied messages are dropped by the router, so a robot cannot even learn that a key is in use.
+    Subjects are certificate common names, or on a password site the same names as user names.
     """
+    names = {"tls": "cert_common_names", "password": "usernames"}[auth]
     ids = sorted(dict.fromkeys(check_robot_id(r) for r in robot_ids))
     everyone = f"{PREFIX}/*"
     rules = [
@@ -215,7 +294,7 @@ def access_control(robot_ids: Iterable[str]) -> dict:
         _rule("bridge-out-declare", "egress", ["declare_subscriber"], [f"{everyone}/{c}" for c in BRIDGE_PUTS]),
         _rule("bridge-out-alive", "egress", ["liveliness_token", "reply"], [f"{everyone}/alive"]),
     ]
-    subjects = [{"id": "bridge", "cert_common_names": [BRIDGE_NAME]}]
+    subjects = [{"id": "bridge", names: [BRIDGE_NAME]}]
     policies = [{"id": "bridge", "subjects": ["bridge"],
                  "rules": [r["id"] for r in rules]}]
     for robot_id in ids:
@@ -228,7 +307,7 @@ def access_control(robot_ids: Iterable[str]) -> dict:
             _rule(f"{robot_id}-out-declare", "egress", ["declare_subscriber"], [f"{own}/{c}" for c in ROBOT_PUTS]),
         ]
         rules += robot_rules
-        subjects.append({"id": f"robot-{robot_id}", "cert_common_names": [robot_name(robot_id)]})
+        subjects.append({"id": f"robot-{robot_id}", names: [robot_name(robot_id)]})
         policies.append({"id": f"robot-{robot_id}", "subjects": [f"robot-{robot_id}"],
                          "rules": [r["id"] for r in robot_rules]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
@@ -252,16 +331,26 @@ def router_config(site: Path, listen: Iterable[str] = (LISTEN,), root: str | Pat
     `max_message_bytes` bounds one reassembled message (zenoh's default is 1 GiB): a larger frame is dropped
     by the router before any robot or the bridge sees it.
     """
-    ident = TlsIdentity(Path(root or site) / "router")
-    link = tls_link(ident, listen=True) | {"rx": {"max_message_size": int(max_message_bytes)}}
-    return {"mode": "router", "listen": {"endpoints": list(listen)}, "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": link}, "access_control": access_control(robots(site))}
+    listen = list(listen)
+    ident = identity(site / "router")
+    check_endpoints(ident, listen)
+    rx = {"rx": {"max_message_size": int(max_message_bytes)}}
+    where = Path(root or site) / "router"
+    if isinstance(ident, TlsIdentity):
+        auth, section = "tls", {"link": tls_link(TlsIdentity(where), listen=True) | rx}
+    else:
+        auth, section = "password", {"link": {"protocols": ["tcp"]} | rx, "auth": {"usrpwd": {
+            "user": ident.user, "password": ident.password, "dictionary_file": str(where / "credentials.txt")}}}
+    return {"mode": "router", "listen": {"endpoints": listen}, "scouting": {"multicast": {"enabled": False}},
+            "transport": section, "access_control": access_control(robots(site), auth)}
 
 
 def robots(site: Path) -> list[str]:
-    """The robots enrolled in `site` (a folder under `robots/` each)."""
+    """The robots enrolled in `site` (a folder under `robots/` each, with a certificate or a login)."""
     folder = site / "robots"
-    return sorted(p.name for p in folder.iterdir() if (p / "cert.pem").is_file()) if folder.is_dir() else []
+    if not folder.is_dir():
+        return []
+    return sorted(p.name for p in folder.iterdir() if (p / "cert.pem").is_file() or (p / "login.json").is_file())
 
 
 def write_router_config(site: Path, config: dict) -> Path:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import zenoh
 
-from proto.access import MAX_MESSAGE_BYTES, check_tls, tls_link
+from proto.access import MAX_MESSAGE_BYTES, check_identity, transport
 
 
 def endpoints(value: str | list[str] | None) -> list[str]:
@@ -23,10 +23,11 @@ def endpoints(value: str | list[str] | None) -> list[str]:
 
 
 def zenoh_config(mode: str, connect: str | list[str] | None = None, listen: str | list[str] | None = None,
-                 retry_ms: int = 500, tls: str | Path | None = None,
+                 retry_ms: int = 500, identity: str | Path | None = None,
                  max_message_bytes: int = MAX_MESSAGE_BYTES) -> zenoh.Config:
-    """`tls`: a folder with the site's `ca.pem` and this participant's `cert.pem` and `key.pem` (`paca certs`);
-    with it only mutual-TLS links are made, and endpoints must be `tls/host:port`. A message larger than
+    """`identity`: this participant's folder from `paca certs`. With the site's `ca.pem` and its own `cert.pem`
+    and `key.pem`, only mutual-TLS links are made and endpoints must be `tls/host:port`; with a `login.json`,
+    the user name and password are presented on `tcp/host:port` links. A message larger than
     `max_message_bytes` is dropped by zenoh before it is reassembled (its default allows 1 GiB)."""
     config = zenoh.Config()
     config.insert_json5("transport/link/rx/max_message_size", json.dumps(int(max_message_bytes)))
@@ -38,10 +39,11 @@ def zenoh_config(mode: str, connect: str | list[str] | None = None, listen: str 
         config.insert_json5("connect/retry", json.dumps(retry))
     if endpoints(listen):
         config.insert_json5("listen/endpoints", json.dumps(endpoints(listen)))
-    if tls:
-        ident = check_tls(tls, endpoints(connect) + endpoints(listen))
-        for key, value in tls_link(ident, listen=mode == "router").items():
-            config.insert_json5(f"transport/link/{key}", json.dumps(value))
+    if identity:
+        ident = check_identity(identity, endpoints(connect) + endpoints(listen))
+        for section, values in transport(ident, listen=mode == "router").items():
+            for key, value in values.items():
+                config.insert_json5(f"transport/{section}/{key}", json.dumps(value))
     if mode == "peer":
         config.insert_json5("connect/exit_on_failure", "false")  # start alone; peers and router may come later
     return config

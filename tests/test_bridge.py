@@ -330,23 +330,25 @@ def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, rou
         assert metric(url, "paca_bridge_task_outcomes_total", state="ERROR") >= 1
 
 
-def test_robot_with_its_certificate_is_served_over_mutual_tls(orchestrator, tmp_path, capsys):
-    """The compose layout: a site from `paca certs`, a TLS router with its access rules, the bridge with its
-    certificate, and `paca sim-robot --tls` with robot r1's folder: the task runs to its end."""
+@pytest.mark.parametrize("auth", ["tls", "password"])
+def test_robot_with_its_identity_is_served_by_a_site_router(orchestrator, tmp_path, capsys, auth):
+    """The compose layout: a site from `paca certs` (mutual TLS, or logins over tcp), its router with the access
+    rules, the bridge with its identity, and `paca sim-robot --identity` with robot r1's folder: the task runs to
+    its end."""
     from apps.cli import main
     from services.common.zenoh_router import open_router
 
     site = tmp_path / "site"
-    assert main(["certs", "--site", str(site), "init", "--robot", "r1"]) == 0
-    port = free_port()
-    router_session = open_router([f"tls/127.0.0.1:{port}"], site)
+    assert main(["certs", "--site", str(site), "init", "--auth", auth, "--robot", "r1"]) == 0
+    port, protocol = free_port(), "tls" if auth == "tls" else "tcp"
+    router_session = open_router([f"{protocol}/127.0.0.1:{port}"], site)
     tls_router = Router()
-    tls_router.endpoint = f"tls/localhost:{port}"
+    tls_router.endpoint = f"{protocol}/localhost:{port}"
     try:
-        with bridge(orchestrator, tls_router, zenoh_tls=site / "bridge"):
+        with bridge(orchestrator, tls_router, zenoh_identity=site / "bridge"):
             capsys.readouterr()
-            code = main(["sim-robot", "--id", "r1", "--connect", tls_router.endpoint, "--tls", str(site / "robots/r1"),
-                         "--size", str(SIZE), "--rate", "4", "--timeout", "120"])
+            code = main(["sim-robot", "--id", "r1", "--connect", tls_router.endpoint,
+                         "--identity", str(site / "robots/r1"), "--size", str(SIZE), "--rate", "4", "--timeout", "120"])
             out = capsys.readouterr().out
             assert code == 0, out
             assert "r1: INCOMPLETE; 1 plans" in out, out
@@ -356,7 +358,7 @@ def test_robot_with_its_certificate_is_served_over_mutual_tls(orchestrator, tmp_
 
 def test_sim_robot_command_runs_a_task_to_its_end(orchestrator, router, capsys):
     args = argparse.Namespace(id="cli", connect=router.endpoint, prompt=PROMPT, mode="3dof", seed=1, size=SIZE,
-                              frame=None, rate=4.0, timeout=120.0, tls=None)
+                              frame=None, rate=4.0, timeout=120.0, identity=None)
     with bridge(orchestrator, router):
         assert run_sim_robot(args) == 0
     out = capsys.readouterr().out

@@ -357,11 +357,11 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
             assert settings.orchestrator_url == f"http://orchestrator:{orch_port}"
         if "zenoh_connect" in cls.model_fields:
             assert "tls/zenoh:7447" in str(settings.zenoh_connect), settings.zenoh_connect
-        if "zenoh_tls" in cls.model_fields:  # the site's bridge identity, and nothing else of the site
+        if "zenoh_identity" in cls.model_fields:  # the site's bridge identity, and nothing else of the site
             from proto.access import BRIDGE_NAME, TlsIdentity
 
-            assert settings.zenoh_tls == SITE_DIR / "bridge", settings.zenoh_tls
-            assert TlsIdentity(settings.zenoh_tls).common_name() == BRIDGE_NAME
+            assert settings.zenoh_identity == SITE_DIR / "bridge", settings.zenoh_identity
+            assert TlsIdentity(settings.zenoh_identity).common_name() == BRIDGE_NAME
             assert [v.split(":")[0] for v in svc["volumes"]] == [str(SITE_DIR / "bridge")], svc["volumes"]
         if "orchestrator_api_key" in cls.model_fields:  # one exported PACA_API_KEY reaches both ends
             keyed = merged(variant, SITE_ENV | {"PACA_API_KEY": "k"})
@@ -432,6 +432,28 @@ def test_zenoh_router_reads_the_site() -> None:
     names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value.get_values_for_type(x509.DNSName)
     assert "zenoh" in names, names
     assert not any("ca.key" in v or v.split(":")[0] == str(SITE_DIR) for v in zenoh["volumes"]), zenoh["volumes"]
+
+
+def test_a_password_site_runs_through_the_same_compose(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`paca certs init --auth password` and PACA_ZENOH_CONNECT=tcp/zenoh:7447 in .env: the router's file
+    listens on tcp with its dictionary inside its own mount, and the bridge presents its login there."""
+    import json
+
+    from apps.cli import main
+    from proto.access import BRIDGE_NAME, Login
+
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--auth", "password", "--robot", "r1"]) == 0
+    services = merged("default", SITE_ENV | {"PACA_ZENOH_SITE": str(folder), "PACA_ZENOH_CONNECT": "tcp/zenoh:7447"})
+    zenoh, bridge = services["zenoh"], services["robot-bridge"]
+    path = Path(on_host({"c": "/zenoh/router.json5"}, zenoh["volumes"])["c"])
+    config = json.loads("".join(ln for ln in path.read_text().splitlines() if not ln.startswith("//")))
+    assert config["listen"]["endpoints"] == ["tcp/0.0.0.0:7447"]
+    dictionary = on_host({"d": config["transport"]["auth"]["usrpwd"]["dictionary_file"]}, zenoh["volumes"])["d"]
+    assert Path(dictionary) == folder / "router" / "credentials.txt" and Path(dictionary).is_file()
+    settings = load_settings("robot-bridge", bridge["environment"], monkeypatch, bridge.get("volumes"))
+    assert settings.connect_endpoints() == ["tcp/zenoh:7447"]
+    assert Login(settings.zenoh_identity).user == BRIDGE_NAME
 
 
 def test_dockerfile() -> None:

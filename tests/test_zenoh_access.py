@@ -1,8 +1,8 @@
-"""Zenoh access by identity, with a real router: a site made by `paca certs`, mutual TLS and the router's
-access_control rules, robots and the bridge as zenoh clients holding their certificates.
+"""Zenoh access by identity, with a real router: a site made by `paca certs`, mutual TLS (or logins over tcp)
+and the router's access_control rules, robots and the bridge as zenoh clients holding their identities.
 
 The whole robot path (frames in, plans out through the bridge and the services) over this router is in
-tests/test_bridge.py (`test_robot_with_its_certificate_is_served_over_mutual_tls`).
+tests/test_bridge.py (`test_robot_with_its_identity_is_served_by_a_site_router`).
 """
 
 from __future__ import annotations
@@ -64,14 +64,27 @@ class Inbox:
 
 
 def client(router: str, folder: Path) -> zenoh.Session:
-    return zenoh.open(zenoh_config("client", router, tls=folder))
+    return zenoh.open(zenoh_config("client", router, identity=folder))
+
+
+@pytest.fixture(scope="module", params=access.AUTHS)
+def any_site(request, tmp_path_factory) -> tuple[Path, str]:
+    """A site of robots r1 and r2 and its router, for each way a site authenticates."""
+    folder = tmp_path_factory.mktemp(f"zenoh-{request.param}") / "site"
+    assert main(["certs", "--site", str(folder), "init", "--auth", request.param, "--robot", "r1",
+                 "--robot", "r2"]) == 0
+    port, protocol = free_port(), "tls" if request.param == "tls" else "tcp"
+    session = open_router([f"{protocol}/127.0.0.1:{port}"], folder)
+    yield folder, f"{protocol}/localhost:{port}"
+    session.close()
 
 
 def settle() -> None:
     time.sleep(0.5)  # declarations reach the router and the other clients
 
 
-def test_each_robot_says_and_hears_only_its_own_keys(site: Path, router: str) -> None:
+def test_each_robot_says_and_hears_only_its_own_keys(any_site: tuple[Path, str]) -> None:
+    site, router = any_site
     bridge, r1, r2 = (client(router, site / p) for p in ("bridge", "robots/r1", "robots/r2"))
     try:
         at_bridge, at_r1, r2_camera, r2_everything, alive = Inbox(), Inbox(), Inbox(), Inbox(), Inbox()
@@ -146,7 +159,7 @@ def test_no_certificate_no_link(site: Path, router: str, tmp_path: Path) -> None
     assert main(["certs", "--site", str(other), "init", "--robot", "r1"]) == 0
     forged = other / "robots" / "r1"
     (forged / "ca.pem").write_bytes((site / "ca.pem").read_bytes())  # it trusts our router; we do not trust it
-    assert "Unable to connect" in _cannot_connect(zenoh_config("client", router, tls=forged))
+    assert "Unable to connect" in _cannot_connect(zenoh_config("client", router, identity=forged))
 
 
 def test_a_withdrawn_robot_is_heard_no_more(tmp_path: Path) -> None:
@@ -197,7 +210,7 @@ def test_the_example_router_file_is_what_paca_certs_writes(tmp_path: Path) -> No
 
 def test_certs_refuses_what_would_break_a_site(site: Path, tmp_path: Path, capsys) -> None:
     assert main(["certs", "--site", str(site), "init"]) == 2
-    assert "already has a CA" in capsys.readouterr().out
+    assert "already a site" in capsys.readouterr().out
     assert main(["certs", "--site", str(site), "robot", "bad/id"]) == 2
     assert "robot_id" in capsys.readouterr().out
     assert main(["certs", "--site", str(site), "remove", "r9"]) == 2
@@ -216,10 +229,83 @@ def test_tls_settings_are_checked_at_start(site: Path, tmp_path: Path, capsys) -
 
     from services.robot_bridge.settings import BridgeSettings
 
-    assert BridgeSettings(zenoh_tls=site / "bridge", zenoh_connect="tls/zenoh:7447").zenoh_tls == site / "bridge"
+    settings = BridgeSettings(zenoh_identity=site / "bridge", zenoh_connect="tls/zenoh:7447")
+    assert settings.zenoh_identity == site / "bridge"
     with pytest.raises(ValidationError, match=r"lacks ca\.pem, cert\.pem, key\.pem"):
-        BridgeSettings(zenoh_tls=tmp_path, zenoh_connect="tls/zenoh:7447")
+        BridgeSettings(zenoh_identity=tmp_path, zenoh_connect="tls/zenoh:7447")
     with pytest.raises(ValidationError, match="tls/host:port"):
-        BridgeSettings(zenoh_tls=site / "bridge", zenoh_connect="tcp/zenoh:7447")
-    assert main(["sim-robot", "--id", "r1", "--tls", str(site / "robots" / "r1"), "--connect", "tcp/x:7447"]) == 2
+        BridgeSettings(zenoh_identity=site / "bridge", zenoh_connect="tcp/zenoh:7447")
+    assert main(["sim-robot", "--id", "r1", "--identity", str(site / "robots" / "r1"), "--connect", "tcp/x:7447"]) == 2
     assert "tls/host:port" in capsys.readouterr().out
+
+
+def test_no_password_no_link(tmp_path: Path) -> None:
+    """On a password site only enrolled logins connect: not a wrong password, an unknown user, no login, a
+    withdrawn robot's login (its line leaves the router's dictionary) or a TLS client."""
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--auth", "password", "--robot", "r1", "--robot", "r2"]) == 0
+    kept = tmp_path / "r2"
+    shutil.copytree(folder / "robots" / "r2", kept)
+    assert main(["certs", "--site", str(folder), "remove", "r2"]) == 0
+    port = free_port()
+    router = open_router([f"tcp/127.0.0.1:{port}"], folder)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    try:
+        r1 = client(endpoint, folder / "robots" / "r1")
+        assert r1.info.routers_zid(), "r1's login reached no router"
+        r1.close()
+        wrong = tmp_path / "wrong"
+        access.issue_login(wrong, "paca-robot-r1")  # the right user, another password
+        assert "Unable to connect" in _cannot_connect(zenoh_config("client", endpoint, identity=wrong))
+        stranger = tmp_path / "stranger"
+        access.issue_login(stranger, "paca-robot-r9")
+        assert "Unable to connect" in _cannot_connect(zenoh_config("client", endpoint, identity=stranger))
+        assert "Unable to connect" in _cannot_connect(zenoh_config("client", endpoint))
+        assert "Unable to connect" in _cannot_connect(zenoh_config("client", endpoint, identity=kept))
+    finally:
+        router.close()
+
+
+def test_a_password_site_is_written_for_its_router_alone(tmp_path: Path, capsys) -> None:
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--auth", "password", "--robot", "r1"]) == 0
+    assert main(["certs", "--site", str(folder), "robot", "r2"]) == 0
+    assert not (folder / "ca.key").exists()
+    logins = {name: access.Login(folder / name) for name in ("bridge", "robots/r1", "robots/r2")}
+    assert {n: v.user for n, v in logins.items()} == {
+        "bridge": "paca-bridge", "robots/r1": "paca-robot-r1", "robots/r2": "paca-robot-r2"}
+    assert len({v.password for v in logins.values()}) == 3 and all(len(v.password) >= 32 for v in logins.values())
+    dictionary = folder / "router" / "credentials.txt"
+    assert sorted(dictionary.read_text().splitlines()) == sorted(f"{v.user}:{v.password}" for v in logins.values())
+    assert {p.stat().st_mode & 0o777 for p in (dictionary, *(v.path for v in logins.values()))} == {0o600}
+    config = json.loads((folder / "router.json5").read_text().split("\n", 1)[1])
+    assert config["listen"]["endpoints"] == ["tcp/0.0.0.0:7447"]
+    assert config["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/zenoh/router/credentials.txt"
+    subjects = {s["id"]: s["usernames"] for s in config["access_control"]["subjects"]}
+    assert subjects == {"bridge": ["paca-bridge"], "robot-r1": ["paca-robot-r1"], "robot-r2": ["paca-robot-r2"]}
+    capsys.readouterr()
+    assert main(["certs", "--site", str(folder), "list"]) == 0
+    assert capsys.readouterr().out.splitlines() == ["r1\tpaca-robot-r1\tpassword", "r2\tpaca-robot-r2\tpassword"]
+    assert main(["certs", "--site", str(tmp_path / "x"), "init", "--auth", "password", "--host", "a.lab"]) == 2
+    assert "a password site has none" in capsys.readouterr().out
+    assert main(["certs", "--site", str(tmp_path / "y"), "init", "--auth", "password", "--listen",
+                 "tls/0.0.0.0:7447"]) == 2
+    assert "tcp/host:port" in capsys.readouterr().out
+
+
+def test_login_settings_are_checked_at_start(tmp_path: Path, capsys) -> None:
+    from pydantic import ValidationError
+
+    from services.robot_bridge.settings import BridgeSettings
+
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--auth", "password", "--robot", "r1"]) == 0
+    assert BridgeSettings(zenoh_identity=folder / "bridge", zenoh_connect="tcp/zenoh:7447").zenoh_identity
+    with pytest.raises(ValidationError, match="with a login every zenoh endpoint must be tcp/host:port"):
+        BridgeSettings(zenoh_identity=folder / "bridge", zenoh_connect="tls/zenoh:7447")
+    (folder / "bridge" / "login.json").write_text('{"user": "paca-bridge"}')
+    with pytest.raises(ValidationError, match="must hold a non-empty user and password"):
+        BridgeSettings(zenoh_identity=folder / "bridge", zenoh_connect="tcp/zenoh:7447")
+    assert main(["sim-robot", "--id", "r1", "--identity", str(folder / "robots" / "r1"), "--connect",
+                 "tls/x:7447"]) == 2
+    assert "tcp/host:port" in capsys.readouterr().out

@@ -10,8 +10,8 @@ from paca.limits import MODES
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", required=True, help="robot id: its keys are paca/robots/{id}/...")
     parser.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh router endpoint(s), comma-separated")
-    parser.add_argument("--tls", default=None, metavar="DIR", help="the robot's TLS folder from `paca certs robot ID` "
-                        "(ca.pem, cert.pem, key.pem); endpoints are then tls/host:port")
+    parser.add_argument("--identity", default=None, metavar="DIR", help="the robot's folder from `paca certs robot "
+                        "ID`: TLS (ca.pem, cert.pem, key.pem; endpoints tls/host:port) or a login.json (tcp/host:port)")
     parser.add_argument("--prompt", default=None, help="object words, comma-separated (default: apple, orange, plate)")
     parser.add_argument("--mode", choices=MODES, default="3dof")
     parser.add_argument("--seed", type=int, default=0, help="scene layout and goal seed")
@@ -39,17 +39,17 @@ def run_sim_robot(args: argparse.Namespace) -> int:
         if len(frame) != 2 or min(frame) < 16:
             print(f"--frame takes WIDTHxHEIGHT, each at least 16, got {args.frame!r}")
             return 2
-    if args.tls:
-        from proto.access import check_tls
+    if args.identity:
+        from proto.access import check_identity
         from proto.session import endpoints
 
         try:
-            check_tls(args.tls, endpoints(args.connect))
+            check_identity(args.identity, endpoints(args.connect))
         except ValueError as exc:
-            print(f"--tls: {exc}")
+            print(f"--identity: {exc}")
             return 2
     robot = SimRobot(args.id, connect=args.connect, prompt=args.prompt, mode=args.mode, seed=args.seed,
-                     rate_hz=args.rate, size=args.size, frame=frame, tls=args.tls,
+                     rate_hz=args.rate, size=args.size, frame=frame, identity=args.identity,
                      on_event=lambda line: print(line, flush=True))
     print(f"{args.id}: {robot.task.prompt!r} ({args.mode}, seed {args.seed}) via {args.connect}", flush=True)
     try:

@@ -62,9 +62,9 @@ class SimResult:
         return [convert.state_name(s.state) for s in self.statuses]
 
 
-def sim_config(connect: str, retry_ms: int = 250, tls: str | Path | None = None) -> zenoh.Config:
-    """A client of the router(s) in `connect` (comma-separated); `tls`: the robot's folder from `paca certs`."""
-    return zenoh_config("client", connect, retry_ms=retry_ms, tls=tls)
+def sim_config(connect: str, retry_ms: int = 250, identity: str | Path | None = None) -> zenoh.Config:
+    """A client of the router(s) in `connect` (comma-separated); `identity`: the robot's folder from `paca certs`."""
+    return zenoh_config("client", connect, retry_ms=retry_ms, identity=identity)
 
 
 DEFAULT_OBJECTS = ["apple", "orange", "plate"]
@@ -81,7 +81,7 @@ class SimRobot:
                  prompt: str | None = None, mode: str = "3dof", seed: int = 0, rate_hz: float = 2.0, *,
                  objects: list[str] | None = None, size: int = SIZE, frame: tuple[int, int] | None = None,
                  task_id: str | None = None,
-                 depth_encoding: str = "png", task_resend_s: float = 2.0, tls: str | Path | None = None,
+                 depth_encoding: str = "png", task_resend_s: float = 2.0, identity: str | Path | None = None,
                  on_event: Callable[[str], None] | None = None) -> None:
         convert.check_robot_id(robot_id)
         if rate_hz < 0:
@@ -89,7 +89,7 @@ class SimRobot:
         self.robot_id = robot_id
         self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size, frame)
         self.connect = connect
-        self.tls = tls
+        self.identity = identity
         # The prompt lists the objects; a 3-DoF task also asks for the top-down view, as the paper's prompts do.
         words = list(dict.fromkeys(objects or (split_objects(prompt) if prompt else self.scene.words)))
         self.task = convert.make_task(world_prompt(words, mode), objects=words, mode=mode, seed=seed,
@@ -119,7 +119,7 @@ class SimRobot:
         deadline = time.monotonic() + open_timeout_s
         while True:
             try:
-                self.session = zenoh.open(sim_config(self.connect, tls=self.tls))
+                self.session = zenoh.open(sim_config(self.connect, identity=self.identity))
                 break
             except zenoh.ZError as exc:
                 if time.monotonic() > deadline:

@@ -8,15 +8,15 @@ from pathlib import Path
 import zenoh
 from pydantic import Field
 
-from proto.access import check_tls, router_config
+from proto.access import router_config
 from proto.session import endpoints, zenoh_config
 from services.common.settings import ServiceSettings
 
 
 class RouterSettings(ServiceSettings):
     router_listen: str = Field("tcp/127.0.0.1:7447", description="comma-separated endpoints the router listens on")
-    router_site: Path | None = Field(None, description="a site folder from `paca certs`: mutual TLS and access "
-                                     "control by robot identity (endpoints are then tls/host:port)")
+    router_site: Path | None = Field(None, description="a site folder from `paca certs`: mutual TLS (endpoints "
+                                     "tls/host:port) or passwords (tcp/host:port), and access by robot identity")
 
     def endpoints(self) -> list[str]:
         return endpoints(self.router_listen)
@@ -25,9 +25,8 @@ class RouterSettings(ServiceSettings):
 def open_router(listen: list[str], site: Path | None = None) -> zenoh.Session:
     """A router on explicit endpoints with multicast scouting off, as zenoh's own tests run one.
 
-    With `site`, the router compose runs: only mutual-TLS links, and each robot says only its own keys.
+    With `site`, the router compose runs: only participants of the site, each robot saying only its own keys.
     """
     if site is None:
         return zenoh.open(zenoh_config("router", listen=listen))
-    check_tls(Path(site) / "router", listen)
     return zenoh.open(zenoh.Config.from_json5(json.dumps(router_config(Path(site), listen))))

@@ -75,7 +75,7 @@ class ZenohLink:
         s = self.settings
         # zenoh drops a message over twice the limit silently, before reassembly; one between the two is read
         # only for its size, so the robot hears why (on_oversize).
-        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms, s.zenoh_tls,
+        config_args = (s.zenoh_mode, s.connect_endpoints(), s.listen_endpoints(), s.zenoh_retry_ms, s.zenoh_identity,
                        2 * s.max_payload_bytes)
         delay = s.zenoh_retry_ms / 1000
         while self.session is None:

@@ -6,7 +6,7 @@ from typing import Literal
 from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
-from proto.access import MAX_MESSAGE_BYTES, check_tls
+from proto.access import MAX_MESSAGE_BYTES, check_identity
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
 
@@ -20,8 +20,9 @@ class BridgeSettings(ServiceSettings):
     zenoh_mode: Literal["client", "peer"] = "client"
     zenoh_connect: str = Field("tcp/127.0.0.1:7447", description="comma-separated zenoh endpoints")
     zenoh_listen: str | None = Field(None, description="comma-separated endpoints to listen on (peer mode)")
-    zenoh_tls: Path | None = Field(None, description="the bridge's TLS folder (ca.pem, cert.pem, key.pem from "
-                                   "`paca certs`): mutual TLS to a router that checks who may say what")
+    zenoh_identity: Path | None = Field(None, description="the bridge's folder from `paca certs`: TLS (ca.pem, "
+                                        "cert.pem, key.pem; tls/ endpoints) or a login.json (tcp/ endpoints), for a "
+                                        "router that checks who may say what")
     zenoh_retry_ms: int = Field(500, ge=10, description="first wait before reconnecting to zenoh; doubles to 4x")
     max_inflight: int = Field(4, ge=1, description="orchestrator calls at once, over all robots (the model "
                               "engine batches them: keep 2 x this within PACA_MAX_BATCH + PACA_QUEUE_SIZE)")
@@ -54,10 +55,10 @@ class BridgeSettings(ServiceSettings):
                                     "token) is answered at most once per interval per robot and kind")
 
     @model_validator(mode="after")
-    def _tls_complete(self) -> BridgeSettings:
-        """A TLS folder with a file missing, or a plain endpoint beside it, is refused at start, not at connect."""
-        if self.zenoh_tls is not None:
-            check_tls(self.zenoh_tls, self.connect_endpoints() + self.listen_endpoints())
+    def _identity_complete(self) -> BridgeSettings:
+        """An identity with a file missing, or an endpoint it cannot speak, is refused at start, not at connect."""
+        if self.zenoh_identity is not None:
+            check_identity(self.zenoh_identity, self.connect_endpoints() + self.listen_endpoints())
         return self
 
     def connect_endpoints(self) -> list[str]:
