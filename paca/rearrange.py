@@ -31,6 +31,7 @@ from paca.matching import (
     Unmatched,
     match,
 )
+from paca.matching.symmetry import NONE, fold_turn
 from paca.models import Models
 from paca.real import RealResult, real_program
 
@@ -47,16 +48,19 @@ class Tolerance:
     rotation_deg: float = ROTATION_DEG
 
 
-def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance) -> bool:
+def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance, symmetry: int = NONE) -> bool:
     """An object is at its goal when its remaining move on the table is below both tolerances.
 
     The move along the table normal (`z`) does not count: an object resting on the table cannot be
     moved along it, so what remains there is the goal depth's error (the place pose keeps it, for
-    the release height), and a robot judged by it would never see the object in place.
+    the release height), and a robot judged by it would never see the object in place. The turn is
+    judged by the match's measured `symmetry` (paca.matching.symmetry), as the matcher built it: a
+    round object's (0) never counts, a twofold one's (2) modulo a half turn (179 degrees is 1).
     """
     limit = tol.translation_m if units == "m" else tol.translation_px
     moved = math.hypot(delta.get("x", 0.0), delta.get("y", 0.0))
-    return moved <= limit and abs(math.degrees(delta.get("theta", 0.0))) <= tol.rotation_deg
+    turn = fold_turn(delta.get("theta", 0.0), symmetry)
+    return moved <= limit and abs(math.degrees(turn)) <= tol.rotation_deg
 
 
 def is_done(flags: list[bool], unmatched_reasons: list[str]) -> bool:
@@ -202,7 +206,7 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
             finished = search.offer(g.seed, (g, m), m.unmatched)
         goal, result = search.best
         warnings = search.warnings
-    within = [within_tolerance(m.delta, m.units, tolerance) for m in result.objects]
+    within = [within_tolerance(m.delta, m.units, tolerance, m.symmetry) for m in result.objects]
     timings["total"] = time.perf_counter() - t0
     return Rearrangement(goal=goal, real=real, match=result, within=within,
                          done=is_done(within, [u.reason for u in result.unmatched]), timings=timings,

@@ -191,6 +191,9 @@ class ObjectMatchOut(BaseModel):
     units: str
     pick_pixel: list[float]
     place_pixel: list[float]
+    symmetry: int = Field(1, description=(
+        "the pair's measured rotational symmetry: 0 round (no turn to make, theta 0), 2 twofold (theta the "
+        "smaller of a turn and its half-turn twin), 1 none; within_tolerance judges the turn by it"))
 
 
 class UnmatchedOut(BaseModel):

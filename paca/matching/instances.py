@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
 from scipy import ndimage
+
+from paca.matching.symmetry import symmetry_order
 
 
 @dataclass
@@ -16,12 +19,19 @@ class Footprint:
 
     `shape` describes the footprint rasterised at `cell` metres per pixel (so its area, extents, moments
     and core are those of the object on the table, free of the camera's perspective); `height` is the
-    object's top (95th percentile of the lifted points' heights above the table), metres.
+    object's top (95th percentile of the lifted points' heights above the table), metres. `origin` is
+    where raster pixel (0, 0) lies on the table plane, in its in-plane axes (e1, e2), metres.
     """
 
     shape: Instance
     cell: float
     height: float
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    @property
+    def centre(self) -> np.ndarray:
+        """The footprint's centroid on the table plane, (e1, e2) metres."""
+        return self.origin + self.shape.centroid * self.cell
 
     @property
     def area(self) -> float:
@@ -100,6 +110,11 @@ class Instance:
     def core_pixels(self) -> np.ndarray:
         """Core pixels as (N, 2) float [u, v] (frame pixels)."""
         return self._points(self.core_mask)
+
+    @cached_property
+    def symmetry(self) -> int:
+        """Rotational symmetry order of the region's outline (paca.matching.symmetry), measured once."""
+        return symmetry_order(self.mask, self.elongation)
 
     def contains(self, u: int, v: int) -> bool:
         """Whether frame pixel (u, v) is in the region."""

@@ -18,6 +18,7 @@ from paca.matching.assign import assign
 from paca.matching.instances import Instance, capped_instances, principal_axes, split_merged
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
+from paca.matching.symmetry import NONE, fold_turn, pair_symmetry
 from paca.matching.types import DepthAlignment, Intrinsics, MatchResult, ObjectMatch, Pose, Unmatched
 
 
@@ -402,12 +403,31 @@ def _same_pick(a: ObjectMatch, b: ObjectMatch, real: dict[tuple[str, int], Insta
     return a.units == b.units == "m" and gap < cfg.shared_pick_m
 
 
+def _by_symmetry(t: np.ndarray, pick: np.ndarray, normal: np.ndarray, order: int,
+                 extra: float | None = None) -> np.ndarray:
+    """`t` with its turn folded by the pair's symmetry order about the pick: none for a round pair, the
+    smaller twin for a twofold one (paca.matching.symmetry); the place T x pick stays where it was.
+    `extra` turns it by that much about the pick instead."""
+    theta = spatial.angle_about(t[:3, :3], normal)
+    if extra is None:
+        extra = fold_turn(theta, order) - theta
+    if abs(extra) < 1e-12:
+        return t
+    r = spatial.rotation_about(normal, extra)
+    out = np.eye(4)
+    out[:3, :3] = t[:3, :3] @ r
+    out[:3, 3] = t[:3, :3] @ (pick - r @ pick) + t[:3, 3]
+    return out
+
+
 def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float], t: np.ndarray, pick: np.ndarray,
-                  frame: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None, units: str) -> ObjectMatch:
+                  frame: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None, units: str,
+                  symmetry: int) -> ObjectMatch:
     """Pick at `pick` with the grasp `frame`; the place is T x pick, the grasp turned with the object.
 
-    `fit` is the fit's (fitness, rmse).
+    `fit` is the fit's (fitness, rmse); `t` is folded by `symmetry` first (see _by_symmetry).
     """
+    t = _by_symmetry(t, pick, normal, symmetry)
     place = t[:3, :3] @ pick + t[:3, 3]
     return ObjectMatch(
         word=r.word,
@@ -423,11 +443,26 @@ def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float
         units=units,
         pick_pixel=(float(r.centroid[0]), float(r.centroid[1])),
         place_pixel=(float(g.centroid[0]), float(g.centroid[1])),
+        symmetry=symmetry,
     )
 
 
+def _top_grasp(r: Instance, geo: _Geometry, cfg: MatchConfig, fallback: np.ndarray,
+               axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pick point and grasp frame: above the real footprint's centre at the object's top, x along its
+    principal axis. Seen obliquely, the visible points lie on the camera-facing side at mid-height, so
+    their mean is no place for a top-down grasp; without a footprint (too little depth) it is what is left.
+    The footprint is filled where depth is missing (see spatial.footprint), unlike the assignment's."""
+    normal = geo.plane.normal
+    fp = spatial.footprint(r, geo.depth, geo.k, geo.plane, cfg.footprint_cell, depth_points_needed(r, cfg), fill=True)
+    if fp is None:
+        return fallback, grasp_frame(normal, axis)
+    return spatial.top_centre(fp, geo.plane), grasp_frame(normal, spatial.footprint_axis(fp, geo.plane))
+
+
 def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cfg: MatchConfig) -> ObjectMatch:
-    fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points)
+    order = pair_symmetry(r.symmetry, g.symmetry)
+    fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points, symmetry=order)
     axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
     if geo is None:
         # Pixel mode: the table is taken as parallel to the image (top-down), normal = -camera z.
@@ -436,7 +471,7 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
         pick = np.array([r.centroid[0], r.centroid[1], 0.0])
         normal = np.array([0.0, 0.0, -1.0])
         frame = grasp_frame(normal, np.array([axis_img[0], axis_img[1], 0.0]))
-        return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal, None, "px")
+        return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal, None, "px", order)
     pts = spatial.lift_mask(r.mask, geo.depth, geo.k, r.origin)
     if len(pts) < 3:
         pts = spatial.ray_plane(r.pixels[:, 0], r.pixels[:, 1], geo.k, geo.plane.normal, geo.plane.offset)
@@ -449,9 +484,9 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
         normal,
         geo.plane.offset,
     )
-    frame = grasp_frame(normal, a[1] - a[0])
-    return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pts.mean(axis=0), frame, normal,
-                         geo.plane.table_from_camera_rotation(), "m")
+    pick, frame = _top_grasp(r, geo, cfg, pts.mean(axis=0), a[1] - a[0])
+    return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal,
+                         geo.plane.table_from_camera_rotation(), "m", order)
 
 
 def depth_points_needed(inst: Instance, cfg: MatchConfig) -> int:
@@ -471,6 +506,7 @@ def _match_6dof(
             return Unmatched(r.word, "real", r.index, reasons.DEPTH_MISSING, f"{what}, need {need}")
     extent = float(np.linalg.norm(np.ptp(src, axis=0)))
     cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
+    order = pair_symmetry(r.symmetry, g.symmetry)
     fit = spatial.register(
         src,
         dst,
@@ -482,10 +518,30 @@ def _match_6dof(
         real_footprint=spatial.lift_mask_dense(r.mask, geo.depth, geo.k, cell, origin=r.origin),
         goal_footprint=spatial.lift_mask_dense(g.mask, goal_depth, geo.k, cell, origin=g.origin),
         twin_share=cfg.twin_share,
+        symmetry=order,
     )
-    normal = geo.plane.normal
     e1, e2 = geo.plane.basis()
     _, _, ang, _ = principal_axes(np.stack([src @ e1, src @ e2], axis=1))
-    frame = grasp_frame(normal, math.cos(ang) * e1 + math.sin(ang) * e2)
-    return _object_match(r, g, cost, (fit.fitness, fit.rmse), fit.transform, src.mean(axis=0), frame, normal,
-                         geo.plane.table_from_camera_rotation(), "m")
+    pick, frame = _top_grasp(r, geo, cfg, src.mean(axis=0), math.cos(ang) * e1 + math.sin(ang) * e2)
+    t = fit.transform
+    if order == NONE:
+        t = _twin_by_outline(t, r, g, pick, geo.plane.normal, cfg)
+    return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, geo.plane.normal,
+                         geo.plane.table_from_camera_rotation(), "m", order)
+
+
+def _twin_by_outline(t: np.ndarray, r: Instance, g: Instance, pick: np.ndarray, normal: np.ndarray,
+                     cfg: MatchConfig) -> np.ndarray:
+    """`t`, or its half-turn twin about the pick, whichever agrees with the image outlines' fit.
+
+    A 6-DoF goal is seen from the real camera, so its outline shows what the footprints, lifted through
+    noisy depth, blur: a mug's handle. The footprint fit prefers the wrong twin of a mug; the outlines'
+    turn (about the camera's -z, as the table's normal faces the camera) is off by perspective but never
+    by a quarter turn, so it can tell the twins apart.
+    """
+    img = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points)
+    facing = 1.0 if normal[2] < 0 else -1.0  # the normal towards the camera is about -z: image turns are -theta
+    theta = spatial.angle_about(t[:3, :3], normal)
+    if abs(fold_turn(theta - facing * -img.theta, NONE)) <= math.pi / 2:
+        return t
+    return _by_symmetry(t, pick, normal, NONE, extra=math.pi)

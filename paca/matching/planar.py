@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from paca.matching.instances import Instance
+from paca.matching.symmetry import CONTINUOUS, NONE, TWOFOLD
 
 
 @dataclass
@@ -22,7 +23,7 @@ class PlanarFit:
     score: float
     fitness: float
     rmse: float
-    turn_observed: bool = True  # False: both outlines round, so no turn was read from them (theta 0)
+    turn_observed: bool = True  # False: the pair is round (symmetry 0), so no turn was read from them (theta 0)
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Map (N, 2) real pixels to goal pixels."""
@@ -109,18 +110,6 @@ def chamfer(a: np.ndarray, b: np.ndarray, cap: float) -> float:
 
 
 ISOTROPIC = 0.8  # elongation sqrt(l2/l1) above which an outline's principal axis is not trusted
-# Above this both outlines may be round: perspective stretches a cylinder's outline to 0.65-0.75 near
-# the image edge, so elongation alone cannot tell an apple from a book (0.7); the residual test in
-# `fit_planar` does, since a box's corners show a turn of a few degrees.
-ROUND = 0.6
-# How much better (outline residual, px) a turn must fit two round outlines than no turn to be believed.
-TURN_EVIDENCE_PX = 0.25
-TURN_EVIDENCE_SHARE = 0.1
-
-
-def turn_observable(real: Instance, goal: Instance, round_above: float = ROUND) -> bool:
-    """A turn can be read only if at least one outline has an axis; two round outlines fit any turn."""
-    return min(real.elongation, goal.elongation) <= round_above
 
 
 def candidate_angles(real_angle: float, goal_angle: float, elongation: float,
@@ -138,15 +127,16 @@ def candidate_angles(real_angle: float, goal_angle: float, elongation: float,
 
 def fit_planar(
     real: Instance, goal: Instance, core_weight: float = 0.5, tolerance: float = 2.0, max_points: int = 2000,
-    twin_share: float = 0.0,
+    twin_share: float = 0.0, symmetry: int = NONE,
 ) -> PlanarFit:
     """Planar transform real -> goal: centroid + principal axis start, ICP refinement, best of the twins.
 
     The turn of an outline is known only up to 180 degrees (and not at all for round ones), so each
     candidate start is refined and the one with the lowest symmetric outline (+ core) residual wins.
-    When both outlines are round, the fit without a turn is kept unless a turn fits clearly better
-    (a mug's handle): among near-equal residuals ICP picks a turn from noise, and a robot told to
-    turn an apple by that never sees it "in place".
+    `symmetry` is the pair's measured order (paca.matching.symmetry): 0 keeps the fit without a turn
+    (among near-equal residuals ICP picks a turn from noise, and a robot told to turn an apple by that
+    never sees it "in place"); 2 asks the smaller of a turn and its half-turn twin, about the real
+    centroid, so the place is the same.
     """
     src_b, dst_b = (boundary_points(i.mask, max_points, i.origin) for i in (real, goal))
     src_c, dst_c = (boundary_points(i.core_mask, max_points // 2, i.origin) for i in (real, goal))
@@ -171,11 +161,12 @@ def fit_planar(
         # whose two ends the representations cannot tell apart does not turn it by a half-turn each time.
         alike = [f for f in fits if f.score <= best.score * (1 + twin_share)]
         best = min(alike, key=lambda f: abs(f.theta))
-    if not turn_observable(real, goal):
+    if symmetry == CONTINUOUS:
         r, t = icp_2d(sets, np.eye(2), goal.centroid - real.centroid, turn=False)
-        score = scored(r, t)
-        if score <= best.score + TURN_EVIDENCE_PX + TURN_EVIDENCE_SHARE * best.score:
-            best = PlanarFit(r, t, 0.0, score, 0.0, 0.0, turn_observed=False)
+        best = PlanarFit(r, t, 0.0, scored(r, t), 0.0, 0.0, turn_observed=False)
+    elif symmetry == TWOFOLD and abs(math.atan2(math.sin(best.theta), math.cos(best.theta))) > math.pi / 2:
+        r, t = -best.rotation, best.translation + 2.0 * best.rotation @ real.centroid
+        best = PlanarFit(r, t, math.atan2(r[1, 0], r[0, 0]), scored(r, t), 0.0, 0.0)
     d, _ = cKDTree(dst_b).query(best.apply(src_b))
     inl = d <= tolerance
     best.fitness = float(inl.mean())

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import open3d as o3d
+from scipy import ndimage
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -317,8 +318,25 @@ def _footprints(clouds: list[np.ndarray], plane: TablePlane, cell: float) -> tup
     return masks, lo, cell
 
 
+def _cast_on_top(mask: np.ndarray, k: Intrinsics, plane: TablePlane, height: float, spacing: float,
+                 origin: tuple[int, int]) -> np.ndarray:
+    """Points where the rays through `mask` pixels (sub-sampled to about `spacing`) meet the plane `height`
+    above the table."""
+    vv, uu = np.nonzero(mask)
+    if not len(vv):
+        return np.empty((0, 3))
+    z = -(plane.offset - height) / max(float(np.abs(plane.normal[2])), 1e-6)
+    steps = int(np.clip(np.ceil(abs(z) / min(k.fx, k.fy) / spacing), 1, 8))
+    sub = (np.arange(steps) + 0.5) / steps - 0.5
+    du, dv = (a.ravel() for a in np.meshgrid(sub, sub))
+    u = ((uu + origin[1])[:, None] + du[None, :]).ravel().astype(np.float64)
+    v = ((vv + origin[0])[:, None] + dv[None, :]).ravel().astype(np.float64)
+    return ray_plane(u, v, k, plane.normal, plane.offset - height)
+
+
 def footprint(
-    inst: Instance, depth: np.ndarray, k: Intrinsics, plane: TablePlane, cell: float = 0.0015, min_points: int = 30
+    inst: Instance, depth: np.ndarray, k: Intrinsics, plane: TablePlane, cell: float = 0.0015, min_points: int = 30,
+    fill: bool = False,
 ) -> Footprint | None:
     """The instance's metric top view: region and core lifted through `depth`, rasterised on the table plane.
 
@@ -327,6 +345,13 @@ def footprint(
     lengths and moments of footprints compare in metres. `depth` must be metric and in the frame of
     `plane` (for the goal: its depth aligned to the real one on the table). None with under `min_points`
     depth readings.
+
+    `fill` (for the pick) casts region pixels without depth onto the plane of the object's top and keeps
+    those on the far side of the footprint's centre (from the camera's foot), then fills the raster's
+    holes. Sensors drop depth where it steps, which for an upright object seen from above is the rim of
+    its top away from the camera: without them the footprint shrinks towards the camera and its centre
+    moves by a centimetre. A dropped pixel of a side, cast so, lands towards the camera, inside the
+    footprint or off it on the near side, so only the far side's are kept.
     """
     pts = lift_mask(inst.mask, depth, k, inst.origin)
     if len(pts) < min_points:
@@ -334,10 +359,35 @@ def footprint(
     dense = lift_mask_dense(inst.mask, depth, k, cell, origin=inst.origin)
     core = (lift_mask_dense(inst.core_mask, depth, k, cell, origin=inst.origin) if inst.core_mask.any()
             else np.empty((0, 3)))
-    (m_region, m_core), _, cell = _footprints([dense, core], plane, cell)
     heights = pts @ plane.normal + plane.offset
+    top = float(np.quantile(heights, 0.95))
+    cast = np.empty((0, 3))
+    if fill:
+        win = _window(inst.mask, depth, inst.origin)
+        cast = _cast_on_top(inst.mask & ~(np.isfinite(win) & (win > 0)), k, plane, top, cell, inst.origin)
+        e1, e2 = plane.basis()
+        flat = np.stack([dense @ e1, dense @ e2], axis=1)
+        centre = flat.mean(axis=0)  # the camera's foot is the plane's in-plane origin: the camera is at 0
+        away = centre / max(float(np.linalg.norm(centre)), 1e-9)
+        cast = cast[(np.stack([cast @ e1, cast @ e2], axis=1) - centre) @ away > 0]
+    (m_region, m_core, m_cast), lo, cell = _footprints([dense, core, cast], plane, cell)
+    if fill:  # sparse lifted points (far pixels cover more table) leave holes, more on the far side
+        m_region = ndimage.binary_fill_holes(m_region | m_cast)
     shape = describe(inst.word, inst.index, m_region, m_core & m_region)
-    return Footprint(shape, cell, float(np.quantile(heights, 0.95)))
+    return Footprint(shape, cell, top, lo)
+
+
+def top_centre(fp: Footprint, plane: TablePlane) -> np.ndarray:
+    """Camera-frame point above the footprint's centre at the object's top: where a top-down grasp closes."""
+    e1, e2 = plane.basis()
+    c = fp.centre
+    return c[0] * e1 + c[1] * e2 + (fp.height - plane.offset) * plane.normal
+
+
+def footprint_axis(fp: Footprint, plane: TablePlane) -> np.ndarray:
+    """Camera-frame direction of the footprint's principal axis (defined up to a half turn)."""
+    e1, e2 = plane.basis()
+    return math.cos(fp.shape.angle) * e1 + math.sin(fp.shape.angle) * e2
 
 
 def register(
@@ -354,6 +404,7 @@ def register(
     iterations: int = 60,
     cell: float | None = None,
     twin_share: float = 0.0,
+    symmetry: int = 1,
 ) -> SpatialFit:
     """Real -> goal cloud transform, a turn about the table normal plus a translation.
 
@@ -362,8 +413,8 @@ def register(
        180-degree twin, outline ICP, best residual) gives the turn and shift, the tops' heights the
        offset along the normal.
     2. Open3D point-to-point ICP refines that start in 3-D; its rotation is projected onto a turn
-       about the normal (objects stay upright) and refined under that constraint. Round footprints
-       (`fit_planar` read no turn) get the shift refined alone.
+       about the normal (objects stay upright) and refined under that constraint. A round pair
+       (`symmetry` 0: `fit_planar` read no turn) gets the shift refined alone.
     3. The refinement is kept only if it does not worsen the footprint agreement: visible surfaces
        differ between views (other sides show), so 3-D residuals alone can prefer a wrong pose.
     """
@@ -381,7 +432,8 @@ def register(
     fr = real if real_footprint is None else real_footprint
     fg = goal if goal_footprint is None else goal_footprint
     (m_r, m_g, c_r, c_g), lo, cell = _footprints([fr, fg, *cores], plane, cell)
-    fit2 = fit_planar(describe("real", 0, m_r, c_r), describe("goal", 0, m_g, c_g), twin_share=twin_share)
+    fit2 = fit_planar(describe("real", 0, m_r, c_r), describe("goal", 0, m_g, c_g), twin_share=twin_share,
+                      symmetry=symmetry)
     r2 = fit2.rotation
     t2 = lo + fit2.translation * cell - r2 @ lo
     heights_r, heights_g = real @ n, goal @ n

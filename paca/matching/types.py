@@ -65,6 +65,10 @@ class ObjectMatch:
     that normal, counter-clockwise seen from the camera side. `rmse` is in the fit's space: pixels for
     3-DoF, metres for 6-DoF; `fitness` is the share of real points with a goal point within tolerance.
     `pick_pixel` and `place_pixel` are the real and goal instance centroids [u, v], for drawing.
+    `pick` is above the real footprint's centre at the object's top (with depth; the outline's centroid
+    in pixels), its x axis along the footprint's principal axis; `place` is T x pick.
+    `symmetry` is the pair's measured rotational symmetry order (paca.matching.symmetry): 0 round, no
+    turn to make (theta 0); 2 twofold, theta the smaller of a turn and its half-turn twin; 1 none.
     """
 
     word: str
@@ -80,6 +84,7 @@ class ObjectMatch:
     units: str
     pick_pixel: tuple[float, float] = (0.0, 0.0)
     place_pixel: tuple[float, float] = (0.0, 0.0)
+    symmetry: int = 1
 
     def to_dict(self) -> dict:
         """JSON-ready view."""
@@ -97,6 +102,7 @@ class ObjectMatch:
             "units": self.units,
             "pick_pixel": [float(v) for v in self.pick_pixel],
             "place_pixel": [float(v) for v in self.place_pixel],
+            "symmetry": int(self.symmetry),
         }
 
 

@@ -1,0 +1,94 @@
+"""Rotational symmetry of an outline, measured: whether an object has a turn to make, and modulo what.
+
+A disc fits itself under any turn, a bar or a box under a half turn: the turn a fit reads from such an
+outline is noise, and a robot judged by it never sees the object "in place". Each instance gets one
+order, measured once from its outline: 0 (continuous: no turn to make), 2 (twofold: turns count modulo a
+half turn), 1 (none). The matcher builds its transform by it and `paca.rearrange.within_tolerance`
+judges the turn by it, so both agree.
+
+The outline is the instance's image region. Seen obliquely, or near the edge of a top-down view, an
+upright cylinder's outline is an ellipse stretched by the camera's tilt and by its visible side; to
+first order that is an affine squash, so the continuous test compares the outline after its second
+moments are made isotropic (an elongated shape is never called round). The twofold test needs no such
+normalisation: a squashed disc, bar or box still fits itself under a half turn.
+
+`SYMMETRY_TOLERANCE` was measured on the scene generator's objects (`python bench/symmetry.py` prints
+the table): under turns of 45, 90 and 135 degrees, discs (apple, orange, lemon, plate, bowl, cup) leave
+at most 0.035 of their area more than a pixel from their turned selves at 64 px (top-down and 45-degree
+oblique) and 0.047 at 128-256 px top-down; a mug's handle leaves 0.058-0.12 at 256 px, boxes (book,
+mouse) 0.08 or more from 128 px. Under a half turn pens, staplers and most boxes leave under 0.04, a
+mug 0.058-0.12 at 256 px, forks, spoons and bananas 0.06 or more. 0.05 separates these. What it does
+not separate: what is below the image's resolution (a mug's handle is 3 px at 64 px and reads round,
+as do an 8 x 5 px mouse and, once in the table above, a 64 px banana), and the perspective taper of
+tall objects close to a 256 px camera (an apple or a cup seen obliquely at 0.45 m leaves 0.06-0.08,
+so reads twofold; a book's near edge is longer than its far one, so it reads as having no symmetry).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+SYMMETRY_TOLERANCE = 0.05  # share of the outline's area more than `slack` pixels from its turned self
+ROUND_ELONGATION = 0.5  # sqrt(l2/l1) below which an outline is elongated, never round (perspective: 0.63-0.95)
+CONTINUOUS_TURNS_DEG = (45.0, 90.0, 135.0)
+NONE, CONTINUOUS, TWOFOLD = 1, 0, 2
+ORDERS = (CONTINUOUS, NONE, TWOFOLD)
+
+
+def _centred(mask: np.ndarray, isotropic: bool) -> tuple[np.ndarray, float]:
+    """The mask on a square canvas centred on its centroid (optionally with isotropic second moments)."""
+    vv, uu = np.nonzero(mask)
+    pts = np.stack([uu, vv], axis=1).astype(np.float64)
+    c = pts.mean(axis=0)
+    d = pts - c
+    a = np.eye(2)
+    if isotropic:
+        w, v = np.linalg.eigh(d.T @ d / len(d) + 1e-9 * np.eye(2))
+        a = v @ np.diag(np.sqrt(math.sqrt(w[0] * w[1]) / w)) @ v.T  # determinant 1: the area is kept
+    r = math.ceil(float(np.linalg.norm(d @ a.T, axis=1).max())) + 4
+    warp = np.hstack([a, (np.array([r, r]) - a @ c)[:, None]]).astype(np.float32)
+    out = cv2.warpAffine(mask.astype(np.float32), warp, (2 * r + 1, 2 * r + 1), flags=cv2.INTER_LINEAR) > 0.5
+    return out, float(r)
+
+
+def self_mismatch(canvas: np.ndarray, centre: float, turn_deg: float, slack: float = 1.0) -> float:
+    """Share of the shape and its turned self that lies more than `slack` pixels from the other."""
+    size = canvas.shape[1], canvas.shape[0]
+    rot = cv2.getRotationMatrix2D((centre, centre), turn_deg, 1.0)
+    turned = cv2.warpAffine(canvas.astype(np.float32), rot, size, flags=cv2.INTER_LINEAR) > 0.5
+    far_a = cv2.distanceTransform((~canvas).astype(np.uint8), cv2.DIST_L2, 5) > slack
+    far_b = cv2.distanceTransform((~turned).astype(np.uint8), cv2.DIST_L2, 5) > slack
+    total = int(canvas.sum()) + int(turned.sum())
+    return (int(np.count_nonzero(turned & far_a)) + int(np.count_nonzero(canvas & far_b))) / max(total, 1)
+
+
+def symmetry_order(mask: np.ndarray, elongation: float, slack: float = 1.0,
+                   tolerance: float = SYMMETRY_TOLERANCE) -> int:
+    """0 if the outline fits itself under every tested turn, 2 under a half turn, else 1 (see module doc)."""
+    mask = np.asarray(mask, dtype=bool)
+    if int(mask.sum()) < 3:
+        return NONE  # a speck shows no shape: nothing to excuse its turn by
+    if elongation >= ROUND_ELONGATION:
+        canvas, centre = _centred(mask, isotropic=True)
+        if max(self_mismatch(canvas, centre, t, slack) for t in CONTINUOUS_TURNS_DEG) <= tolerance:
+            return CONTINUOUS
+    canvas, centre = _centred(mask, isotropic=False)
+    return TWOFOLD if self_mismatch(canvas, centre, 180.0, slack) <= tolerance else NONE
+
+
+def pair_symmetry(a: int, b: int) -> int:
+    """The order a turn between two outlines is known modulo: a round one on either side hides it."""
+    if CONTINUOUS in (a, b):
+        return CONTINUOUS
+    return TWOFOLD if TWOFOLD in (a, b) else NONE
+
+
+def fold_turn(theta: float, order: int) -> float:
+    """The smallest turn equivalent to `theta` (radians) for an outline of symmetry `order`."""
+    if order == CONTINUOUS:
+        return 0.0
+    period = math.pi if order == TWOFOLD else 2.0 * math.pi
+    return theta - period * round(theta / period)

@@ -1,0 +1,201 @@
+"""Shape-aware "in place" (measured rotational symmetry) and picks at the footprint's top centre."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from paca.matching import describe, match
+from paca.matching.symmetry import CONTINUOUS, NONE, SYMMETRY_TOLERANCE, TWOFOLD, fold_turn, pair_symmetry
+from paca.rearrange import Tolerance, within_tolerance
+from paca.scenes import PlanarMove, make_goal_pair, make_scene, oblique_camera, top_down_camera
+from tests.test_matching import oracle, relative_depth
+
+TOL = Tolerance()
+
+
+def _order(word: str, camera, pose=(0.0, 0.0, 0.3)) -> int:
+    scene = make_scene([word], camera=camera, seed=1, poses=[pose], margin_px=0)
+    mask = scene.masks[word][0]
+    return describe(word, 0, mask, np.zeros_like(mask)).symmetry
+
+
+@pytest.mark.parametrize(("word", "camera", "pose", "order"), [
+    ("apple", top_down_camera(64, height=0.45), (0.0, 0.0, 0.3), CONTINUOUS),
+    ("orange", top_down_camera(64, height=0.45), (-0.16, -0.16, 0.4), CONTINUOUS),  # stretched by perspective
+    ("plate", top_down_camera(256, height=0.35), (0.0, 0.0, 0.3), CONTINUOUS),
+    ("apple", oblique_camera(64, tilt_deg=45, distance=0.45), (-0.1, -0.08, 0.4), CONTINUOUS),  # an ellipse
+    ("bowl", oblique_camera(256, tilt_deg=45, distance=0.45), (0.0, 0.0, 0.3), CONTINUOUS),
+    ("pen", top_down_camera(64, height=0.45), (0.0, 0.0, 0.3), TWOFOLD),
+    ("pen", top_down_camera(256, height=0.35), (0.0, 0.0, 0.3), TWOFOLD),
+    ("book", top_down_camera(256, height=0.35), (0.0, 0.0, 0.3), TWOFOLD),
+    ("keyboard", top_down_camera(64, height=0.45), (0.0, 0.0, 0.3), TWOFOLD),
+    ("stapler", oblique_camera(256, tilt_deg=45, distance=0.45), (0.0, 0.0, 0.3), TWOFOLD),
+    ("mug", top_down_camera(256, height=0.35), (0.0, 0.0, 0.3), NONE),  # a disc with a handle
+    ("mug", oblique_camera(256, tilt_deg=45, distance=0.45), (0.0, 0.0, 0.3), NONE),
+    ("spoon", top_down_camera(128, height=0.45), (0.0, 0.0, 0.3), NONE),
+    ("fork", top_down_camera(256, height=0.35), (0.0, 0.0, 0.3), NONE),
+    ("knife", top_down_camera(256, height=0.35), (0.0, 0.0, 0.3), NONE),  # its blade is wider than its handle
+])
+def test_symmetry_order_measured_from_the_outline(word, camera, pose, order) -> None:
+    assert _order(word, camera, pose) == order
+
+
+def test_tolerance_and_orders() -> None:
+    assert SYMMETRY_TOLERANCE == 0.05
+    assert pair_symmetry(CONTINUOUS, NONE) == CONTINUOUS and pair_symmetry(TWOFOLD, NONE) == TWOFOLD
+    assert pair_symmetry(NONE, NONE) == NONE and pair_symmetry(TWOFOLD, CONTINUOUS) == CONTINUOUS
+    assert math.degrees(fold_turn(math.radians(179.0), TWOFOLD)) == pytest.approx(-1.0)
+    assert math.degrees(fold_turn(math.radians(-100.0), TWOFOLD)) == pytest.approx(80.0)
+    assert math.degrees(fold_turn(math.radians(179.0), NONE)) == pytest.approx(179.0)
+    assert fold_turn(2.5, CONTINUOUS) == 0.0
+
+
+def test_within_tolerance_judges_the_turn_by_symmetry() -> None:
+    def at(theta_deg: float, order: int) -> bool:
+        return within_tolerance({"x": 0.005, "y": 0.0, "z": 0.0, "theta": math.radians(theta_deg)}, "m", TOL, order)
+
+    assert at(120.0, CONTINUOUS) and at(-179.0, CONTINUOUS)  # a disc's turn never decides
+    assert at(179.0, TWOFOLD) and at(-171.0, TWOFOLD)  # 1 and 9 degrees
+    assert not at(169.0, TWOFOLD) and not at(90.0, TWOFOLD)  # 11 and 90 degrees
+    assert not at(179.0, NONE) and at(9.0, NONE) and not at(11.0, NONE)
+    assert not within_tolerance({"x": 0.03, "y": 0.0, "theta": 0.0}, "m", TOL, CONTINUOUS)  # still 3 cm away
+    assert at(9.0, NONE) == within_tolerance({"x": 0.005, "y": 0.0, "theta": math.radians(9.0)}, "m", TOL)
+
+
+SPREAD = [(-0.1, -0.08, 0.4), (0.1, 0.05, 1.1), (-0.05, 0.12, 2.0)]
+
+
+def _turned(words, camera, turn_deg, mode, poses=SPREAD, noise=False, erode=3):
+    """Real and goal scenes of objects turned in place by `turn_deg` (and shifted 3 mm); the match."""
+    moves = [PlanarMove(0.003, 0.0, math.radians(turn_deg))] * len(words)
+    real, goal, _ = make_goal_pair(words, camera=camera, seed=2, poses=poses[:len(words)], moves=moves,
+                                   noise=noise)
+    kwargs = {}
+    if mode == "6dof":
+        kwargs = dict(real_depth=real.depth, goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics)
+    res = match(oracle(goal, erode), oracle(real, erode), mode=mode, **kwargs)
+    return {m.word: m for m in res.objects}, res
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+@pytest.mark.parametrize("turn_deg", [70.0, 180.0, -130.0])
+def test_a_disc_turned_any_way_is_in_place(mode, turn_deg) -> None:
+    """An apple and a plate turned where they stand: no turn is asked (theta 0) and both are in place."""
+    cam = top_down_camera(128, height=0.45) if mode == "3dof" else oblique_camera(128, tilt_deg=45, distance=0.45)
+    got, res = _turned(["apple", "plate"], cam, turn_deg, mode, poses=[(-0.1, -0.06, 0.4), (0.09, 0.06, 1.1)])
+    assert set(got) == {"apple", "plate"}, res.unmatched
+    for m in got.values():
+        assert m.symmetry == CONTINUOUS and abs(m.delta["theta"]) < 1e-12, (m.word, m.symmetry, m.delta)
+        assert np.allclose(m.transform[:3, :3], np.eye(3), atol=1e-9)
+        assert within_tolerance(m.delta, m.units, TOL, m.symmetry), m.delta
+        assert m.to_dict()["symmetry"] == CONTINUOUS
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_a_bar_turned_by_a_half_turn_is_in_place_by_a_quarter_turn_not(mode) -> None:
+    """A book (a box) turned by 180 degrees reads as 0 and is in place; turned by 90 it is not."""
+    cam = top_down_camera(128, height=0.45) if mode == "3dof" else oblique_camera(128, tilt_deg=45, distance=0.45)
+    for turn, placed in ((180.0, True), (178.0, True), (90.0, False)):
+        got, _ = _turned(["book"], cam, turn, mode, poses=[(0.0, 0.02, 0.4)])
+        m = got["book"]
+        assert m.symmetry == TWOFOLD, (turn, m.symmetry)
+        expected = fold_turn(math.radians(turn), TWOFOLD)
+        assert abs(math.degrees(fold_turn(m.delta["theta"] - expected, TWOFOLD))) < 4.0, (turn, m.delta)
+        assert abs(m.delta["theta"]) <= math.pi / 2 + 1e-9  # the transform asks the smaller twin
+        assert within_tolerance(m.delta, m.units, TOL, m.symmetry) is placed, (turn, m.delta)
+        # the place is where the true move sends the pick point, whichever twin was asked
+        if m.units == "m":
+            assert math.hypot(m.delta["x"], m.delta["y"]) < 0.01, (turn, m.delta)
+
+
+def test_a_pen_turned_by_a_half_turn_is_in_place_in_pixels() -> None:
+    got, _ = _turned(["pen"], top_down_camera(128, height=0.45), 180.0, "3dof", poses=[(0.02, 0.0, 0.7)])
+    assert got["pen"].symmetry == TWOFOLD and abs(math.degrees(got["pen"].delta["theta"])) < 4.0
+    assert within_tolerance(got["pen"].delta, "px", TOL, TWOFOLD)
+    got, _ = _turned(["pen"], top_down_camera(128, height=0.45), 90.0, "3dof", poses=[(0.02, 0.0, 0.7)])
+    assert not within_tolerance(got["pen"].delta, "px", TOL, got["pen"].symmetry)
+
+
+@pytest.mark.parametrize(("mode", "turn_deg"), [("3dof", 100.0), ("3dof", 180.0), ("6dof", 40.0), ("6dof", 180.0)])
+def test_a_mugs_turn_counts(mode, turn_deg) -> None:
+    """A mug is a disc with a handle: not symmetric, so its turn is asked and decides "in place".
+
+    Obliquely its handle shows beside the body (turns of 0, 40, 180 degrees from the camera's x); pointing
+    towards or away from the camera it hides in the outline, which then reads twofold.
+    """
+    cam = top_down_camera(256, height=0.35) if mode == "3dof" else oblique_camera(256, tilt_deg=45, distance=0.45)
+    got, res = _turned(["mug"], cam, turn_deg, mode, poses=[(-0.02, 0.0, 0.0 if mode == "6dof" else 0.2)])
+    m = got["mug"]
+    assert m.symmetry == NONE, res.instances
+    err = abs(math.degrees(fold_turn(m.delta["theta"] - math.radians(turn_deg), NONE)))
+    assert err < 6.0, (turn_deg, math.degrees(m.delta["theta"]))
+    assert not within_tolerance(m.delta, m.units, TOL, m.symmetry)
+
+
+# --- picks ----------------------------------------------------------------------------------------------
+
+def _top_centre(scene, word: str, instance: int) -> np.ndarray:
+    obj = scene.objects[scene.find(word, instance)]
+    return (scene.poses[word][instance].camera_from_object @ np.array([0.0, 0.0, obj.top, 1.0]))[:3]
+
+
+def _visible_mean(scene, word: str, instance: int) -> np.ndarray:
+    cam = scene.camera
+    vv, uu = np.nonzero(scene.masks[word][instance])
+    z = scene.depth_clean[vv, uu].astype(np.float64)
+    return np.stack([(uu - cam.cx) / cam.fx * z, (vv - cam.cy) / cam.fy * z, z], axis=1).mean(axis=0)
+
+
+PICK_SETS = (["apple", "book", "mug"], ["cup", "stapler", "plate"], ["bowl", "keyboard", "orange"])
+
+
+@pytest.mark.parametrize("words", PICK_SETS)
+@pytest.mark.parametrize(("view", "noise", "limit"), [("top-down", True, 0.005), ("oblique", False, 0.005),
+                                                      ("oblique", True, 0.016)])
+def test_pick_at_the_top_centre(words, view, noise, limit) -> None:
+    """The pick is above the footprint's centre at the object's top, within 5 mm of the true top centre from
+    above (noisy depth) and obliquely (clean depth), where the mean of the visible points was 1-4 cm off;
+    sensor dropout at the far rim of a top leaves up to 1.6 cm obliquely. The place is T x pick, and the
+    true move sends the true top centre there."""
+    if view == "top-down":
+        cam, mode = top_down_camera(256, height=0.6), "3dof"
+    else:
+        cam, mode = oblique_camera(256, tilt_deg=45, distance=0.6), "6dof"
+    moves = [PlanarMove(0.03, -0.02, math.radians(40))] * 3
+    real, goal, truth = make_goal_pair(words, camera=cam, seed=5, moves=moves, noise=noise, min_visible=0.98)
+    kwargs = dict(real_depth=real.depth, intrinsics=real.intrinsics)
+    if mode == "6dof":
+        kwargs["goal_depth"] = relative_depth(goal.depth_clean)
+    res = match(oracle(goal), oracle(real), mode=mode, **kwargs)
+    assert not res.unmatched and len(res.objects) == 3
+    n = res.table_plane[0]
+    for m in res.objects:
+        top = _top_centre(real, m.word, m.instance)
+        err = float(np.linalg.norm(m.pick.position - top))
+        assert err < limit, (m.word, err)
+        if view == "oblique":  # what the pick used to be: the camera-facing side at mid-height
+            assert err < float(np.linalg.norm(_visible_mean(real, m.word, m.instance) - top)) - 0.005, m.word
+        np.testing.assert_allclose(m.place.position, m.transform[:3, :3] @ m.pick.position + m.transform[:3, 3])
+        gt = truth[real.find(m.word, m.instance)]
+        assert np.linalg.norm(m.place.position - (gt.camera_transform @ np.append(top, 1.0))[:3]) < limit + 0.004
+        # the grasp approaches along -normal, its x along the footprint's principal axis
+        grasp = Rotation.from_quat(m.pick.orientation).as_matrix()
+        np.testing.assert_allclose(grasp[:, 2], -n, atol=1e-9)
+    picks = [tuple(np.round(m.pick.position, 3)) for m in res.objects]
+    assert len(set(picks)) == len(picks)
+
+
+def test_pick_axis_follows_a_bar() -> None:
+    """The grasp's x axis lies along a keyboard's long side, whichever way the camera sees it."""
+    cam = oblique_camera(256, tilt_deg=45, distance=0.6)
+    real, goal, _ = make_goal_pair(["keyboard"], camera=cam, seed=5, poses=[(0.0, 0.05, 0.6)],
+                                   moves=[PlanarMove(0.03, 0.0, 0.3)])
+    res = match(oracle(goal), oracle(real), mode="6dof", real_depth=real.depth,
+                goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics)
+    x = Rotation.from_quat(res.objects[0].pick.orientation).as_matrix()[:, 0]
+    long_side = real.poses["keyboard"][0].camera_from_object[:3, 0]
+    assert abs(float(x @ long_side)) > math.cos(math.radians(3.0))
