@@ -341,6 +341,7 @@ def router_config(site: Path, listen: Iterable[str] = (LISTEN,), root: str | Pat
     else:
         auth, section = "password", {"link": {"protocols": ["tcp"]} | rx, "auth": {"usrpwd": {
             "user": ident.user, "password": ident.password, "dictionary_file": str(where / "credentials.txt")}}}
+    section["shared_memory"] = {"enabled": False}  # as every PACA session (proto.session.zenoh_config)
     return {"mode": "router", "listen": {"endpoints": listen}, "scouting": {"multicast": {"enabled": False}},
             "transport": section, "access_control": access_control(robots(site), auth)}
 

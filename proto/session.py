@@ -31,6 +31,10 @@ def zenoh_config(mode: str, connect: str | list[str] | None = None, listen: str 
     `max_message_bytes` is dropped by zenoh before it is reassembled (its default allows 1 GiB)."""
     config = zenoh.Config()
     config.insert_json5("transport/link/rx/max_message_size", json.dumps(int(max_message_bytes)))
+    # Zenoh's shared memory maps each same-host sender's 16 MiB segments into every receiver and keeps them: a
+    # bridge serving robots (or clients) that come and go on its host grew by a segment per session, and
+    # /dev/shm filled. PACA's messages are a few MB at most; plain links carry them.
+    config.insert_json5("transport/shared_memory/enabled", "false")
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     if endpoints(connect):

@@ -309,3 +309,37 @@ def test_login_settings_are_checked_at_start(tmp_path: Path, capsys) -> None:
     assert main(["sim-robot", "--id", "r1", "--identity", str(folder / "robots" / "r1"), "--connect",
                  "tls/x:7447"]) == 2
     assert "tcp/host:port" in capsys.readouterr().out
+
+
+def test_sessions_leave_no_shared_memory_behind(tmp_path: Path) -> None:
+    """Zenoh's shared memory is off in every PACA session and router: same-host clients that come and go put
+    no 16 MiB segments in /dev/shm for the bridge to map and keep (its memory grew by one per session)."""
+    shm = Path("/dev/shm")
+    if not shm.is_dir():
+        pytest.skip("no /dev/shm on this system")
+    before = set(shm.glob("*.zenoh"))
+    port = free_port()
+    router = zenoh.open(zenoh_config("router", listen=[f"tcp/127.0.0.1:{port}"]))
+    receiver = zenoh.open(zenoh_config("client", f"tcp/127.0.0.1:{port}"))
+    inbox = Inbox()
+    sub = receiver.declare_subscriber("paca/robots/*/rgbd", inbox)
+    try:
+        for i in range(3):
+            sender = zenoh.open(zenoh_config("client", f"tcp/127.0.0.1:{port}"))
+            settle()
+            payload = bytes([i]) * 2**20  # a frame's size: what zenoh would have put in shared memory
+            sender.put(f"paca/robots/s{i}/rgbd", payload)
+            inbox.wait_for((f"paca/robots/s{i}/rgbd", payload))
+            sender.close()
+        assert set(shm.glob("*.zenoh")) - before == set()
+        assert access.router_config(_site(tmp_path))["transport"]["shared_memory"] == {"enabled": False}
+    finally:
+        sub.undeclare()
+        receiver.close()
+        router.close()
+
+
+def _site(tmp_path: Path) -> Path:
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--robot", "r1"]) == 0
+    return folder
