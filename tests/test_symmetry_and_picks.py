@@ -199,3 +199,25 @@ def test_pick_axis_follows_a_bar() -> None:
     x = Rotation.from_quat(res.objects[0].pick.orientation).as_matrix()[:, 0]
     long_side = real.poses["keyboard"][0].camera_from_object[:3, 0]
     assert abs(float(x @ long_side)) > math.cos(math.radians(3.0))
+
+
+@pytest.mark.parametrize("bleed_px", [0, 4, 8])
+def test_a_region_that_bleeds_onto_the_table_keeps_its_pick(bleed_px) -> None:
+    """Attention regions run past the object onto the table. Off the camera's axis those table pixels land
+    beyond the object's far edge, by the parallax of its height, and the pick moved with them (1.7 cm for an
+    orange at 848x480); table-level points are left out of the pick's footprint, so it stays within 5 mm of
+    the true top centre however far the region bleeds."""
+    import cv2
+
+    cam = top_down_camera(256, height=0.6)
+    poses = [(0.0, -0.17, 0.0), (0.16, 0.1, 0.5), (-0.15, 0.05, 1.0)]
+    real, goal, _ = make_goal_pair(["orange", "apple", "book"], camera=cam, seed=5, poses=poses,
+                                   moves=[PlanarMove(0.03, -0.02, 0.4)] * 3, min_visible=0.98)
+    kernel = np.ones((2 * bleed_px + 1,) * 2, np.uint8)
+    seen = {w: {"region": cv2.dilate(r["region"].astype(np.uint8), kernel).astype(bool), "core": r["core"]}
+            for w, r in oracle(real).items()}
+    res = match(oracle(goal), seen, mode="3dof", real_depth=real.depth, intrinsics=real.intrinsics)
+    assert not res.unmatched and len(res.objects) == 3
+    for m in res.objects:
+        err = float(np.linalg.norm(m.pick.position - _top_centre(real, m.word, m.instance)))
+        assert err < 0.005, (m.word, bleed_px, err)

@@ -334,6 +334,29 @@ def _cast_on_top(mask: np.ndarray, k: Intrinsics, plane: TablePlane, height: flo
     return ray_plane(u, v, k, plane.normal, plane.offset - height)
 
 
+TABLE_CLEARANCE = 0.003  # m: lifted points lower than this (or a quarter of the top) above the table are table
+
+
+def _dropped_at_top(inst: Instance, depth: np.ndarray, pts: np.ndarray, plane: TablePlane, top: float) -> np.ndarray:
+    """Region pixels without depth whose nearest reading is on the object's upper half: the rim of its top.
+
+    A region bleeds onto the table around the object, and the sensor drops table pixels too; cast onto the
+    top's plane those would land beyond the object and drag the footprint's centre away from the camera.
+    """
+    win = _window(inst.mask, depth, inst.origin)
+    valid = inst.mask & np.isfinite(win) & (win > 0)
+    dropped = inst.mask & ~valid
+    if not dropped.any() or not valid.any():
+        return dropped & valid.any()
+    high = np.zeros(valid.shape, bool)
+    high[valid] = pts @ plane.normal + plane.offset > 0.5 * top  # lift_mask's points, in np.nonzero order
+    # each pixel's nearest reading: zeros of the input are labelled one by one in raster order
+    _, labels = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    nearest_high = np.concatenate([[False], high[valid]])
+    return dropped & nearest_high[labels]
+
+
 def footprint(
     inst: Instance, depth: np.ndarray, k: Intrinsics, plane: TablePlane, cell: float = 0.0015, min_points: int = 30,
     fill: bool = False,
@@ -351,20 +374,31 @@ def footprint(
     holes. Sensors drop depth where it steps, which for an upright object seen from above is the rim of
     its top away from the camera: without them the footprint shrinks towards the camera and its centre
     moves by a centimetre. A dropped pixel of a side, cast so, lands towards the camera, inside the
-    footprint or off it on the near side, so only the far side's are kept.
+    footprint or off it on the near side, so only the far side's are kept. The pick's footprint also
+    leaves out what is the table, not the object: region points at table level, and points interpolated
+    across the step from the object's edge down to the table.
     """
     pts = lift_mask(inst.mask, depth, k, inst.origin)
     if len(pts) < min_points:
         return None
-    dense = lift_mask_dense(inst.mask, depth, k, cell, origin=inst.origin)
-    core = (lift_mask_dense(inst.core_mask, depth, k, cell, origin=inst.origin) if inst.core_mask.any()
-            else np.empty((0, 3)))
     heights = pts @ plane.normal + plane.offset
     top = float(np.quantile(heights, 0.95))
+    # For the pick, neighbours a step of half the object's height apart are its edge and the table, not one
+    # surface: points between them would be a side that is not there. Under 1 cm a step is taken as one
+    # surface whatever the object (an oblique plate's far half steps by more than half its 12 mm).
+    jump = min(0.05, max(0.5 * top, 0.01)) if fill else 0.05
+    dense = lift_mask_dense(inst.mask, depth, k, cell, max_jump=jump, origin=inst.origin)
+    core = (lift_mask_dense(inst.core_mask, depth, k, cell, origin=inst.origin) if inst.core_mask.any()
+            else np.empty((0, 3)))
     cast = np.empty((0, 3))
     if fill:
-        win = _window(inst.mask, depth, inst.origin)
-        cast = _cast_on_top(inst.mask & ~(np.isfinite(win) & (win > 0)), k, plane, top, cell, inst.origin)
+        # The region bleeds onto the table around the object: seen off-axis, those table points land beyond
+        # the object's edge on its far side (by the parallax of its height), and filling between them and
+        # the object pulls the centre away from the camera (1.7 cm for an orange at 848x480).
+        above = dense @ plane.normal + plane.offset > max(TABLE_CLEARANCE, 0.25 * top)
+        if int(above.sum()) >= min_points:
+            dense = dense[above]
+        cast = _cast_on_top(_dropped_at_top(inst, depth, pts, plane, top), k, plane, top, cell, inst.origin)
         e1, e2 = plane.basis()
         flat = np.stack([dense @ e1, dense @ e2], axis=1)
         centre = flat.mean(axis=0)  # the camera's foot is the plane's in-plane origin: the camera is at 0
