@@ -86,7 +86,8 @@ def run_certs(args: argparse.Namespace) -> int:
             hosts = list(dict.fromkeys([*access.DEFAULT_HOSTS, *args.host])) if auth == "tls" else []
             if auth == "tls":
                 access.make_ca(site)
-            _enrol(site, auth, site / "router", access.ROUTER_NAME, hosts, args.days)
+            if auth == "tls":  # a password site's router needs no login of its own: it checks, and dials no one
+                _enrol(site, auth, site / "router", access.ROUTER_NAME, hosts, args.days)
             _enrol(site, auth, site / "bridge", access.BRIDGE_NAME, days=args.days)
             site.mkdir(parents=True, exist_ok=True)
             layout = {"auth": auth, "listen": listen, "root": args.root, "hosts": hosts}
@@ -94,7 +95,7 @@ def run_certs(args: argparse.Namespace) -> int:
             for robot_id in args.robot:
                 _enrol(site, auth, site / "robots" / robot_id, access.robot_name(robot_id), days=args.days)
             path = _rewrite(site)
-            made = f"CA, router ({', '.join(hosts)})" if auth == "tls" else "router logins"
+            made = f"CA, router ({', '.join(hosts)})" if auth == "tls" else "logins, the router's dictionary"
             print(f"site {site}: {made}, bridge, robots {access.robots(site) or 'none yet'}")
             print(f"router configuration: {path} (the router reads the site at {args.root})")
         elif args.certs_command == "robot":

@@ -18,7 +18,7 @@ A site folder, as `paca certs` writes it:
     site.json               how the site authenticates (tls or password), the router's endpoints and hosts
     ca.pem, ca.key          the authority (keep ca.key off the robots and the router; TLS sites only)
     router/                 ca.pem, cert.pem, key.pem of the router (names: the hosts robots dial),
-                            or its login.json and credentials.txt (every participant's password)
+                            or credentials.txt (every participant's user:password, the router's dictionary)
     bridge/                 the bridge's
     robots/<id>/            one robot's: the folder to copy onto that robot
     router.json5            the router's configuration (paths as the router sees them: `root`)
@@ -46,6 +46,7 @@ DEFAULT_DAYS = 825
 LISTEN = "tls/0.0.0.0:7447"
 LISTEN_PASSWORD = "tcp/0.0.0.0:7447"
 AUTHS = ("tls", "password")
+CREDENTIALS = "credentials.txt"  # a password site's dictionary, in the router's folder
 MAX_MESSAGE_BYTES = 64 * 2**20  # a 4096 px RGBD frame as PNGs is about 50 MB
 
 
@@ -135,8 +136,9 @@ def identity(folder: str | Path) -> Identity:
     return Login(folder).check() if (folder / "login.json").is_file() else TlsIdentity(folder).check()
 
 
-def check_endpoints(ident: Identity, endpoints: Iterable[str]) -> None:
-    """TLS identities speak only `tls/`, logins only `tcp/` (without a CA a TLS link cannot be verified)."""
+def check_endpoints(ident: Identity | None, endpoints: Iterable[str]) -> None:
+    """TLS identities speak only `tls/`, logins (and a password site's router, `None`) only `tcp/`: without
+    a CA a TLS link cannot be verified."""
     protocol, kind = ("tls", "a TLS folder") if isinstance(ident, TlsIdentity) else ("tcp", "a login")
     other = [e for e in endpoints if not e.startswith(f"{protocol}/")]
     if other:
@@ -265,7 +267,7 @@ def issue_login(folder: Path, user: str) -> Login:
 def write_credentials(site: Path) -> Path:
     """The router's dictionary of a password site: every enrolled participant's `user:password`, one a line."""
     logins = [Login(site / "bridge"), *(Login(site / "robots" / r) for r in robots(site))]
-    path = site / "router" / "credentials.txt"
+    path = site / "router" / CREDENTIALS
     _write_private(path, "".join(f"{login.user}:{login.password}\n" for login in logins).encode())
     return path
 
@@ -332,15 +334,15 @@ def router_config(site: Path, listen: Iterable[str] = (LISTEN,), root: str | Pat
     by the router before any robot or the bridge sees it.
     """
     listen = list(listen)
-    ident = identity(site / "router")
-    check_endpoints(ident, listen)
+    password = (site / "router" / CREDENTIALS).is_file()  # a password site's router holds only the dictionary
+    check_endpoints(None if password else TlsIdentity(site / "router").check(), listen)
     rx = {"rx": {"max_message_size": int(max_message_bytes)}}
     where = Path(root or site) / "router"
-    if isinstance(ident, TlsIdentity):
-        auth, section = "tls", {"link": tls_link(TlsIdentity(where), listen=True) | rx}
+    if password:
+        auth, section = "password", {"link": {"protocols": ["tcp"]} | rx,
+                                     "auth": {"usrpwd": {"dictionary_file": str(where / CREDENTIALS)}}}
     else:
-        auth, section = "password", {"link": {"protocols": ["tcp"]} | rx, "auth": {"usrpwd": {
-            "user": ident.user, "password": ident.password, "dictionary_file": str(where / "credentials.txt")}}}
+        auth, section = "tls", {"link": tls_link(TlsIdentity(where), listen=True) | rx}
     section["shared_memory"] = {"enabled": False}  # as every PACA session (proto.session.zenoh_config)
     return {"mode": "router", "listen": {"endpoints": listen}, "scouting": {"multicast": {"enabled": False}},
             "transport": section, "access_control": access_control(robots(site), auth)}

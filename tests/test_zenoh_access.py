@@ -280,7 +280,9 @@ def test_a_password_site_is_written_for_its_router_alone(tmp_path: Path, capsys)
     assert {p.stat().st_mode & 0o777 for p in (dictionary, *(v.path for v in logins.values()))} == {0o600}
     config = json.loads((folder / "router.json5").read_text().split("\n", 1)[1])
     assert config["listen"]["endpoints"] == ["tcp/0.0.0.0:7447"]
-    assert config["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/zenoh/router/credentials.txt"
+    assert config["transport"]["auth"]["usrpwd"] == {"dictionary_file": "/zenoh/router/credentials.txt"}
+    assert sorted(p.name for p in (folder / "router").iterdir()) == ["credentials.txt"]  # no secret elsewhere
+    assert not any(v.password in (folder / "router.json5").read_text() for v in logins.values())
     subjects = {s["id"]: s["usernames"] for s in config["access_control"]["subjects"]}
     assert subjects == {"bridge": ["paca-bridge"], "robot-r1": ["paca-robot-r1"], "robot-r2": ["paca-robot-r2"]}
     capsys.readouterr()
