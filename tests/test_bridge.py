@@ -310,9 +310,10 @@ def test_the_bridge_waits_for_its_router_and_is_ready_once_it_is_up(orchestrator
         try:
             wait_for(lambda: httpx.get(url + "/readyz").status_code == 200, 20, "the bridge ready")
             with listener(late, "status") as (session, seen):
-                session.liveliness().declare_token(convert.robot_key("late", "alive"))
+                token = session.liveliness().declare_token(convert.robot_key("late", "alive"))  # kept: dropped is gone
                 session.put(convert.robot_key("late", "task"), convert.make_task(PROMPT).SerializeToString())
                 wait_for(lambda: statuses(seen, "late"), 10, "a status from the bridge")
+                token.undeclare()
         finally:
             late.stop()
 
@@ -320,10 +321,12 @@ def test_the_bridge_waits_for_its_router_and_is_ready_once_it_is_up(orchestrator
 def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, router):
     with bridge(orchestrator, router) as url, listener(router, "status") as (session, seen):
         frame = convert.make_frame(np.zeros((8, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
-        session.liveliness().declare_token(convert.robot_key("odd", "alive"))
+        # kept for the test's length: a dropped token is undeclared, and the robot "leaves" after the grace
+        token = session.liveliness().declare_token(convert.robot_key("odd", "alive"))
         session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 8 px high: too small to plan
         session.put(convert.robot_key("odd", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
         final = wait_for(lambda: [s for s in statuses(seen, "odd") if s.final], 30, "a final status")
+        token.undeclare()
         assert final[0].state == pb.STATE_ERROR and final[0].task_id == "t"
         assert "refused the task (HTTP 422)" in final[0].message
         assert "frame.color.height" in final[0].message and "between 16 and 4096" in final[0].message
