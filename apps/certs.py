@@ -75,18 +75,14 @@ def run_certs(args: argparse.Namespace) -> int:
                 access.robot_name(robot_id)  # a bad id is refused before anything is written
             auth = args.auth
             listen = endpoints(args.listen or (access.LISTEN if auth == "tls" else access.LISTEN_PASSWORD))
-            protocol = "tls" if auth == "tls" else "tcp"
-            if other := [e for e in listen if not e.startswith(f"{protocol}/")]:
-                raise ValueError(f"--listen: a {auth} site's router listens on {protocol}/host:port, got "
-                                 f"{', '.join(other)}")
+            access.check_protocol(listen, auth)
             if auth == "password" and args.host:
                 raise ValueError("--host names the router in its certificate; a password site has none")
             if (site / "site.json").exists():
                 raise FileExistsError(f"{site} is already a site (site.json); enrol robots in it instead")
             hosts = list(dict.fromkeys([*access.DEFAULT_HOSTS, *args.host])) if auth == "tls" else []
-            if auth == "tls":
+            if auth == "tls":  # a password site has no CA, and its router no login: it checks, and dials no one
                 access.make_ca(site)
-            if auth == "tls":  # a password site's router needs no login of its own: it checks, and dials no one
                 _enrol(site, auth, site / "router", access.ROUTER_NAME, hosts, args.days)
             _enrol(site, auth, site / "bridge", access.BRIDGE_NAME, days=args.days)
             site.mkdir(parents=True, exist_ok=True)

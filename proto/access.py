@@ -32,6 +32,7 @@ import json
 import secrets
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from proto.convert import PREFIX, check_robot_id
@@ -43,9 +44,10 @@ ROBOT_PUTS = ("rgbd", "task")  # what a robot sends
 BRIDGE_PUTS = ("plan", "status")  # what only the bridge sends, each robot receiving its own
 DEFAULT_HOSTS = ("zenoh", "localhost", "127.0.0.1")  # the compose service name and loopback
 DEFAULT_DAYS = 825
+AUTHS = ("tls", "password")
+PROTOCOLS = {"tls": "tls", "password": "tcp"}  # the zenoh link each kind of site speaks
 LISTEN = "tls/0.0.0.0:7447"
 LISTEN_PASSWORD = "tcp/0.0.0.0:7447"
-AUTHS = ("tls", "password")
 CREDENTIALS = "credentials.txt"  # a password site's dictionary, in the router's folder
 MAX_MESSAGE_BYTES = 64 * 2**20  # a 4096 px RGBD frame as PNGs is about 50 MB
 
@@ -104,7 +106,8 @@ class Login:
     def path(self) -> Path:
         return self.folder / "login.json"
 
-    def _read(self) -> dict:
+    @cached_property
+    def _data(self) -> dict:
         try:
             data = json.loads(self.path.read_text())
         except (OSError, ValueError) as exc:
@@ -115,16 +118,16 @@ class Login:
         return data
 
     def check(self) -> Login:
-        self._read()
+        self._data  # noqa: B018 - read and checked once, here
         return self
 
     @property
     def user(self) -> str:
-        return self._read()["user"]
+        return self._data["user"]
 
     @property
     def password(self) -> str:
-        return self._read()["password"]
+        return self._data["password"]
 
 
 Identity = TlsIdentity | Login
@@ -136,13 +139,17 @@ def identity(folder: str | Path) -> Identity:
     return Login(folder).check() if (folder / "login.json").is_file() else TlsIdentity(folder).check()
 
 
-def check_endpoints(ident: Identity | None, endpoints: Iterable[str]) -> None:
-    """TLS identities speak only `tls/`, logins (and a password site's router, `None`) only `tcp/`: without
-    a CA a TLS link cannot be verified."""
-    protocol, kind = ("tls", "a TLS folder") if isinstance(ident, TlsIdentity) else ("tcp", "a login")
+def check_protocol(endpoints: Iterable[str], auth: str) -> None:
+    """A TLS site speaks only `tls/`, a password site only `tcp/`: without a CA a TLS link cannot be verified."""
+    protocol, kind = PROTOCOLS[auth], {"tls": "a TLS folder", "password": "a login"}[auth]
     other = [e for e in endpoints if not e.startswith(f"{protocol}/")]
     if other:
         raise ValueError(f"with {kind} every zenoh endpoint must be {protocol}/host:port, got {', '.join(other)}")
+
+
+def check_endpoints(ident: Identity | None, endpoints: Iterable[str]) -> None:
+    """`check_protocol` for an identity (`None`: a password site's router, which holds only its dictionary)."""
+    check_protocol(endpoints, "tls" if isinstance(ident, TlsIdentity) else "password")
 
 
 def check_identity(folder: str | Path, endpoints: Iterable[str]) -> Identity:

@@ -339,11 +339,12 @@ def test_robot_with_its_identity_is_served_by_a_site_router(orchestrator, tmp_pa
     rules, the bridge with its identity, and `paca sim-robot --identity` with robot r1's folder: the task runs to
     its end."""
     from apps.cli import main
+    from proto import access
     from services.common.zenoh_router import open_router
 
     site = tmp_path / "site"
     assert main(["certs", "--site", str(site), "init", "--auth", auth, "--robot", "r1"]) == 0
-    port, protocol = free_port(), "tls" if auth == "tls" else "tcp"
+    port, protocol = free_port(), access.PROTOCOLS[auth]
     router_session = open_router([f"{protocol}/127.0.0.1:{port}"], site)
     tls_router = Router()
     tls_router.endpoint = f"{protocol}/localhost:{port}"

@@ -73,7 +73,7 @@ def any_site(request, tmp_path_factory) -> tuple[Path, str]:
     folder = tmp_path_factory.mktemp(f"zenoh-{request.param}") / "site"
     assert main(["certs", "--site", str(folder), "init", "--auth", request.param, "--robot", "r1",
                  "--robot", "r2"]) == 0
-    port, protocol = free_port(), "tls" if request.param == "tls" else "tcp"
+    port, protocol = free_port(), access.PROTOCOLS[request.param]
     session = open_router([f"{protocol}/127.0.0.1:{port}"], folder)
     yield folder, f"{protocol}/localhost:{port}"
     session.close()
@@ -313,7 +313,7 @@ def test_login_settings_are_checked_at_start(tmp_path: Path, capsys) -> None:
     assert "tcp/host:port" in capsys.readouterr().out
 
 
-def test_sessions_leave_no_shared_memory_behind(tmp_path: Path) -> None:
+def test_sessions_leave_no_shared_memory_behind(site: Path) -> None:
     """Zenoh's shared memory is off in every PACA session and router: same-host clients that come and go put
     no 16 MiB segments in /dev/shm for the bridge to map and keep (its memory grew by one per session)."""
     shm = Path("/dev/shm")
@@ -334,14 +334,8 @@ def test_sessions_leave_no_shared_memory_behind(tmp_path: Path) -> None:
             inbox.wait_for((f"paca/robots/s{i}/rgbd", payload))
             sender.close()
         assert set(shm.glob("*.zenoh")) - before == set()
-        assert access.router_config(_site(tmp_path))["transport"]["shared_memory"] == {"enabled": False}
+        assert access.router_config(site)["transport"]["shared_memory"] == {"enabled": False}
     finally:
         sub.undeclare()
         receiver.close()
         router.close()
-
-
-def _site(tmp_path: Path) -> Path:
-    folder = tmp_path / "site"
-    assert main(["certs", "--site", str(folder), "init", "--robot", "r1"]) == 0
-    return folder

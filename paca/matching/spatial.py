@@ -337,7 +337,7 @@ def _cast_on_top(mask: np.ndarray, k: Intrinsics, plane: TablePlane, height: flo
 TABLE_CLEARANCE = 0.003  # m: lifted points lower than this (or a quarter of the top) above the table are table
 
 
-def _dropped_at_top(inst: Instance, depth: np.ndarray, pts: np.ndarray, plane: TablePlane, top: float) -> np.ndarray:
+def _dropped_at_top(inst: Instance, depth: np.ndarray, heights: np.ndarray, top: float) -> np.ndarray:
     """Region pixels without depth whose nearest reading is on the object's upper half: the rim of its top.
 
     A region bleeds onto the table around the object, and the sensor drops table pixels too; cast onto the
@@ -349,7 +349,7 @@ def _dropped_at_top(inst: Instance, depth: np.ndarray, pts: np.ndarray, plane: T
     if not dropped.any() or not valid.any():
         return dropped & valid.any()
     high = np.zeros(valid.shape, bool)
-    high[valid] = pts @ plane.normal + plane.offset > 0.5 * top  # lift_mask's points, in np.nonzero order
+    high[valid] = heights > 0.5 * top  # of lift_mask's points, in np.nonzero order
     # each pixel's nearest reading: zeros of the input are labelled one by one in raster order
     _, labels = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, 5,
                                                 labelType=cv2.DIST_LABEL_PIXEL)
@@ -398,7 +398,7 @@ def footprint(
         above = dense @ plane.normal + plane.offset > max(TABLE_CLEARANCE, 0.25 * top)
         if int(above.sum()) >= min_points:
             dense = dense[above]
-        cast = _cast_on_top(_dropped_at_top(inst, depth, pts, plane, top), k, plane, top, cell, inst.origin)
+        cast = _cast_on_top(_dropped_at_top(inst, depth, heights, top), k, plane, top, cell, inst.origin)
         e1, e2 = plane.basis()
         flat = np.stack([dense @ e1, dense @ e2], axis=1)
         centre = flat.mean(axis=0)  # the camera's foot is the plane's in-plane origin: the camera is at 0
