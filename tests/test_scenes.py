@@ -224,3 +224,17 @@ def test_named_objects_whose_seed_cannot_lay_them_out_get_the_next_layout():
     assert scene.seed == 4 + LAYOUT_STRIDE and scene.words == words
     assert all(int(np.sum(scene.masks[w][0])) > 20 for w in words)
     assert world_scene(words, "3dof", 5).seed == 5  # a seed that fits keeps its own layout
+
+
+def test_toy_layouts_keep_every_footprint_on_the_table() -> None:
+    """The oblique toy table is 0.6 x 0.5 m and seen whole: no object overhangs its edge (a robot cannot put
+    down, nor PACA place, what stands half off the table)."""
+    from paca.scenes.world import world_scene, world_table
+
+    half = np.asarray(world_table("6dof")) / 2
+    worst = 0.0
+    for seed in range(40):
+        scene = world_scene(None, "6dof", 2**31 + seed)
+        for obj in scene.objects:
+            worst = max(worst, float(np.max(np.abs(obj.footprint_corners()) - half)))
+    assert worst <= 0.0, worst

@@ -36,6 +36,15 @@ class Primitive:
         rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return local @ rot.T + np.asarray(self.centre)
 
+    def holds(self, x: float, y: float, reach: float = 0.0) -> bool:
+        """Whether object-frame point (x, y) is on this primitive's footprint, or within `reach` of it."""
+        dx, dy = x - self.centre[0], y - self.centre[1]
+        if self.shape == "cylinder":
+            return math.hypot(dx, dy) <= self.size[0] + reach
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        return abs(along) <= self.size[0] / 2 + reach and abs(across) <= self.size[1] / 2 + reach
+
 
 @dataclass
 class SceneObject:
@@ -61,6 +70,18 @@ class SceneObject:
         """Footprint radius about the object origin, used to keep objects apart."""
         pts = np.concatenate([p.corners() for p in self.primitives])
         return float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
+
+    def footprint_corners(self) -> np.ndarray:
+        """Its primitives' footprint corners on the table, (N, 2) table-frame metres."""
+        pts = np.concatenate([p.corners()[:, :2] for p in self.primitives])
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return pts @ np.array([[c, s], [-s, c]]) + [self.x, self.y]
+
+    def holds(self, x: float, y: float, reach: float = 0.0) -> bool:
+        """Whether table point (x, y) is on its footprint (or within `reach` of it): where a gripper takes it."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        dx, dy = x - self.x, y - self.y
+        return any(p.holds(c * dx + s * dy, -s * dx + c * dy, reach) for p in self.primitives)
 
     @property
     def top(self) -> float:

@@ -118,6 +118,13 @@ def _table_point(camera: Camera, u: float, v: float) -> tuple[float, float] | No
     return float(camera.position[0] + t * d[0]), float(camera.position[1] + t * d[1])
 
 
+def _on_table(obj: SceneObject, table_size: tuple[float, float]) -> bool:
+    """Its whole footprint on the table top: an object overhanging the edge is no table to tidy."""
+    corners = obj.footprint_corners()
+    half = np.asarray(table_size) / 2
+    return bool(np.all(np.abs(corners) <= half))
+
+
 def _in_view(camera: Camera, obj: SceneObject, margin_px: float) -> bool:
     ring = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     r = obj.radius
@@ -162,7 +169,7 @@ def _place_randomly(
             if xy is None or abs(xy[0]) > hx or abs(xy[1]) > hy:
                 continue
             cand = objs[i].moved(xy[0], xy[1], theta)
-            if _in_view(camera, cand, margin_px) and _fits(cand, placed, gap):
+            if _on_table(cand, table_size) and _in_view(camera, cand, margin_px) and _fits(cand, placed, gap):
                 placed.append(cand)
                 out[i] = cand
                 break
@@ -374,6 +381,17 @@ def instance_at(scene: Scene, word: str, point: np.ndarray) -> int:
     if best is None:
         raise KeyError(f"no {word!r} at the pick position ({on_table[0]:+.3f}, {on_table[1]:+.3f}) m on the table")
     return best
+
+
+def object_under(scene: Scene, point: np.ndarray) -> tuple[str, int] | None:
+    """What a top-down gripper sent to a camera-frame point takes, whatever the plan named: the tallest
+    object whose footprint (plus GRIP_REACH_M) holds the point on the table; None when it closes on air."""
+    on_table = scene.camera.table_from_camera @ np.append(np.asarray(point, dtype=np.float64)[:3], 1.0)
+    under = [o for o in scene.objects if o.holds(on_table[0], on_table[1], GRIP_REACH_M)]
+    if not under:
+        return None
+    top = max(under, key=lambda o: (o.top, -math.hypot(on_table[0] - o.x, on_table[1] - o.y)))
+    return top.word, top.instance
 
 
 def pick_and_place(scene: Scene, word: str, pick: np.ndarray, camera_transform: np.ndarray,
