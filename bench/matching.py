@@ -46,7 +46,7 @@ import numpy as np
 
 from paca.errors import InputError
 from paca.limits import MODES
-from paca.matching import MatchConfig, match, split_instances
+from paca.matching import MatchConfig, area_floor, match, split_instances
 from paca.scenes import (
     SETS,
     DepthNoise,
@@ -308,8 +308,9 @@ def evaluate(
         lab_g = {w: region_labels(goal, w, res.instance_regions["goal"].get(w, [])) for w in rep_g}
     except InputError as exc:
         objects, error = [], str(exc)
-        lab_r = {w: component_labels(real, w, rep, cfg.min_area) for w, rep in rep_r.items()}
-        lab_g = {w: component_labels(goal, w, rep, cfg.min_area) for w, rep in rep_g.items()}
+        floor = area_floor(cfg, real.rgb.shape[:2])
+        lab_r = {w: component_labels(real, w, rep, floor) for w, rep in rep_r.items()}
+        lab_g = {w: component_labels(goal, w, rep, floor) for w, rep in rep_g.items()}
     by_real = {(m.word, m.instance): m for m in objects}
     rows = []
     for index, obj in enumerate(real.objects):

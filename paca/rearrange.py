@@ -6,9 +6,8 @@ services; `within_tolerance` is shared so both decide "done" the same way.
 
 from __future__ import annotations
 
-import math
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,48 +25,31 @@ from paca.matching import (
     NO_REAL_INSTANCE,
     OFF_TABLE,
     SHARED_PICK,
+    SPLIT_INSTANCE,
     WORD_NOT_IN_GOAL,
     MatchResult,
+    Tracks,
     Unmatched,
+    check_moved,
+    check_words,
     match,
 )
-from paca.matching.symmetry import NONE, fold_turn
+from paca.matching.tolerance import Tolerance, within_tolerance
 from paca.models import Models
 from paca.real import RealResult, real_program
 
-TRANSLATION_M = 0.02
-TRANSLATION_PX = 6.0
-ROTATION_DEG = 10.0
 MATCH_REFUSED = "match_refused"  # the matcher could not use the representations (e.g. no table left)
-
-
-@dataclass(frozen=True)
-class Tolerance:
-    translation_m: float = TRANSLATION_M
-    translation_px: float = TRANSLATION_PX
-    rotation_deg: float = ROTATION_DEG
-
-
-def within_tolerance(delta: dict[str, float], units: str, tol: Tolerance, symmetry: int = NONE) -> bool:
-    """An object is at its goal when its remaining move on the table is below both tolerances.
-
-    The move along the table normal (`z`) does not count: an object resting on the table cannot be
-    moved along it, so what remains there is the goal depth's error (the place pose keeps it, for
-    the release height), and a robot judged by it would never see the object in place. The turn is
-    judged by the match's measured `symmetry` (paca.matching.symmetry), as the matcher built it: a
-    round object's (0) never counts, a twofold one's (2) modulo a half turn (179 degrees is 1).
-    """
-    limit = tol.translation_m if units == "m" else tol.translation_px
-    moved = math.hypot(delta.get("x", 0.0), delta.get("y", 0.0))
-    turn = fold_turn(delta.get("theta", 0.0), symmetry)
-    return moved <= limit and abs(math.degrees(turn)) <= tol.rotation_deg
 
 
 def is_done(flags: list[bool], unmatched_reasons: list[str]) -> bool:
     """Every real object matched and in place. A goal instance with no real counterpart (the goal drew
     two oranges for one) does not block: no robot can supply the object it shows; nor does an entry
-    whose pick is another entry's object (`shared_pick`): that entry's move is the object's."""
-    return bool(flags) and all(flags) and all(r in (NO_REAL_INSTANCE, SHARED_PICK) for r in unmatched_reasons)
+    whose pick is another entry's object (`shared_pick`): that entry's move is the object's; nor a piece of
+    an in-place object's region that a re-observation split off (`split_instance`)."""
+    return bool(flags) and all(flags) and all(r in NOT_BLOCKING for r in unmatched_reasons)
+
+
+NOT_BLOCKING = (NO_REAL_INSTANCE, SHARED_PICK, SPLIT_INSTANCE)
 
 
 # What a goal image gets wrong, as the matcher sees it: a real object it gives no place (left out, merged
@@ -139,7 +121,9 @@ def match_or_refuse(goal: dict, real: dict, objects: list[str], **kwargs) -> Mat
     try:
         return match(goal, real, **kwargs)
     except InputError as exc:
-        return refused(objects, kwargs.get("mode", "3dof"), str(exc))
+        out = refused(objects, kwargs.get("mode", "3dof"), str(exc))
+        out.track = kwargs.get("track")  # nothing seen: the next look follows the last one that was
+        return out
 
 
 @dataclass
@@ -157,8 +141,12 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
               depth: np.ndarray | None = None, intrinsics: tuple[float, float, float, float] | None = None,
               mode: str = "3dof", seed: int = 0, steps: int = 50, goal: GoalResult | None = None,
               tolerance: Tolerance = Tolerance(), goal_attempts: int = GOAL_ATTEMPTS, work_size: int | None = None,
-              fit: str = FIT) -> Rearrangement:
+              fit: str = FIT, track: Tracks | None = None,
+              moved: Collection[tuple[str, int]] | None = None) -> Rearrangement:
     """One plan for one frame of any size; pass the previous `goal` to re-observe without regenerating.
+
+    Re-observing, pass the previous plan's `match.track` too (and `moved`, the (word, instance) pairs
+    the robot moved since), so instances keep their ids and still readings are averaged.
 
     The model runs at `work_size` (default: its native size) on the frame fitted by `fit` (see
     `paca.framing`); masks, depth and poses are on the frame's own pixels, with its intrinsics.
@@ -172,6 +160,10 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
     if depth is not None and intrinsics is None:
         raise InputError("intrinsics", "is required to use depth")
     check_goal_attempts(goal_attempts)
+    if track is not None and goal is None:
+        raise InputError("track", "is for re-observing a kept goal: pass it with `goal`")
+    check_words(track, objects)
+    moved = check_moved(None if moved is None else list(moved), track)
     if goal is not None and goal.image.shape[:2] != rgb.shape[:2]:
         raise InputError("rgb", f"is {rgb.shape[1]}x{rgb.shape[0]}, the kept goal's frame "
                                 f"{goal.image.shape[1]}x{goal.image.shape[0]}: re-observe with the same camera")
@@ -190,7 +182,7 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
         s = time.perf_counter()
         reps = {w: {"region": r.region, "core": r.core} for w, r in g.objects.items()}
         out = match_or_refuse(reps, real_reps, objects, mode=mode, real_depth=depth, goal_depth=g.depth,
-                              intrinsics=intrinsics)
+                              intrinsics=intrinsics, track=track, moved=moved, tolerance=tolerance)
         timings["match"] += time.perf_counter() - s
         return out
 

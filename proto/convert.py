@@ -29,7 +29,17 @@ from paca.framing import undistort
 from paca.limits import GOAL_ATTEMPTS, check_intrinsics, check_mode
 from paca.matching.poses import quaternion_from_matrix
 from proto import paca_pb2 as pb
-from proto.http import Frame, Goal, Intrinsics, ObjectPlanOut, RearrangeRequest, RearrangeResponse, Tolerance
+from proto.http import (
+    Frame,
+    Goal,
+    Intrinsics,
+    ObjectPlanOut,
+    ObjectRef,
+    RearrangeRequest,
+    RearrangeResponse,
+    Tolerance,
+    Track,
+)
 
 # -- keys --------------------------------------------------------------------------------------------
 PREFIX = "paca/robots"
@@ -271,9 +281,26 @@ def task_fields(task: pb.Task) -> dict:
 
 
 def rearrange_request(task: pb.Task, frame: Frame, *, goal: Goal | None = None, steps: int = 50,
-                      tolerance: Tolerance | None = None, goal_attempts: int = GOAL_ATTEMPTS) -> RearrangeRequest:
-    return RearrangeRequest(**task_fields(task), steps=steps, frame=frame, goal=goal,
+                      tolerance: Tolerance | None = None, goal_attempts: int = GOAL_ATTEMPTS,
+                      track: Track | None = None, moved: list[ObjectRef] | None = None) -> RearrangeRequest:
+    return RearrangeRequest(**task_fields(task), steps=steps, frame=frame, goal=goal, track=track, moved=moved,
                             tolerance=tolerance or Tolerance(), goal_attempts=goal_attempts)
+
+
+def executed_moves(frame: pb.RGBDFrame, iteration: int, track: Track | None) -> list[ObjectRef] | None:
+    """What the robot says it moved of plan `iteration` before this frame; None if it does not say.
+
+    Objects the track does not hold (a robot's slip) are left out: the rest of its word still counts.
+    """
+    if track is None or not frame.HasField("executed") or frame.executed.iteration != iteration:
+        return None
+    known = {(t.word, t.id) for t in track.objects}
+    return [ObjectRef(word=r.word, instance=r.instance) for r in frame.executed.moved if (r.word, r.instance) in known]
+
+
+def executed(iteration: int, moved: list[tuple[str, int]]) -> pb.Executed:
+    """A robot's report of what it moved of plan `iteration`."""
+    return pb.Executed(iteration=iteration, moved=[pb.ObjectRef(word=w, instance=i) for w, i in moved])
 
 
 # -- HTTP -> Plan --------------------------------------------------------------------------------------
@@ -290,7 +317,7 @@ def object_plan(o: ObjectPlanOut) -> pb.ObjectPlan:
         transform=[float(v) for row in o.transform for v in row],
         dx=o.delta.get("x", 0.0), dy=o.delta.get("y", 0.0), dz=o.delta.get("z", 0.0),
         theta=o.delta.get("theta", 0.0), fitness=o.fitness, rmse=math.inf if o.rmse is None else o.rmse,
-        within_tolerance=o.within_tolerance, units=o.units,
+        within_tolerance=o.within_tolerance, units=o.units, readings=o.readings,
     )
 
 
@@ -305,6 +332,8 @@ def plan_from_response(resp: RearrangeResponse, *, task_id: str, robot_id: str, 
     )
     if frame.HasField("timestamp"):
         plan.frame_timestamp.CopyFrom(frame.timestamp)
+    if resp.table_frame is not None:
+        plan.table.CopyFrom(_pose(resp.table_frame.position, resp.table_frame.orientation))
     if iteration == 0:
         plan.goal_image.CopyFrom(pb.CompressedImage(timestamp=plan.timestamp, frame_id=frame.frame_id,
                                                     data=base64.b64decode(resp.goal.image), format="png"))

@@ -7,7 +7,7 @@ the [0, 1] maps as 16-bit PNG (value / 65535). See `paca.codec` for every encodi
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -25,6 +25,8 @@ from paca.limits import (
     MIN_FOCAL_PX,
     MIN_STEPS,
 )
+from paca.matching.track import MAX_TRACKS, Tracks, check_moved
+from paca.matching.track import check_words as check_words_of
 
 Mode = Literal["3dof", "6dof"]
 MAX_PROMPT_CHARS = 1000  # far above 77 CLIP tokens; keeps tokenising a hostile prompt cheap
@@ -162,6 +164,48 @@ class GoalSide(BaseModel):
     depth_kind: Literal["relative", "metric"] = "relative"
 
 
+class Tolerance(BaseModel):
+    """When a re-observed object counts as at its goal."""
+
+    translation_m: float = Field(0.02, gt=0, description="metres on the table (not along its normal), with depth")
+    translation_px: float = Field(6.0, gt=0, description="pixels, 3dof without depth")
+    rotation_deg: float = Field(10.0, gt=0)
+
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class TrackedInstance(BaseModel):
+    """One real instance as the latest look left it (paca.matching.track.Track)."""
+
+    word: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS)
+    id: int = Field(ge=0, le=2**31 - 1, description="the instance number plans give it, kept across looks")
+    pixel: list[FiniteFloat] = Field(min_length=2, max_length=2, description="its region's centroid [u, v]")
+    seen: int = Field(ge=1, le=2**31 - 1, description="the look it was last seen in")
+    goal_instance: int | None = Field(None, ge=0)
+    place_pixel: list[FiniteFloat] | None = Field(None, min_length=2, max_length=2)
+    in_place: bool = False
+    split_of: int | None = Field(None, ge=0, description="the id of the instance in place it is a piece of")
+    readings: int = Field(0, ge=0, le=2**31 - 1, description="looks averaged into pick, place and turn")
+    units: Literal["m", "px"] | None = None
+    symmetry: int = Field(1, ge=0, le=2)
+    pick: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
+    place: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
+    turn: list[FiniteFloat] | None = Field(None, min_length=2, max_length=2)
+
+
+class Track(BaseModel):
+    """A task's real instances so far: send the latest plan's back with the next frame (as the goal)."""
+
+    looks: int = Field(ge=1, le=2**31 - 1)
+    objects: list[TrackedInstance] = Field(max_length=MAX_TRACKS)
+
+
+class ObjectRef(BaseModel):
+    word: str = Field(min_length=1, max_length=MAX_PROMPT_CHARS)
+    instance: int = Field(ge=0, le=2**31 - 1)
+
+
 class MatchRequest(BaseModel):
     mode: Mode = "3dof"
     objects: list[str] | None = Field(None, description=(
@@ -170,6 +214,12 @@ class MatchRequest(BaseModel):
     intrinsics: Intrinsics | None = Field(None, description="required for 6dof and for metres in 3dof")
     real: RealSide
     goal: GoalSide
+    track: Track | None = Field(None, description=(
+        "the previous look's `track` when re-observing a task: real instances keep their ids, pieces split off "
+        "an instance in place are reported, still objects' readings are averaged"))
+    moved: list[ObjectRef] | None = Field(None, max_length=MAX_TRACKS, description=(
+        "the instances of the previous plan the robot moved since (null: it does not say)"))
+    tolerance: Tolerance = Tolerance()
 
 
 class PoseOut(BaseModel):
@@ -194,6 +244,8 @@ class ObjectMatchOut(BaseModel):
     symmetry: int = Field(1, description=(
         "the pair's measured rotational symmetry: 0 round (no turn to make, theta 0), 2 twofold (theta the "
         "smaller of a turn and its half-turn twin), 1 none; within_tolerance judges the turn by it"))
+    readings: int = Field(1, description=(
+        "looks of the task this move averages: more than one while the object stood still between them"))
 
 
 class UnmatchedOut(BaseModel):
@@ -215,6 +267,10 @@ class MatchResponse(BaseModel):
     objects: list[ObjectMatchOut]
     unmatched: list[UnmatchedOut]
     depth_alignment: DepthAlignmentOut | None = None
+    table_frame: PoseOut | None = Field(None, description=(
+        "the table frame the deltas are in, in the camera frame: origin where the optical axis meets the table, "
+        "x the camera's x on the table, z its normal towards the camera (with depth; null in pixels)"))
+    track: Track | None = Field(None, description="send it back with the task's next look")
     timings: dict[str, float] = {}
 
 
@@ -294,8 +350,19 @@ def match_response(result, timings: dict[str, float]) -> MatchResponse:
                                 | {"rmse": finite_or_none(m.rmse)}) for m in result.objects],
         unmatched=[UnmatchedOut(**u.to_dict()) for u in result.unmatched],
         depth_alignment=DepthAlignmentOut(scale=d.scale, shift=d.shift, inliers=d.inliers) if d else None,
+        table_frame=None if result.table_frame is None else PoseOut(**result.table_frame.to_dict()),
+        track=None if result.track is None else Track.model_validate(result.track.to_dict()),
         timings=timings,
     )
+
+
+def decode_track(track: Track | None, moved: list[ObjectRef] | None, words: list[str] | None = None,
+                 field: str = "track") -> tuple[Tracks | None, set[tuple[str, int]] | None]:
+    """The library's track and moved set from the wire, checked against each other and the task's words."""
+    tracks = None if track is None else Tracks.from_dict(track.model_dump(), field)
+    if tracks is not None and words is not None:
+        check_words_of(tracks, words, field)
+    return tracks, check_moved(None if moved is None else [m.model_dump() for m in moved], tracks)
 
 
 # -- orchestrator ------------------------------------------------------------------------------------
@@ -305,14 +372,6 @@ class Frame(BaseModel):
     color: str = Field(description="base64 PNG or JPEG RGB, any size from 16 to 4096 px a side")
     depth: str | None = Field(None, description="16-bit PNG in millimetres, 0 = no reading; required for 6dof")
     intrinsics: Intrinsics | None = Field(None, description="required for 6dof and for metres in 3dof")
-
-
-class Tolerance(BaseModel):
-    """When a re-observed object counts as at its goal."""
-
-    translation_m: float = Field(0.02, gt=0, description="metres on the table (not along its normal), with depth")
-    translation_px: float = Field(6.0, gt=0, description="pixels, 3dof without depth")
-    rotation_deg: float = Field(10.0, gt=0)
 
 
 class Goal(BaseModel):
@@ -337,6 +396,10 @@ class RearrangeRequest(WorkFields):
     steps: int = Field(50, ge=MIN_STEPS, le=MAX_STEPS)
     frame: Frame
     goal: Goal | None = Field(None, description="re-observe against this kept goal instead of generating one")
+    track: Track | None = Field(None, description=(
+        "with `goal`: the previous plan's `track`, so real instances keep their ids across looks (see MatchRequest)"))
+    moved: list[ObjectRef] | None = Field(None, max_length=MAX_TRACKS, description=(
+        "with `track`: the instances of the previous plan the robot moved since it (null: it does not say)"))
     goal_attempts: int = Field(GOAL_ATTEMPTS, ge=1, le=MAX_GOAL_ATTEMPTS, description=(
         "goals generated from seed, seed + 1, ... until one gives every real object a place on the table; "
         "the best is kept (1: the first goal, whatever it draws)"))
@@ -358,6 +421,8 @@ class RearrangeResponse(BaseModel):
     reconstruction: str | None = None
     psnr: float | None = None
     depth_alignment: DepthAlignmentOut | None = None
+    table_frame: PoseOut | None = Field(None, description="the frame of the deltas (see MatchResponse)")
+    track: Track | None = Field(None, description="send it back with `goal` when re-observing the task")
     framing: FramingOut | None = Field(None, description="which part of the frame the model saw, at what size")
     timings: dict[str, float] = Field(description="seconds per stage: generate, invert, match, total")
     warnings: list[str] = []

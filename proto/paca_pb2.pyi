@@ -147,7 +147,7 @@ class DepthImage(_message.Message):
     def __init__(self, compressed: _Optional[_Union[CompressedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., scale: _Optional[float] = ...) -> None: ...
 
 class RGBDFrame(_message.Message):
-    __slots__ = ("timestamp", "frame_id", "robot_id", "sequence", "color", "depth", "calibration", "camera_to_base")
+    __slots__ = ("timestamp", "frame_id", "robot_id", "sequence", "color", "depth", "calibration", "camera_to_base", "executed")
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     ROBOT_ID_FIELD_NUMBER: _ClassVar[int]
@@ -156,6 +156,7 @@ class RGBDFrame(_message.Message):
     DEPTH_FIELD_NUMBER: _ClassVar[int]
     CALIBRATION_FIELD_NUMBER: _ClassVar[int]
     CAMERA_TO_BASE_FIELD_NUMBER: _ClassVar[int]
+    EXECUTED_FIELD_NUMBER: _ClassVar[int]
     timestamp: _timestamp_pb2.Timestamp
     frame_id: str
     robot_id: str
@@ -164,7 +165,24 @@ class RGBDFrame(_message.Message):
     depth: DepthImage
     calibration: CameraCalibration
     camera_to_base: FrameTransform
-    def __init__(self, timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., sequence: _Optional[int] = ..., color: _Optional[_Union[CompressedImage, _Mapping]] = ..., depth: _Optional[_Union[DepthImage, _Mapping]] = ..., calibration: _Optional[_Union[CameraCalibration, _Mapping]] = ..., camera_to_base: _Optional[_Union[FrameTransform, _Mapping]] = ...) -> None: ...
+    executed: Executed
+    def __init__(self, timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., sequence: _Optional[int] = ..., color: _Optional[_Union[CompressedImage, _Mapping]] = ..., depth: _Optional[_Union[DepthImage, _Mapping]] = ..., calibration: _Optional[_Union[CameraCalibration, _Mapping]] = ..., camera_to_base: _Optional[_Union[FrameTransform, _Mapping]] = ..., executed: _Optional[_Union[Executed, _Mapping]] = ...) -> None: ...
+
+class ObjectRef(_message.Message):
+    __slots__ = ("word", "instance")
+    WORD_FIELD_NUMBER: _ClassVar[int]
+    INSTANCE_FIELD_NUMBER: _ClassVar[int]
+    word: str
+    instance: int
+    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ...) -> None: ...
+
+class Executed(_message.Message):
+    __slots__ = ("iteration", "moved")
+    ITERATION_FIELD_NUMBER: _ClassVar[int]
+    MOVED_FIELD_NUMBER: _ClassVar[int]
+    iteration: int
+    moved: _containers.RepeatedCompositeFieldContainer[ObjectRef]
+    def __init__(self, iteration: _Optional[int] = ..., moved: _Optional[_Iterable[_Union[ObjectRef, _Mapping]]] = ...) -> None: ...
 
 class Task(_message.Message):
     __slots__ = ("task_id", "prompt", "objects", "mode", "seed")
@@ -181,7 +199,7 @@ class Task(_message.Message):
     def __init__(self, task_id: _Optional[str] = ..., prompt: _Optional[str] = ..., objects: _Optional[_Iterable[str]] = ..., mode: _Optional[_Union[Mode, str]] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class ObjectPlan(_message.Message):
-    __slots__ = ("word", "instance", "goal_instance", "pick", "place", "transform", "dx", "dy", "dz", "theta", "fitness", "rmse", "within_tolerance", "units")
+    __slots__ = ("word", "instance", "goal_instance", "pick", "place", "transform", "dx", "dy", "dz", "theta", "fitness", "rmse", "within_tolerance", "units", "readings")
     WORD_FIELD_NUMBER: _ClassVar[int]
     INSTANCE_FIELD_NUMBER: _ClassVar[int]
     GOAL_INSTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -196,6 +214,7 @@ class ObjectPlan(_message.Message):
     RMSE_FIELD_NUMBER: _ClassVar[int]
     WITHIN_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
     UNITS_FIELD_NUMBER: _ClassVar[int]
+    READINGS_FIELD_NUMBER: _ClassVar[int]
     word: str
     instance: int
     goal_instance: int
@@ -210,7 +229,8 @@ class ObjectPlan(_message.Message):
     rmse: float
     within_tolerance: bool
     units: str
-    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., goal_instance: _Optional[int] = ..., pick: _Optional[_Union[Pose, _Mapping]] = ..., place: _Optional[_Union[Pose, _Mapping]] = ..., transform: _Optional[_Iterable[float]] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., dz: _Optional[float] = ..., theta: _Optional[float] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., within_tolerance: _Optional[bool] = ..., units: _Optional[str] = ...) -> None: ...
+    readings: int
+    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., goal_instance: _Optional[int] = ..., pick: _Optional[_Union[Pose, _Mapping]] = ..., place: _Optional[_Union[Pose, _Mapping]] = ..., transform: _Optional[_Iterable[float]] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., dz: _Optional[float] = ..., theta: _Optional[float] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., within_tolerance: _Optional[bool] = ..., units: _Optional[str] = ..., readings: _Optional[int] = ...) -> None: ...
 
 class Unmatched(_message.Message):
     __slots__ = ("word", "instance", "side", "reason", "detail")
@@ -227,7 +247,7 @@ class Unmatched(_message.Message):
     def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., side: _Optional[str] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
 
 class Plan(_message.Message):
-    __slots__ = ("task_id", "robot_id", "timestamp", "frame_timestamp", "frame_sequence", "iteration", "objects", "unmatched", "done", "goal_image")
+    __slots__ = ("task_id", "robot_id", "timestamp", "frame_timestamp", "frame_sequence", "iteration", "objects", "unmatched", "done", "goal_image", "table")
     TASK_ID_FIELD_NUMBER: _ClassVar[int]
     ROBOT_ID_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
@@ -238,6 +258,7 @@ class Plan(_message.Message):
     UNMATCHED_FIELD_NUMBER: _ClassVar[int]
     DONE_FIELD_NUMBER: _ClassVar[int]
     GOAL_IMAGE_FIELD_NUMBER: _ClassVar[int]
+    TABLE_FIELD_NUMBER: _ClassVar[int]
     task_id: str
     robot_id: str
     timestamp: _timestamp_pb2.Timestamp
@@ -248,7 +269,8 @@ class Plan(_message.Message):
     unmatched: _containers.RepeatedCompositeFieldContainer[Unmatched]
     done: bool
     goal_image: CompressedImage
-    def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_sequence: _Optional[int] = ..., iteration: _Optional[int] = ..., objects: _Optional[_Iterable[_Union[ObjectPlan, _Mapping]]] = ..., unmatched: _Optional[_Iterable[_Union[Unmatched, _Mapping]]] = ..., done: _Optional[bool] = ..., goal_image: _Optional[_Union[CompressedImage, _Mapping]] = ...) -> None: ...
+    table: Pose
+    def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_sequence: _Optional[int] = ..., iteration: _Optional[int] = ..., objects: _Optional[_Iterable[_Union[ObjectPlan, _Mapping]]] = ..., unmatched: _Optional[_Iterable[_Union[Unmatched, _Mapping]]] = ..., done: _Optional[bool] = ..., goal_image: _Optional[_Union[CompressedImage, _Mapping]] = ..., table: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
 
 class Status(_message.Message):
     __slots__ = ("task_id", "robot_id", "timestamp", "state", "message", "progress", "final")

@@ -362,11 +362,37 @@ def test_robot_with_its_identity_is_served_by_a_site_router(orchestrator, tmp_pa
 
 def test_sim_robot_command_runs_a_task_to_its_end(orchestrator, router, capsys):
     args = argparse.Namespace(id="cli", connect=router.endpoint, prompt=PROMPT, mode="3dof", seed=1, size=SIZE,
-                              frame=None, rate=4.0, timeout=120.0, identity=None)
+                              frame=None, rate=4.0, timeout=120.0, identity=None, policy="named", no_report=False)
     with bridge(orchestrator, router):
         assert run_sim_robot(args) == 0
     out = capsys.readouterr().out
     assert "cli: task cli-task sent" in out and "cli: plan 0" in out and "cli: INCOMPLETE" in out
+
+
+@pytest.mark.parametrize("says", ["nothing", "everything"])
+def test_plans_keep_ids_and_average_what_the_robot_says_it_did_not_move(orchestrator, router, says):
+    """A robot whose arm does nothing sends the same frame look after look. Saying it moved nothing, each
+    object's readings are averaged over the looks (1, 2, 3); saying it moved everything, none are. Either
+    way the plans keep every real instance's number: the bridge carries the track and the robot's word."""
+
+    class Still(SimRobot):
+        def _execute(self, plan: pb.Plan) -> None:
+            moved = [(o.word, o.instance) for o in plan.objects] if says == "everything" else []
+            self._executed = convert.executed(plan.iteration, moved)
+
+    with bridge(orchestrator, router, max_iterations=2):
+        sim = Still(f"still-{says}", connect=router.endpoint, prompt=PROMPT, seed=4, rate_hz=4.0, size=SIZE)
+        res = sim.run(180)
+    assert res.final_state == "INCOMPLETE", res.statuses
+    assert [p.iteration for p in res.plans] == [0, 1, 2]
+
+    def ids(plan: pb.Plan) -> set[tuple[str, int]]:
+        return {(o.word, o.instance) for o in plan.objects} | {
+            (u.word, u.instance) for u in plan.unmatched if u.side == "real" and u.instance >= 0}
+
+    assert res.plans[0].objects and ids(res.plans[0]) == ids(res.plans[1]) == ids(res.plans[2])
+    for k, plan in enumerate(res.plans):
+        assert {o.readings for o in plan.objects} == ({k + 1} if says == "nothing" else {1})
 
 
 @pytest.mark.parametrize(("mode", "frame"), [("3dof", (100, 100)), ("6dof", (1280, 720))])  # 848x480: test_frames

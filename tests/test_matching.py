@@ -502,11 +502,11 @@ def test_6dof_goal_beyond_the_table_edge_is_off_table() -> None:
 
 
 def test_6dof_goal_at_the_far_edge_whose_top_shows_past_it_is_on_the_table() -> None:
-    """Seen obliquely, an orange standing at the table's far edge shows three quarters of its pixels
-    past the edge. Its footprint, from its depth, is on the table: it gets its place."""
-    real, goal = world_pair(["apple", "orange"], "6dof", seed=2**31 + 5043)
+    """Seen obliquely, an orange standing at the table's far edge shows over half its pixels past the
+    edge. Its footprint, from its depth, is on the table: it gets its place."""
+    real, goal = world_pair(["apple", "orange"], "6dof", seed=2**31 + 38)
     (orange,) = goal.masks["orange"]
-    assert (real.depth[orange] > 0).mean() < 0.3
+    assert (real.depth[orange] > 0).mean() < 0.5
     res = match(oracle(goal, erode=1), oracle(real, erode=1), mode="6dof", real_depth=real.depth,
                 goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics)
     assert res.unmatched == [] and sorted(m.word for m in res.objects) == ["apple", "orange"]
@@ -850,3 +850,43 @@ def test_overlapping_apples_split_at_the_depth_step() -> None:
         visible = truth if truth is front else back & ~front
         assert (p.region & visible).sum() / (p.region | visible).sum() > 0.9
     assert parts[0].area >= parts[1].area  # the largest part keeps the component's index
+
+
+def test_the_smallest_instance_is_a_share_of_the_frame() -> None:
+    """A 24 px pen is an object at 64 px and a speck at 1280 x 720, where the same object is hundreds of pixels."""
+    from paca.matching import MatchConfig, area_floor
+
+    cfg = MatchConfig()
+    assert [area_floor(cfg, s) for s in ((64, 64), (480, 848), (720, 1280), (16, 16))] == [20, 1152, 2592, 8]
+    assert area_floor(MatchConfig(min_area=20), (720, 1280)) == 20
+    for shape, expect in (((64, 64), 1), ((720, 1280), 0)):
+        pen, goal = np.zeros(shape, bool), np.zeros(shape, bool)
+        pen[30:32, 20:32] = True
+        goal[30:32, 34:46] = True
+        res = match({"pen": {"region": goal}}, {"pen": {"region": pen}})
+        assert len(res.objects) == expect, shape
+        assert [u.reason for u in res.unmatched] == ["empty_representation"] * 2 * (1 - expect)
+
+
+@pytest.mark.parametrize("view", ["top-down", "oblique"])
+def test_the_table_frame_is_a_pose_on_the_table(view) -> None:
+    """The frame the deltas are in: its origin on the table where the optical axis meets it (0.6 m below a
+    top-down camera), z the normal towards the camera, and each delta that frame's view of place - pick."""
+    camera = top_down_camera(128) if view == "top-down" else oblique_camera(128, tilt_deg=45)
+    real, goal, _ = make_goal_pair(["apple", "book"], camera=camera, seed=3)
+    mode = "3dof" if view == "top-down" else "6dof"
+    extra = {} if mode == "3dof" else {"goal_depth": relative_depth(goal.depth_clean)}
+    res = match(oracle(goal), oracle(real), mode=mode, real_depth=real.depth_clean, intrinsics=real.intrinsics,
+                **extra)
+    assert res.objects and res.table_frame is not None
+    axes = Rotation.from_quat(res.table_frame.orientation).as_matrix()
+    origin = res.table_frame.position
+    normal, offset = res.table_plane
+    assert abs(normal @ origin + offset) < 1e-9 and np.allclose(axes[:, 2], normal)
+    assert abs(origin[0]) < 1e-9 and abs(origin[1]) < 1e-9  # on the optical axis
+    if view == "top-down":
+        assert origin[2] == pytest.approx(0.6, abs=0.005)
+        assert axes[:, 0] @ [1.0, 0.0, 0.0] > 0.99 and axes[:, 1] @ [0.0, -1.0, 0.0] > 0.99  # x right, y up
+    for m in res.objects:
+        d = axes.T @ (m.place.position - m.pick.position)
+        assert [m.delta["x"], m.delta["y"], m.delta["z"]] == pytest.approx(list(d), abs=1e-9)

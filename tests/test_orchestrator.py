@@ -71,10 +71,34 @@ def test_plan_then_reobserve_against_the_kept_goal(orch, mode, caplog):
     for service in ("generator", "attention", "matcher"):
         assert any(service in m and f"request_id=task-{mode}" in m for m in caplog.messages), service
 
-    again = httpx.post(orch + "/v1/rearrange", json=body | dict(goal=goal), timeout=120)
+    track = plan["track"]
+    assert track["looks"] == 1
+    real_ids = {(o["word"], o["instance"]) for o in plan["objects"]} | {
+        (u["word"], u["instance"]) for u in plan["unmatched"] if u["side"] == "real" and u["instance"] is not None}
+    assert {(t["word"], t["id"]) for t in track["objects"]} == real_ids
+
+    # The same frame again, the robot having moved nothing: the same objects under the same ids, their
+    # readings averaged over the two looks.
+    again = httpx.post(orch + "/v1/rearrange", json=body | dict(goal=goal, track=track, moved=[]), timeout=120)
     assert again.status_code == 200, again.text
-    assert "generate" not in again.json()["timings"] and "invert" in again.json()["timings"]
-    assert again.json()["goal"] == goal  # kept, not regenerated
+    second = again.json()
+    assert "generate" not in second["timings"] and "invert" in second["timings"]
+    assert second["goal"] == goal  # kept, not regenerated
+    assert second["track"]["looks"] == 2
+    first_by_id = {(o["word"], o["instance"]): o for o in plan["objects"]}
+    assert {(o["word"], o["instance"]) for o in second["objects"]} == set(first_by_id)
+    for o in second["objects"]:
+        assert o["readings"] == 2
+        assert np.allclose(o["pick"]["position"], first_by_id[o["word"], o["instance"]]["pick"]["position"], atol=1e-6)
+
+    # Refused: a track without its goal, a move of an instance the track does not hold, moves without a track.
+    for extra, loc in ((dict(track=track), ["track"]),
+                       (dict(goal=goal, track=track, moved=[dict(word="apple", instance=9)]), ["moved", 0]),
+                       (dict(goal=goal, moved=[]), ["moved"]),
+                       (dict(goal=goal, track=dict(track, looks=0)), ["track", "looks"])):
+        r = httpx.post(orch + "/v1/rearrange", json=body | extra, timeout=60)
+        assert r.status_code == 422, r.text
+        assert r.json()["detail"][0]["loc"][1:] == loc, r.json()
 
 
 def turned_jpeg(w: int, h: int) -> str:

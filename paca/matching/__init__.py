@@ -13,7 +13,7 @@ from paca.matching.instances import (
     split_instances,
     split_merged,
 )
-from paca.matching.match import MatchConfig, match, parse_intrinsics
+from paca.matching.match import MatchConfig, area_floor, match, parse_intrinsics
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
 from paca.matching.spatial import (
@@ -29,6 +29,8 @@ from paca.matching.spatial import (
     register,
     rotation_about,
 )
+from paca.matching.tolerance import Tolerance, within_tolerance
+from paca.matching.track import TrackConfig, Tracks, check_moved, check_words, follow
 from paca.matching.types import (
     DEPTH_MISSING,
     DEPTH_UNALIGNED,
@@ -38,6 +40,7 @@ from paca.matching.types import (
     OFF_TABLE,
     REASONS,
     SHARED_PICK,
+    SPLIT_INSTANCE,
     TOO_MANY_INSTANCES,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
@@ -58,6 +61,7 @@ __all__ = [
     "OFF_TABLE",
     "REASONS",
     "SHARED_PICK",
+    "SPLIT_INSTANCE",
     "TOO_MANY_INSTANCES",
     "WORD_NOT_IN_GOAL",
     "WORD_NOT_IN_REAL",
@@ -72,18 +76,25 @@ __all__ = [
     "Pose",
     "SpatialFit",
     "TablePlane",
+    "Tolerance",
+    "TrackConfig",
+    "Tracks",
     "Unmatched",
     "align_depth",
     "angle_about",
+    "area_floor",
     "assign",
     "backproject",
     "boundary_points",
     "capped_instances",
+    "check_moved",
+    "check_words",
     "depth_pieces",
     "describe",
     "descriptor_cost",
     "fit_planar",
     "fit_table_plane",
+    "follow",
     "footprint",
     "grasp_frame",
     "icp_2d",
@@ -100,4 +111,5 @@ __all__ = [
     "rotation_about",
     "split_instances",
     "split_merged",
+    "within_tolerance",
 ]

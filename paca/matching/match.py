@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,8 +17,10 @@ from paca.matching import types as reasons
 from paca.matching.assign import assign
 from paca.matching.instances import Instance, capped_instances, principal_axes, split_merged
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
-from paca.matching.poses import grasp_frame, quaternion_from_matrix
+from paca.matching.poses import PIXEL_TABLE, grasp_frame, quaternion_from_matrix, table_delta
 from paca.matching.symmetry import NONE, fold_turn, pair_symmetry
+from paca.matching.tolerance import Tolerance
+from paca.matching.track import TrackConfig, Tracks, follow
 from paca.matching.types import DepthAlignment, Intrinsics, MatchResult, ObjectMatch, Pose, Unmatched
 
 
@@ -26,7 +28,13 @@ from paca.matching.types import DepthAlignment, Intrinsics, MatchResult, ObjectM
 class MatchConfig:
     """Tunables of the matcher; the defaults suit 128-512 px images of a table seen from ~0.3-1 m."""
 
-    min_area: int = 20
+    # Components smaller than min_area_share of the frame's short side squared are attention specks, not
+    # objects (20 px at 64 px, 1152 px at 848x480, 2592 px at 1280x720), never fewer than min_area_floor;
+    # min_area, when set, is a fixed floor in pixels instead. At 64 px a 12 px floor let the toy model's
+    # pen attention spilling onto a book count as a second pen.
+    min_area: int | None = None
+    min_area_share: float = 0.005
+    min_area_floor: int = 8
     # Components of one word past this many (the smallest) are reported too_many_instances, not matched:
     # each kept one costs a fit, and a few KB of PNG can draw thousands.
     max_instances_per_word: int | None = MAX_INSTANCES_PER_WORD
@@ -55,6 +63,14 @@ class MatchConfig:
     support_share: float = 0.5
     support_drop: float = 0.03
     seed: int = 0
+    track: TrackConfig = TrackConfig()
+
+
+def area_floor(cfg: MatchConfig, shape: tuple[int, int]) -> int:
+    """The smallest component, in pixels, that counts as an instance in a frame of `shape` (see MatchConfig)."""
+    if cfg.min_area is not None:
+        return cfg.min_area
+    return max(cfg.min_area_floor, round(cfg.min_area_share * min(shape) ** 2))
 
 
 def parse_intrinsics(value: Any, field: str = "intrinsics") -> Intrinsics:
@@ -199,16 +215,6 @@ def _planar_to_metric(fit: PlanarFit, inst: Instance, geo: _Geometry, points: np
     return geo.plane.to_camera(t_tab)
 
 
-def _delta(
-    transform: np.ndarray, pick: np.ndarray, place: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None
-) -> dict[str, float]:
-    theta = spatial.angle_about(transform[:3, :3], normal)
-    d = place - pick
-    if rot_table is not None:
-        d = rot_table @ d
-    return {"x": float(d[0]), "y": float(d[1]), "z": float(d[2]), "theta": float(theta)}
-
-
 def match(
     goal: Mapping[str, Mapping[str, np.ndarray]],
     real: Mapping[str, Mapping[str, np.ndarray]],
@@ -219,6 +225,9 @@ def match(
     intrinsics: Any = None,
     goal_depth_kind: str = "relative",
     config: MatchConfig | None = None,
+    track: Tracks | None = None,
+    moved: Collection[tuple[str, int]] | None = None,
+    tolerance: Tolerance = Tolerance(),
 ) -> MatchResult:
     """Pair each word's goal and real instances and return pick/place poses for the robot.
 
@@ -228,6 +237,10 @@ def match(
     intrinsics: the goal depth (relative, e.g. Marigold; or metric) is aligned to the real one on the
     table, both instances are lifted to point clouds and registered by ICP under a turn about the
     table normal. Bad input raises paca.errors.InputError naming the field.
+
+    `track` is the previous look's `result.track` when re-observing a task (with `moved`, the (word,
+    instance) pairs the robot says it moved since): real instances keep their ids, pieces split off an
+    instance in place are reported, and still objects' readings are averaged (paca.matching.track).
     """
     cfg = config or MatchConfig()
     check_mode(mode)
@@ -239,6 +252,7 @@ def match(
     if not reps_r and not reps_g:
         raise InputError("real.objects", "no object representations on either side")
     hw = shape[0]
+    min_area = area_floor(cfg, hw)
 
     k = None if intrinsics is None else parse_intrinsics(intrinsics)
     depth_r = None if real_depth is None else _depth(real_depth, "real.depth", hw, metric=True)
@@ -260,10 +274,10 @@ def match(
     capped: list[Unmatched] = []
     for side, reps, insts in (("real", reps_r, inst_r), ("goal", reps_g, inst_g)):
         for w, (r, c) in reps.items():
-            insts[w], past = capped_instances(w, r, c, cfg.min_area, cfg.max_instances_per_word)
+            insts[w], past = capped_instances(w, r, c, min_area, cfg.max_instances_per_word)
             if past:  # one entry for all of them: thousands of entries would be the amplification again
                 capped.append(Unmatched(w, side, None, reasons.TOO_MANY_INSTANCES, (
-                    f"{len(past)} of its {len(insts[w]) + len(past)} components of at least {cfg.min_area} px "
+                    f"{len(past)} of its {len(insts[w]) + len(past)} components of at least {min_area} px "
                     f"({min(past)}-{max(past)} px) are past the cap of {cfg.max_instances_per_word} per word: "
                     "the largest are matched")))
 
@@ -280,6 +294,8 @@ def match(
     if depth_r is not None and k is not None:
         geo = _Geometry(k, depth_r, table, cfg)
         result.table_plane = (geo.plane.normal.copy(), geo.plane.offset)
+        origin, axes = geo.plane.pose()
+        result.table_frame = Pose(origin, quaternion_from_matrix(axes))
     aligned_goal = None
     if mode == "6dof":
         assert depth_g is not None and depth_r is not None
@@ -308,6 +324,7 @@ def match(
                      "the goal is not seen from the real camera")
         if unfit:
             result.unmatched = [Unmatched(w, "real", None, reasons.DEPTH_UNALIGNED, unfit) for w in reps_r]
+            result.track = follow(result, track, moved, tolerance, cfg.track)
             return result
         aligned_goal = alignment.scale * depth_g + alignment.shift
 
@@ -316,9 +333,9 @@ def match(
     for word in set(inst_r) & set(inst_g):
         rs, gs = inst_r[word], inst_g[word]
         if len(rs) < len(gs):
-            inst_r[word] = split_merged(rs, len(gs), depth_r, cfg.min_area, cfg.split_jump)
+            inst_r[word] = split_merged(rs, len(gs), depth_r, min_area, cfg.split_jump)
         elif len(gs) < len(rs):
-            inst_g[word] = split_merged(gs, len(rs), aligned_goal, cfg.min_area, cfg.split_jump)
+            inst_g[word] = split_merged(gs, len(rs), aligned_goal, min_area, cfg.split_jump)
     result.instances = {"real": inst_r, "goal": inst_g}
 
     if mode == "6dof":
@@ -343,7 +360,7 @@ def match(
         for side, insts in (("real", rs), ("goal", gs)):
             if not insts:
                 result.unmatched.append(Unmatched(word, side, None, reasons.EMPTY_REPRESENTATION,
-                                                  f"no region component of at least {cfg.min_area} px"))
+                                                  f"no region component of at least {min_area} px"))
         # Goal instances where the real table is not are no place to send an object: pair the rest first.
         held = {g.index: 1.0 if geo is None else geo.support(g, aligned_goal, cfg.support_drop) for g in gs}
         off = [g for g in gs if held[g.index] < cfg.support_share]
@@ -374,6 +391,7 @@ def match(
                 result.objects.append(m)
     result.unmatched += capped
     _one_move_per_object(result, {(i.word, i.index): i for insts in inst_r.values() for i in insts}, cfg)
+    result.track = follow(result, track, moved, tolerance, cfg.track)
     return result
 
 
@@ -421,7 +439,7 @@ def _by_symmetry(t: np.ndarray, pick: np.ndarray, normal: np.ndarray, order: int
 
 
 def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float], t: np.ndarray, pick: np.ndarray,
-                  frame: np.ndarray, normal: np.ndarray, rot_table: np.ndarray | None, units: str,
+                  frame: np.ndarray, normal: np.ndarray, rot_table: np.ndarray, units: str,
                   symmetry: int) -> ObjectMatch:
     """Pick at `pick` with the grasp `frame`; the place is T x pick, the grasp turned with the object.
 
@@ -436,7 +454,7 @@ def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float
         pick=Pose(pick, quaternion_from_matrix(frame)),
         place=Pose(place, quaternion_from_matrix(t[:3, :3] @ frame)),
         transform=t,
-        delta=_delta(t, pick, place, normal, rot_table),
+        delta=table_delta(t, pick, place, normal, rot_table),
         fitness=fit[0],
         rmse=fit[1],
         cost=cost,
@@ -471,7 +489,7 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
         pick = np.array([r.centroid[0], r.centroid[1], 0.0])
         normal = np.array([0.0, 0.0, -1.0])
         frame = grasp_frame(normal, np.array([axis_img[0], axis_img[1], 0.0]))
-        return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal, None, "px", order)
+        return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal, PIXEL_TABLE, "px", order)
     pts = spatial.lift_mask(r.mask, geo.depth, geo.k, r.origin)
     if len(pts) < 3:
         pts = spatial.ray_plane(r.pixels[:, 0], r.pixels[:, 1], geo.k, geo.plane.normal, geo.plane.offset)

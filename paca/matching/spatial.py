@@ -181,6 +181,18 @@ class TablePlane:
         e1, e2 = self.basis()
         return np.stack([e1, e2, self.normal])
 
+    def origin(self) -> np.ndarray:
+        """The table frame's origin: where the camera's optical axis meets the plane (seen from above or
+        obliquely), or the camera's foot on the plane if the axis runs nearly parallel to it."""
+        n, d = self.normal, self.offset
+        if abs(n[2]) > 0.1:
+            return np.array([0.0, 0.0, -d / n[2]])
+        return -d * n
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The table frame in the camera frame: its origin and the 3x3 whose columns are its axes."""
+        return self.origin(), self.table_from_camera_rotation().T
+
     def to_table(self, transform: np.ndarray) -> np.ndarray:
         """A camera-frame 4x4 motion in table axes (e1, e2, n): a turn about the normal is a turn about z."""
         rot = self.table_from_camera_rotation()

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from paca.matching.instances import Instance
+
+if TYPE_CHECKING:
+    from paca.matching.track import Tracks
 
 NO_GOAL_INSTANCE = "no_goal_instance"
 NO_REAL_INSTANCE = "no_real_instance"
@@ -19,6 +23,7 @@ WORD_NOT_IN_REAL = "word_not_in_real"
 OFF_TABLE = "off_table"  # the goal puts the object where the real view shows nothing to rest it on
 SHARED_PICK = "shared_pick"  # its pick is another entry's object: that entry moves it
 TOO_MANY_INSTANCES = "too_many_instances"  # components of a word past MatchConfig.max_instances_per_word
+SPLIT_INSTANCE = "split_instance"  # a re-observation's new piece of a region next to its word's instance in place
 REASONS: tuple[str, ...] = (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -30,6 +35,7 @@ REASONS: tuple[str, ...] = (
     OFF_TABLE,
     SHARED_PICK,
     TOO_MANY_INSTANCES,
+    SPLIT_INSTANCE,
 )
 
 
@@ -62,13 +68,17 @@ class ObjectMatch:
     `transform` maps real points to goal points (camera frame, metres; in 3-DoF pixel mode it acts on
     [u, v, 0, 1]). `delta` is the pick point's displacement in the table frame (x along the camera's x
     projected on the table, z along the table normal towards the camera) and `theta` the turn about
-    that normal, counter-clockwise seen from the camera side. `rmse` is in the fit's space: pixels for
-    3-DoF, metres for 6-DoF; `fitness` is the share of real points with a goal point within tolerance.
+    that normal, counter-clockwise seen from the camera side: right-handed (in pixel mode x is du and
+    y is -dv, up the image, z towards the camera, as a top-down camera's metric frame). `rmse` is in
+    the fit's space: pixels for 3-DoF, metres for 6-DoF; `fitness` is the share of real points with a
+    goal point within tolerance.
     `pick_pixel` and `place_pixel` are the real and goal instance centroids [u, v], for drawing.
     `pick` is above the real footprint's centre at the object's top (with depth; the outline's centroid
     in pixels), its x axis along the footprint's principal axis; `place` is T x pick.
     `symmetry` is the pair's measured rotational symmetry order (paca.matching.symmetry): 0 round, no
     turn to make (theta 0); 2 twofold, theta the smaller of a turn and its half-turn twin; 1 none.
+    `readings` is how many looks of a task the move averages (paca.matching.track): more than one while
+    the object stood still between them.
     """
 
     word: str
@@ -85,6 +95,7 @@ class ObjectMatch:
     pick_pixel: tuple[float, float] = (0.0, 0.0)
     place_pixel: tuple[float, float] = (0.0, 0.0)
     symmetry: int = 1
+    readings: int = 1
 
     def to_dict(self) -> dict:
         """JSON-ready view."""
@@ -103,6 +114,7 @@ class ObjectMatch:
             "pick_pixel": [float(v) for v in self.pick_pixel],
             "place_pixel": [float(v) for v in self.place_pixel],
             "symmetry": int(self.symmetry),
+            "readings": int(self.readings),
         }
 
 
@@ -143,10 +155,12 @@ class DepthAlignment:
 class MatchResult:
     """Everything the matcher found: matched objects, unmatched instances, and (6-DoF) the depth fit.
 
-    `instances[side][word][i]` is instance i ("real" or "goal"), what the indices in `objects` and
+    `instances[side][word]` are the instances ("real" or "goal"), whose `index` is what `objects` and
     `unmatched` refer to: split_instances' components (at most max_instances_per_word), except where
-    touching objects were split because the other side had more instances of the word;
-    `instance_regions` has their masks on the whole frame. Neither is in to_dict.
+    touching objects were split because the other side had more instances of the word; real ones are
+    renumbered by the task's track when one is given (paca.matching.track). `instance_regions` has
+    their masks on the whole frame, in the same order. Neither is in to_dict; `track` is what the
+    next look of the task takes.
     """
 
     mode: str
@@ -154,7 +168,9 @@ class MatchResult:
     unmatched: list[Unmatched] = field(default_factory=list)
     depth_alignment: DepthAlignment | None = None
     table_plane: tuple[np.ndarray, float] | None = None
+    table_frame: Pose | None = None  # the frame of the deltas (docs/robots.md), with depth
     instances: dict[str, dict[str, list[Instance]]] = field(default_factory=dict)
+    track: Tracks | None = None
 
     @cached_property
     def instance_regions(self) -> dict[str, dict[str, list[np.ndarray]]]:

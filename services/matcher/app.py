@@ -10,7 +10,8 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
 from paca.matching import MatchConfig, match
-from proto.http import MatchRequest, MatchResponse, decode_match, match_response
+from paca.matching import Tolerance as LibTolerance
+from proto.http import MatchRequest, MatchResponse, decode_match, decode_track, match_response
 from services.common.app import Metrics, install
 from services.common.engine import DeadlineExceeded
 from services.common.timeouts import caller_timeout
@@ -38,12 +39,13 @@ ConfigDep = Annotated[MatchConfig, Depends(get_config)]
 
 def _match(req: MatchRequest, config: MatchConfig) -> MatchResponse:
     t0 = time.perf_counter()
+    track, moved = decode_track(req.track, req.moved, req.objects)
     real, goal, real_depth, goal_depth = decode_match(req)
     t1 = time.perf_counter()
     k = req.intrinsics
     result = match(goal, real, mode=req.mode, real_depth=real_depth, goal_depth=goal_depth,
                    intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind,
-                   config=config)
+                   config=config, track=track, moved=moved, tolerance=LibTolerance(**req.tolerance.model_dump()))
     return match_response(result, {"decode": t1 - t0, "match": time.perf_counter() - t1})
 
 

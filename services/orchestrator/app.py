@@ -38,6 +38,7 @@ from proto.http import (
     RearrangeResponse,
     RepresentationIn,
     UnmatchedOut,
+    decode_track,
 )
 from proto.http import Goal as GoalHandle
 from services.common.app import Metrics, field_errors, install, unless_disconnected
@@ -106,6 +107,9 @@ def _validate_frame(req: RearrangeRequest, mode: str) -> tuple[int, int]:
             raise InputError("frame.intrinsics", "is required for mode '6dof'")
     if req.frame.depth is not None and req.frame.intrinsics is None:
         raise InputError("frame.intrinsics", "is required to use frame.depth")
+    if req.track is not None and req.goal is None:
+        raise InputError("track", "is for re-observing a kept goal: send it with `goal`")
+    decode_track(req.track, req.moved, req.goal.objects if req.goal else None)
     return h, w
 
 
@@ -172,7 +176,8 @@ async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> Rearr
         """The matcher's plan; or None, its refusal of the representations as unmatched objects, and why."""
         match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics, objects=objects,
                                  real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
-                                 goal=GoalSide(objects=g.representations, depth=g.depth, depth_kind="relative"))
+                                 goal=GoalSide(objects=g.representations, depth=g.depth, depth_kind="relative"),
+                                 track=req.track, moved=req.moved, tolerance=req.tolerance)
         try:
             m = await timed("match", clients.matcher.match(match_req, rid))
         except DependencyRejected as exc:
@@ -219,16 +224,18 @@ async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> Rearr
     if m is None:
         timings["total"] = time.perf_counter() - t0
         return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal, goals_generated=goals,
+                                 track=req.track,
                                  real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
                                  psnr=inv.psnr, framing=inv.framing, timings=timings,
                                  warnings=[*warnings, f"matcher refused the representations: {refusal}"])
-    plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol))
+    plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol, o.symmetry))
              for o in m.objects]
     timings["total"] = time.perf_counter() - t0
     done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
     return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal, goals_generated=goals,
                              real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
-                             psnr=inv.psnr, depth_alignment=m.depth_alignment, framing=inv.framing,
+                             psnr=inv.psnr, depth_alignment=m.depth_alignment, table_frame=m.table_frame,
+                             track=m.track, framing=inv.framing,
                              timings=timings, warnings=warnings)
 
 

@@ -24,7 +24,7 @@ from pydantic import ValidationError
 from paca.errors import InputError
 from proto import convert
 from proto import paca_pb2 as pb
-from proto.http import Goal, RearrangeResponse
+from proto.http import Goal, RearrangeResponse, Track
 from services.common.app import Metrics, describe_detail, response_detail
 from services.common.timeouts import TIMEOUT_HEADER, margin
 from services.robot_bridge.settings import BridgeSettings
@@ -403,6 +403,7 @@ class Bridge:
     async def _run(self, robot: Robot, task: pb.Task) -> None:
         s = self.settings
         goal: Goal | None = None
+        track: Track | None = None
         answered = 0  # frames up to this number were sent before the last plan
         iteration = 0
         waiting = "waiting for a frame" if robot.frame is None else "starting on the latest frame"
@@ -419,7 +420,8 @@ class Bridge:
                                  "waiting for the next frame", final=False)
                     continue
                 body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps,
-                                                 goal_attempts=s.goal_attempts)
+                                                 goal_attempts=s.goal_attempts, track=track,
+                                                 moved=convert.executed_moves(frame, iteration - 1, track))
                 resp = await self._call(robot, task, body.model_dump_json(exclude_none=True), iteration, frame)
                 plan = convert.plan_from_response(resp, task_id=task.task_id, robot_id=robot.id, frame=frame,
                                                   iteration=iteration)
@@ -431,7 +433,7 @@ class Bridge:
                 reachable = self.link_up_since is not None and robot.present is not False
                 robot.unsent_plan = None if reachable else data
                 self.metrics.plans.labels(self._label(robot.id)).inc()
-                goal = resp.goal
+                goal, track = resp.goal, resp.track
                 moves = sum(1 for o in resp.objects if not o.within_tolerance)
                 summary = f"plan {iteration}: {moves} to move, {len(resp.objects) - moves} in place, " \
                           f"{len(resp.unmatched)} unmatched"

@@ -1,0 +1,365 @@
+"""Following real instances across the looks of one task: stable ids, split-off pieces, still readings averaged.
+
+A robot re-observes its table after each plan, and each look is matched afresh: the matcher numbers a
+word's components in image order, so without a track `apple#1` of one plan can be `apple#0` of the next,
+a robot cannot follow an object across plans, and nothing tells a piece of attention split off an apple
+from an apple not seen before. The track is what carries from one look to the next (the client sends
+back what the last plan returned, as it does the goal):
+
+- **Ids.** Each real instance is paired with the previous look's instances of its word by where it was
+  or, for one its plan said to move, where that plan put it (its goal instance); it keeps that id, and
+  a new one gets the next id the word has not used.
+- **Splits.** An instance first seen in a re-observation, next to one of its word that is in place, is
+  a piece of that one's region (attention splitting it), not an object to move: `split_instance`,
+  which does not keep the task from done.
+- **Still objects.** While an object is not moved (the robot says so; or, without its word, the plan
+  had it in place or its reading moved less than the tolerance), its readings are one object's: the
+  pick, the place and the turn are averaged over the looks since it last moved, so a noisy reading
+  does not send it back and forth. A reading far from the average means it was moved after all.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Collection, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation
+
+from paca.errors import InputError
+from paca.matching import types as reasons
+from paca.matching.instances import Instance
+from paca.matching.poses import PIXEL_NORMAL, PIXEL_TABLE, quaternion_from_matrix, table_delta, turn_and_shift
+from paca.matching.spatial import TablePlane
+from paca.matching.symmetry import CONTINUOUS, NONE, ORDERS
+from paca.matching.tolerance import Tolerance, within_tolerance
+from paca.matching.types import MatchResult, ObjectMatch, Pose, Unmatched
+
+MAX_TRACKS = 256  # a track is a few numbers per object; more than this is no table
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """How far an instance may be from where its track expects it, and how long readings are averaged."""
+
+    gate: float = 0.15  # share of the frame's diagonal an instance may lie from its track's expected place
+    split_gap: float = 0.05  # share of the frame's short side: a new instance this close to one in place is a split
+    min_split_gap_px: float = 2.0
+    max_readings: int = 8  # readings averaged at most (older ones drop out as new ones come)
+    moved_gate: float = 4.0  # tolerances: a still object's reading this far from its average was moved after all
+    keep_unseen: int = 2  # looks a track is kept without being seen (an object occluded for a look)
+
+
+@dataclass
+class Track:
+    """One real instance as the latest look left it.
+
+    `pixel` is its region's centroid; `goal_instance` and `place_pixel` its goal instance and that
+    instance's centroid (None when unmatched); `in_place` whether the look found it within tolerance.
+    `readings` looks are averaged into `pick` and `place` (camera frame, the plan's `units`) and `turn`
+    (the mean of (cos k theta, sin k theta), k its symmetry order); `split_of` the id it split off.
+    """
+
+    word: str
+    id: int
+    pixel: tuple[float, float]
+    seen: int
+    goal_instance: int | None = None
+    place_pixel: tuple[float, float] | None = None
+    in_place: bool = False
+    split_of: int | None = None
+    readings: int = 0
+    units: str | None = None
+    symmetry: int = NONE
+    pick: tuple[float, float, float] | None = None
+    place: tuple[float, float, float] | None = None
+    turn: tuple[float, float] | None = None
+
+
+@dataclass
+class Tracks:
+    """The real instances of one task so far: `looks` looks, each instance's `Track`."""
+
+    looks: int = 0
+    objects: list[Track] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-ready view (what a client sends back with its next frame)."""
+        return {"looks": self.looks, "objects": [asdict(t) for t in self.objects]}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "track") -> Tracks:
+        """Read a track back, naming the field of anything that is not one."""
+        if not isinstance(data, Mapping):
+            raise InputError(where, f"expected an object, got {type(data).__name__}")
+        looks = data.get("looks", 0)
+        if not isinstance(looks, int) or looks < 1:
+            raise InputError(f"{where}.looks", f"must be a positive integer, got {looks!r}")
+        items = data.get("objects", [])
+        if not isinstance(items, list) or len(items) > MAX_TRACKS:
+            raise InputError(f"{where}.objects", f"expected a list of at most {MAX_TRACKS} tracks")
+        out = cls(looks=looks)
+        for i, item in enumerate(items):
+            out.objects.append(_track(item, f"{where}.objects.{i}", looks))
+        ids = [(t.word, t.id) for t in out.objects]
+        if len(set(ids)) != len(ids):
+            raise InputError(f"{where}.objects", "holds one word's id twice")
+        return out
+
+
+def _numbers(value: Any, n: int, field: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise InputError(field, f"expected {n} numbers, got {value!r}")
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"expected {n} numbers, got {value!r}") from None
+    if not all(math.isfinite(v) for v in out):
+        raise InputError(field, "contains NaN or infinity")
+    return out
+
+
+def _track(item: Any, where: str, looks: int) -> Track:
+    if not isinstance(item, Mapping):
+        raise InputError(where, f"expected an object, got {type(item).__name__}")
+    word = item.get("word")
+    if not isinstance(word, str) or not word.strip():
+        raise InputError(f"{where}.word", "must be a non-empty string")
+    ints = {}
+    for key, low, default in (("id", 0, None), ("seen", 1, None), ("goal_instance", 0, "none"),
+                              ("split_of", 0, "none"), ("readings", 0, 0), ("symmetry", 0, NONE)):
+        v = item.get(key, default)
+        if v == "none" or (v is None and default == "none"):
+            ints[key] = None
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise InputError(f"{where}.{key}", f"must be an integer >= {low}, got {v!r}")
+        ints[key] = v
+    if ints["seen"] > looks:
+        raise InputError(f"{where}.seen", f"is {ints['seen']}, after the track's {looks} looks")
+    if ints["symmetry"] not in ORDERS:
+        raise InputError(f"{where}.symmetry", f"must be one of {sorted(ORDERS)}, got {ints['symmetry']}")
+    units = item.get("units")
+    if units not in (None, "m", "px"):
+        raise InputError(f"{where}.units", f"must be 'm' or 'px', got {units!r}")
+    opt = {k: None if item.get(k) is None else _numbers(item[k], n, f"{where}.{k}")
+           for k, n in (("place_pixel", 2), ("pick", 3), ("place", 3), ("turn", 2))}
+    if ints["readings"] and (units is None or opt["pick"] is None or opt["place"] is None or opt["turn"] is None):
+        raise InputError(f"{where}.readings", "averaged readings need units, pick, place and turn")
+    return Track(word=word, pixel=_numbers(item.get("pixel"), 2, f"{where}.pixel"),  # type: ignore[arg-type]
+                 in_place=bool(item.get("in_place", False)), units=units, **ints, **opt)  # type: ignore[arg-type]
+
+
+def check_moved(moved: Any, tracks: Tracks | None, field: str = "moved") -> set[tuple[str, int]] | None:
+    """The (word, id) pairs a robot says it moved since the plan it executed; they must be that plan's."""
+    if moved is None:
+        return None
+    if tracks is None:
+        raise InputError(field, "needs the track of the plan it executed (send `track` back with it)")
+    known = {(t.word, t.id) for t in tracks.objects}
+    out = set()
+    for i, ref in enumerate(moved):
+        word, inst = (ref.get("word"), ref.get("instance")) if isinstance(ref, Mapping) else ref
+        if (word, inst) not in known:
+            raise InputError(f"{field}.{i}", f"{word}#{inst} is no instance of the track")
+        out.add((word, inst))
+    return out
+
+
+def check_words(tracks: Tracks | None, words: Collection[str], field: str = "track") -> None:
+    """A track belongs to the task's objects: a word it has not is another task's."""
+    for i, t in enumerate(tracks.objects if tracks else []):
+        if t.word not in words:
+            raise InputError(f"{field}.objects.{i}.word", f"{t.word!r} is not one of the objects {sorted(words)}")
+
+
+def _gap_px(a: Instance, b: Instance) -> float:
+    """Pixels between two regions of one frame (0 when they touch)."""
+    (av, au), (bv, bu) = a.origin, b.origin
+    v0, u0 = min(av, bv), min(au, bu)
+    v1 = max(av + a.mask.shape[0], bv + b.mask.shape[0])
+    u1 = max(au + a.mask.shape[1], bu + b.mask.shape[1])
+    free = np.ones((v1 - v0, u1 - u0), np.uint8)
+    free[bv - v0:bv - v0 + b.mask.shape[0], bu - u0:bu - u0 + b.mask.shape[1]][b.mask] = 0
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 3)
+    window = dist[av - v0:av - v0 + a.mask.shape[0], au - u0:au - u0 + a.mask.shape[1]]
+    return max(float(window[a.mask].min()) - 1.0, 0.0)
+
+
+def _pairs(insts: list[Instance], tracks: list[Track], gate: float) -> dict[int, Track]:
+    """Each instance's track: the nearest to where the track expects it, one each, within `gate` pixels."""
+    if not insts or not tracks:
+        return {}
+    cost = np.full((len(insts), len(tracks)), 1e9)
+    for i, inst in enumerate(insts):
+        for k, t in enumerate(tracks):
+            expected = [t.pixel] + ([t.place_pixel] if t.place_pixel is not None and not t.in_place else [])
+            d = min(math.dist(inst.centroid, p) for p in expected)
+            if d <= gate:
+                cost[i, k] = d
+    rows, cols = linear_sum_assignment(cost)
+    return {int(r): tracks[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e9}
+
+
+def _frame(result: MatchResult, units: str) -> tuple[np.ndarray, np.ndarray]:
+    """The table normal and the table-from-camera rotation of the result's plans."""
+    if units == "px" or result.table_plane is None:
+        return PIXEL_NORMAL, PIXEL_TABLE
+    normal, offset = result.table_plane
+    return normal, TablePlane(np.asarray(normal), float(offset), 0).table_from_camera_rotation()
+
+
+def _turn_vector(theta: float, order: int) -> np.ndarray:
+    k = 0 if order == CONTINUOUS else order
+    return np.array([math.cos(k * theta), math.sin(k * theta)])
+
+
+def _still(m: ObjectMatch, t: Track, moved: set[tuple[str, int]] | None, tol: Tolerance, cfg: TrackConfig) -> bool:
+    """Whether this reading is of the object as the track's readings saw it (not moved since)."""
+    if not t.readings or t.goal_instance != m.goal_instance or t.units != m.units or t.symmetry != m.symmetry:
+        return False
+    assert t.pick is not None and t.turn is not None
+    shift = float(np.linalg.norm(np.asarray(m.pick.position) - t.pick))
+    k = 0 if m.symmetry == CONTINUOUS else m.symmetry
+    mean_theta = math.atan2(t.turn[1], t.turn[0]) / k if k else 0.0
+    turned = abs(math.remainder(k * (m.delta.get("theta", 0.0) - mean_theta), 2 * math.pi)) / max(k, 1)
+    limit = tol.translation(m.units)
+    if shift > cfg.moved_gate * limit or math.degrees(turned) > cfg.moved_gate * tol.rotation_deg:
+        return False  # moved after all, whatever was said
+    if moved is not None:
+        return (m.word, t.id) not in moved
+    return t.in_place or (shift <= limit and math.degrees(turned) <= tol.rotation_deg)
+
+
+def _averaged(m: ObjectMatch, t: Track, cfg: TrackConfig, normal: np.ndarray, rot_table: np.ndarray) -> Track:
+    """Fold this reading into the track's average and give the entry the averaged move."""
+    assert t.pick is not None and t.place is not None and t.turn is not None
+    n = min(t.readings, cfg.max_readings - 1)
+    pick = (n * np.asarray(t.pick) + m.pick.position) / (n + 1)
+    place = (n * np.asarray(t.place) + m.place.position) / (n + 1)
+    turn = (n * np.asarray(t.turn) + _turn_vector(m.delta.get("theta", 0.0), m.symmetry)) / (n + 1)
+    k = 0 if m.symmetry == CONTINUOUS else m.symmetry
+    theta = math.atan2(turn[1], turn[0]) / k if k else 0.0
+    transform = turn_and_shift(pick, place, theta, normal)
+    grasp = Rotation.from_quat(m.pick.orientation).as_matrix()
+    m.pick = Pose(pick, m.pick.orientation)
+    m.place = Pose(place, quaternion_from_matrix(transform[:3, :3] @ grasp))
+    m.transform = transform
+    m.delta = table_delta(transform, pick, place, normal, rot_table)
+    m.delta["theta"] = float(theta) if k else 0.0
+    m.readings = n + 1
+    return Track(m.word, t.id, t.pixel, t.seen, readings=n + 1, units=m.units, symmetry=m.symmetry,
+                 pick=tuple(pick), place=tuple(place), turn=tuple(turn))
+
+
+def _reading(m: ObjectMatch, t_id: int) -> Track:
+    return Track(m.word, t_id, (0.0, 0.0), 0, readings=1, units=m.units, symmetry=m.symmetry,
+                 pick=tuple(float(v) for v in m.pick.position), place=tuple(float(v) for v in m.place.position),
+                 turn=tuple(_turn_vector(m.delta.get("theta", 0.0), m.symmetry)))
+
+
+def follow(result: MatchResult, previous: Tracks | None, moved: Collection[tuple[str, int]] | None = None,
+           tolerance: Tolerance = Tolerance(), config: TrackConfig | None = None) -> Tracks:
+    """Give `result`'s real instances their track ids, report split-off pieces, average still readings.
+
+    `result` is changed in place (ids in `objects`, `unmatched` and `instances`; averaged moves); the
+    returned track is what the next look of the same task takes as `previous`. Without one, this is the
+    task's first look: ids are the matcher's.
+    """
+    cfg = config or TrackConfig()
+    moved = None if moved is None else set(moved)
+    look = (previous.looks if previous else 0) + 1
+    insts: dict[str, list[Instance]] = result.instances.get("real", {})
+    entries: dict[tuple[str, int], ObjectMatch | Unmatched] = {(m.word, m.instance): m for m in result.objects}
+    entries |= {(u.word, u.instance): u for u in result.unmatched if u.side == "real" and u.instance is not None}
+    frame = next((i.frame for lst in insts.values() for i in lst), (1, 1))
+    gate = cfg.gate * math.hypot(*frame)
+    split_gap = max(cfg.min_split_gap_px, cfg.split_gap * min(frame))
+    old = previous.objects if previous else []
+    out = Tracks(looks=look)
+    renamed: dict[tuple[str, int], int] = {}
+    states: dict[tuple[str, int], Track] = {}  # by (word, new id)
+    fresh: list[tuple[str, int, Instance]] = []
+    for word, lst in insts.items():
+        tracks = [t for t in old if t.word == word]
+        paired = _pairs(lst, tracks, gate) if previous else {}
+        next_id = max((t.id for t in tracks), default=-1) + 1
+        for i, inst in enumerate(lst):
+            t = paired.get(i)
+            if previous is None:
+                new_id = inst.index
+            elif t is not None:
+                new_id = t.id
+            else:
+                new_id, next_id = next_id, next_id + 1
+                fresh.append((word, new_id, inst))
+            renamed[(word, inst.index)] = new_id
+            entry = entries.get((word, inst.index))
+            state = Track(word, new_id, (0.0, 0.0), look)
+            if isinstance(entry, ObjectMatch):
+                normal, rot_table = _frame(result, entry.units)
+                if t is not None and _still(entry, t, moved, tolerance, cfg):
+                    state = _averaged(entry, t, cfg, normal, rot_table)
+                else:
+                    state = _reading(entry, new_id)
+            state.pixel = (float(inst.centroid[0]), float(inst.centroid[1]))
+            state.seen = look
+            state.split_of = t.split_of if t is not None else None
+            if isinstance(entry, ObjectMatch):
+                state.goal_instance = entry.goal_instance
+                state.place_pixel = tuple(entry.place_pixel)  # type: ignore[assignment]
+                state.in_place = within_tolerance(entry.delta, entry.units, tolerance, entry.symmetry)
+            states[(word, new_id)] = state
+    for inst in (i for lst in insts.values() for i in lst):
+        inst.index = renamed[(inst.word, inst.index)]
+    for m in result.objects:
+        m.instance = renamed.get((m.word, m.instance), m.instance)
+    for u in result.unmatched:
+        if u.side == "real" and u.instance is not None:
+            u.instance = renamed.get((u.word, u.instance), u.instance)
+    if previous is not None:
+        _splits(result, insts, states, fresh, old, split_gap)
+    out.objects = [states[k] for k in sorted(states)]
+    # Tracks not seen in this look are kept a while: an object occluded for one look keeps its id.
+    out.objects += [t for t in old if (t.word, t.id) not in states and look - t.seen <= cfg.keep_unseen]
+    return out
+
+
+def _splits(result: MatchResult, insts: dict[str, list[Instance]], states: dict[tuple[str, int], Track],
+            fresh: list[tuple[str, int, Instance]], old: list[Track], gap: float) -> None:
+    """New instances next to one of their word in place are pieces of it; so stay those split before."""
+    was_in_place = {(t.word, t.id) for t in old if t.in_place}
+    by_id = {(i.word, i.index): i for lst in insts.values() for i in lst}
+    pieces: dict[tuple[str, int], int] = {}
+    new = {(w, n) for w, n, _ in fresh}
+    for word, new_id, inst in fresh:
+        hosts = [i for i in insts[word] if (word, i.index) not in new
+                 and (states[(word, i.index)].in_place or (word, i.index) in was_in_place)]
+        near = [(h, d) for h in hosts if (d := _gap_px(inst, h)) <= gap]
+        if near:
+            pieces[(word, new_id)] = min(near, key=lambda hd: hd[1])[0].index
+    for (word, new_id), state in states.items():
+        if state.split_of is not None and (word, state.split_of) in by_id and (word, new_id) not in pieces:
+            pieces[(word, new_id)] = state.split_of
+    if not pieces:
+        return
+    for key, host in pieces.items():
+        states[key].split_of = host
+        states[key].in_place = False
+    detail = {k: f"a piece of {k[0]}#{h}'s region, which is in place: not an object of its own"
+              for k, h in pieces.items()}
+    kept = []
+    for m in result.objects:
+        if (m.word, m.instance) in pieces:
+            result.unmatched.append(Unmatched(m.word, "real", m.instance, reasons.SPLIT_INSTANCE,
+                                              detail[(m.word, m.instance)]))
+        else:
+            kept.append(m)
+    result.objects = kept
+    for u in result.unmatched:
+        if u.side == "real" and (u.word, u.instance) in pieces and u.reason != reasons.SPLIT_INSTANCE:
+            u.reason, u.detail = reasons.SPLIT_INSTANCE, detail[(u.word, u.instance)]

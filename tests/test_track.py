@@ -1,0 +1,170 @@
+"""Following real instances across the looks of one task (paca.matching.track)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from paca.errors import InputError
+from paca.matching import SPLIT_INSTANCE, Tracks, check_moved, check_words, match
+from paca.rearrange import Tolerance, is_done, within_tolerance
+
+H = W = 64
+
+
+def _disc(cx: float, cy: float, r: float = 5.0) -> np.ndarray:
+    vv, uu = np.mgrid[:H, :W]
+    return (uu - cx) ** 2 + (vv - cy) ** 2 <= r * r
+
+
+def _bar(cx: float, cy: float, length: int = 16, width: int = 4) -> np.ndarray:
+    m = np.zeros((H, W), bool)
+    m[int(cy) - width // 2:int(cy) + width // 2, int(cx) - length // 2:int(cx) + length // 2] = True
+    return m
+
+
+def _rep(*masks: np.ndarray) -> dict:
+    region = np.any(masks, axis=0)
+    return {"region": region, "core": np.zeros_like(region)}
+
+
+def _done(res) -> bool:
+    flags = [within_tolerance(m.delta, m.units, Tolerance(), m.symmetry) for m in res.objects]
+    return is_done(flags, [u.reason for u in res.unmatched])
+
+
+def test_ids_follow_objects_the_robot_moved() -> None:
+    """Two apples swap image order when moved to their goals; each keeps its id, found where its plan put it."""
+    goal = {"apple": _rep(_disc(12, 56), _disc(52, 6))}
+    first = match(goal, {"apple": _rep(_disc(12, 12), _disc(52, 40))})
+    assert first.track is not None and first.track.looks == 1
+    placed = {m.instance: m.place_pixel for m in first.objects}
+    assert sorted(placed) == [0, 1]
+    moved = {("apple", 0), ("apple", 1)}
+    again = match(goal, {"apple": _rep(_disc(12, 56), _disc(52, 6))}, track=first.track, moved=moved)
+    for m in again.objects:
+        assert math.dist(m.pick_pixel, placed[m.instance]) < 1.0, (m.instance, m.pick_pixel, placed)
+    # Without the track the matcher numbers them in image order: the ids swap.
+    fresh = match(goal, {"apple": _rep(_disc(12, 56), _disc(52, 6))})
+    assert {m.instance: m.pick_pixel for m in fresh.objects} != {m.instance: m.pick_pixel for m in again.objects}
+    assert again.track.looks == 2 and {t.id for t in again.track.objects} == {0, 1}
+
+
+def test_a_new_instance_gets_an_unused_id_and_a_vanished_one_keeps_its_own() -> None:
+    goal = {"apple": _rep(_disc(20, 20), _disc(44, 44))}
+    first = match(goal, {"apple": _rep(_disc(20, 20), _disc(44, 44))})
+    # The first apple is hidden for a look; a third appears far from both.
+    second = match(goal, {"apple": _rep(_disc(44, 44), _disc(10, 54))}, track=first.track, moved=set())
+    ids = {round(i.centroid[0]): i.index for i in second.instances["real"]["apple"]}
+    assert ids[44] == 1 and ids[10] == 2
+    third = match(goal, {"apple": _rep(_disc(20, 20), _disc(44, 44), _disc(10, 54))}, track=second.track,
+                  moved=set())
+    ids = {round(i.centroid[0]): i.index for i in third.instances["real"]["apple"]}
+    assert ids == {20: 0, 44: 1, 10: 2}
+
+
+def test_a_piece_split_off_an_object_in_place_does_not_block_done() -> None:
+    goal = {"apple": _rep(_disc(30, 30))}
+    first = match(goal, {"apple": _rep(_disc(30, 30))})
+    assert _done(first)
+    piece = np.zeros((H, W), bool)
+    piece[26:32, 37:42] = True  # 30 px, two pixels right of the apple's edge
+    plain = match(goal, {"apple": _rep(_disc(30, 30), piece)})
+    assert not _done(plain)  # a second apple with no place in the goal
+    again = match(goal, {"apple": _rep(_disc(30, 30), piece)}, track=first.track, moved=set())
+    split = [u for u in again.unmatched if u.reason == SPLIT_INSTANCE]
+    assert [(u.word, u.instance) for u in split] == [("apple", 1)] and "apple#0" in split[0].detail
+    assert _done(again)
+    # It stays a piece while it lasts; a new one far from any apple in place is an object.
+    third = match(goal, {"apple": _rep(_disc(30, 30), piece)}, track=again.track, moved=set())
+    assert [u.reason for u in third.unmatched] == [SPLIT_INSTANCE]
+    far = match(goal, {"apple": _rep(_disc(30, 30), _disc(8, 56, 3))}, track=first.track, moved=set())
+    assert [u.reason for u in far.unmatched] == ["no_goal_instance"]
+
+
+def test_a_new_piece_next_to_an_object_not_in_place_is_not_a_split() -> None:
+    goal = {"apple": _rep(_disc(44, 30))}
+    first = match(goal, {"apple": _rep(_disc(20, 30))})
+    assert not _done(first)
+    piece = np.zeros((H, W), bool)
+    piece[26:32, 27:32] = True
+    again = match(goal, {"apple": _rep(_disc(20, 30), piece)}, track=first.track, moved=set())
+    assert SPLIT_INSTANCE not in [u.reason for u in again.unmatched]
+
+
+@pytest.mark.parametrize("moved", [set(), None])
+def test_readings_of_a_still_object_are_averaged(moved) -> None:
+    """A bar read 2 px to either side of where it stands, look after look: its move is the readings' mean."""
+    goal = {"pen": _rep(_bar(40, 32))}
+    raw, looks, track = [], [], None
+    for offset in (2, -2, 2, -2):  # the readings alternate; the robot says it moved nothing
+        single = match(goal, {"pen": _rep(_bar(20 + offset, 32))})
+        raw.append(single.objects[0].delta["x"])
+        res = match(goal, {"pen": _rep(_bar(20 + offset, 32))}, track=track,
+                    moved=moved if track is not None else None)
+        track = res.track
+        looks.append(res.objects[0])
+    assert [m.readings for m in looks] == [1, 2, 3, 4]
+    for n, m in enumerate(looks, start=1):
+        assert m.delta["x"] == pytest.approx(np.mean(raw[:n]), abs=1e-9)
+        assert m.delta["y"] == pytest.approx(0.0, abs=1e-9)
+        # The averaged transform still takes the pick to the place.
+        moved_pick = m.transform @ np.append(m.pick.position, 1.0)
+        assert np.allclose(moved_pick[:3], m.place.position, atol=1e-9)
+    assert looks[-1].delta["x"] == pytest.approx(20.0, abs=0.5)
+    assert abs(raw[0] - raw[1]) > 3.0
+
+
+def test_a_moved_object_starts_its_readings_again() -> None:
+    goal = {"pen": _rep(_bar(40, 32))}
+    first = match(goal, {"pen": _rep(_bar(20, 32))})
+    said = match(goal, {"pen": _rep(_bar(21, 32))}, track=first.track, moved={("pen", 0)})
+    assert said.objects[0].readings == 1
+    # Said still, but read 32 px away (past 4 tolerances): it was moved after all (someone else did it).
+    jumped = match(goal, {"pen": _rep(_bar(52, 32))}, track=first.track, moved=set())
+    assert jumped.objects[0].readings == 1 and jumped.objects[0].delta["x"] == pytest.approx(-12.0, abs=0.5)
+    # No word from the robot: the plan had it to move, and it read 20 px away: moved.
+    unknown = match(goal, {"pen": _rep(_bar(41, 32))}, track=first.track)
+    assert unknown.objects[0].readings == 1
+
+
+def test_pixel_deltas_are_right_handed() -> None:
+    """x right, y up the image, theta counter-clockwise as the camera sees it (about the normal towards it)."""
+    goal = {"pen": _rep(_bar(40, 20))}
+    m = match(goal, {"pen": _rep(_bar(20, 40))}).objects[0]
+    assert m.delta["x"] == pytest.approx(20.0, abs=0.5)
+    assert m.delta["y"] == pytest.approx(20.0, abs=0.5)  # the goal is 20 px up the image
+    up = np.zeros((H, W), bool)
+    up[24:40, 30:34] = True  # the bar stood up: a quarter turn
+    turned = match({"pen": _rep(up)}, {"pen": _rep(_bar(32, 32))}).objects[0]
+    assert abs(abs(turned.delta["theta"]) - math.pi / 2) < 0.1
+
+
+def test_tracks_read_back_and_refuse_what_is_not_one() -> None:
+    res = match({"apple": _rep(_disc(30, 30))}, {"apple": _rep(_disc(20, 20))})
+    data = res.track.to_dict()
+    assert Tracks.from_dict(data) == res.track
+    bad = [
+        ({**data, "looks": 0}, "track.looks"),
+        ({**data, "objects": [{**data["objects"][0], "pixel": [1.0]}]}, "track.objects.0.pixel"),
+        ({**data, "objects": [{**data["objects"][0], "pick": [0, 0, float("nan")]}]}, "track.objects.0.pick"),
+        ({**data, "objects": [{**data["objects"][0], "id": -1}]}, "track.objects.0.id"),
+        ({**data, "objects": [{**data["objects"][0], "units": "ft"}]}, "track.objects.0.units"),
+        ({**data, "objects": [{**data["objects"][0], "seen": 5}]}, "track.objects.0.seen"),
+        ({**data, "objects": data["objects"] * 2}, "track.objects"),
+    ]
+    for value, field in bad:
+        with pytest.raises(InputError) as info:
+            Tracks.from_dict(value)
+        assert info.value.field == field
+    with pytest.raises(InputError) as info:
+        check_moved([{"word": "apple", "instance": 3}], res.track)
+    assert info.value.field == "moved.0" and "apple#3" in info.value.message
+    with pytest.raises(InputError) as info:
+        check_moved([], None)
+    assert info.value.field == "moved"
+    with pytest.raises(InputError) as info:
+        check_words(res.track, ["pear"])
+    assert info.value.field == "track.objects.0.word"
