@@ -11,6 +11,7 @@
 
     python bench/toy.py                     # 100 scenes and 50 goals per view, 30 tasks per view
     python bench/toy.py --iterations 3      # tasks end after 3 re-observations (the bridge allows 10)
+    python bench/toy.py --policy pick-point # robots move whatever lies under the pick, as a gripper does
     python bench/toy.py --markdown          # also the table for bench/RESULTS.md
 
 Scene seeds start at 2**31: training draws its layouts below that, so none of these were seen.
@@ -113,7 +114,7 @@ def goal_side(url: str, n: int, steps: int, modes: tuple[str, ...] = MODES) -> d
 
 
 def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
-               modes: tuple[str, ...] = MODES) -> dict[str, dict]:
+               modes: tuple[str, ...] = MODES, policy: str = "named") -> dict[str, dict]:
     from apps.sim.robot import SimRobot
 
     ports = {k: base_port + i for i, k in enumerate(("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE"))}
@@ -136,21 +137,26 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
             time.sleep(0.5)
         for mode in modes:
             placed = total = done = 0
+            done_plans: list[int] = []
             t0 = time.perf_counter()
             for i in range(tasks):
                 scene = world_scene(None, mode, UNSEEN + 10_000 + i)
                 robot = SimRobot(f"bench{i}", scene=scene, connect=router, mode=mode, seed=i, rate_hz=4.0,
-                                 on_event=lambda line: None)
+                                 policy=policy, on_event=lambda line: None)
                 result = robot.run(600)
                 n = len(scene.objects)
                 ok = sum(result.objects_in_place())
                 placed, total, done = placed + ok, total + n, done + int(result.done)
+                if result.done:
+                    done_plans.append(len(result.plans))
                 print(f"  {mode} task {i}: {result.final_state}, {ok}/{n} within tolerance, "
                       f"{len(result.plans)} plans", flush=True)
             out[mode] = {"tasks": tasks, "objects": total, "within_tolerance": placed / max(total, 1),
-                         "tasks_done": done, "s_per_task": (time.perf_counter() - t0) / max(tasks, 1)}
-            print(f"e2e {mode}: {placed}/{total} objects within tolerance ({placed / max(total, 1):.0%}), "
-                  f"{done} tasks done", flush=True)
+                         "tasks_done": done, "plans_per_done_task": statistics.fmean(done_plans) if done_plans else 0.0,
+                         "s_per_task": (time.perf_counter() - t0) / max(tasks, 1)}
+            print(f"e2e {mode} ({policy} robot): {placed}/{total} objects within tolerance "
+                  f"({placed / max(total, 1):.0%}), {done} tasks done, "
+                  f"{out[mode]['plans_per_done_task']:.2f} plans per done task", flush=True)
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -169,6 +175,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--iterations", type=int, default=BridgeSettings().max_iterations,
                     help="re-observations per task (default: the robot bridge's, PACA_MAX_ITERATIONS)")
+    ap.add_argument("--policy", choices=("named", "pick-point"), default="named",
+                    help="what the simulated robots' arms take: the named object at the pick, or whatever is under it")
     ap.add_argument("--base-port", type=int, default=18100)
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: real, goal, e2e")
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated views to measure")
@@ -189,7 +197,7 @@ def main() -> None:
             results["goal"] = goal_side(g.url, args.goals, args.steps, modes)
     if "e2e" not in skip:
         os.environ["PACA_MODEL"] = args.model
-        results["e2e"] = end_to_end(args.tasks, args.steps, args.iterations, args.base_port + 20, modes)
+        results["e2e"] = end_to_end(args.tasks, args.steps, args.iterations, args.base_port + 20, modes, args.policy)
     if args.markdown and len(modes) == len(MODES):
         print("\n| measure | 3-DoF (top-down) | 6-DoF (oblique) |\n|---|---|---|")
         if "real" in results:

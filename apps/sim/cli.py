@@ -20,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame", default=None, metavar="WxH", help="a real camera's frame around the square view "
                         "(e.g. 848x480, 1280x720): the same table, the frame's own size and intrinsics")
     parser.add_argument("--rate", type=float, default=2.0, help="frames per second")
+    parser.add_argument("--policy", choices=("named", "pick-point"), default="named", help=(
+        "what the arm takes: the entry's object at the pick position (named), or whatever lies under it (pick-point)"))
+    parser.add_argument("--no-report", action="store_true", help="do not say in frames what was moved")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the task to end")
 
 
@@ -50,7 +53,7 @@ def run_sim_robot(args: argparse.Namespace) -> int:
             return 2
     robot = SimRobot(args.id, connect=args.connect, prompt=args.prompt, mode=args.mode, seed=args.seed,
                      rate_hz=args.rate, size=args.size, frame=frame, identity=args.identity,
-                     on_event=lambda line: print(line, flush=True))
+                     policy=args.policy, report=not args.no_report, on_event=lambda line: print(line, flush=True))
     print(f"{args.id}: {robot.task.prompt!r} ({args.mode}, seed {args.seed}) via {args.connect}", flush=True)
     try:
         result = robot.run(args.timeout)

@@ -3,8 +3,10 @@
 It holds its liveliness token, streams RGBDFrames of its table at `rate_hz`, sends one Task (again if no
 status answers it, since zenoh keeps nothing for late subscribers), and executes each Plan it receives:
 every object not yet within tolerance is moved by the plan's 4x4 camera-frame transform and the table is
-re-rendered, so the next frames show the result. The only part of `paca` that speaks zenoh: it is a
-client tool, not the library.
+re-rendered, so the next frames show the result; later frames say what it moved (`RGBDFrame.executed`).
+Its `policy` says what it takes: `named`, the object of the entry's word at the pick position; `pick-point`,
+whatever lies under the pick position, as a gripper does. The only part of `paca` that speaks zenoh: it
+is a client tool, not the library.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 import zenoh
 
 from paca.attention.tokens import split_objects
-from paca.scenes import Scene, objects_in_place, pick_and_place
+from paca.scenes import Scene, apply_camera_transform, object_under, objects_in_place, pick_and_place
 from paca.scenes.world import SIZE, world_prompt, world_scene
 from proto import convert
 from proto import paca_pb2 as pb
@@ -68,6 +70,7 @@ def sim_config(connect: str, retry_ms: int = 250, identity: str | Path | None = 
 
 
 DEFAULT_OBJECTS = ["apple", "orange", "plate"]
+POLICIES = ("named", "pick-point")
 
 
 def default_scene(prompt: str | None, mode: str, seed: int, size: int,
@@ -82,10 +85,16 @@ class SimRobot:
                  objects: list[str] | None = None, size: int = SIZE, frame: tuple[int, int] | None = None,
                  task_id: str | None = None,
                  depth_encoding: str = "png", task_resend_s: float = 2.0, identity: str | Path | None = None,
+                 policy: str = "named", report: bool = True,
                  on_event: Callable[[str], None] | None = None) -> None:
         convert.check_robot_id(robot_id)
         if rate_hz < 0:
             raise ValueError(f"rate_hz must be >= 0 (0: send no frames), got {rate_hz!r}")
+        if policy not in POLICIES:
+            raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+        self.policy = policy
+        self.report = report  # say in later frames what it moved of each plan
+        self._executed: pb.Executed | None = None
         self.robot_id = robot_id
         self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size, frame)
         self.connect = connect
@@ -258,6 +267,8 @@ class SimRobot:
         self._sequence += 1
         frame = convert.frame_from_scene(self.scene, self.robot_id, self._sequence,
                                          depth_encoding=self.depth_encoding)
+        if self.report and self._executed is not None:
+            frame.executed.CopyFrom(self._executed)
         self._put("rgbd", frame.SerializeToString())
         with self._lock:
             self.result.frames += 1
@@ -265,22 +276,45 @@ class SimRobot:
     def _execute(self, plan: pb.Plan) -> None:
         """Move each object the plan says is not in place; pixel-unit plans are not executable."""
         moved: set[tuple[str, int]] = set()
+        said: list[tuple[str, int]] = []  # the plan's entries it executed, as the plan names them
+        if plan.task_id == self.task.task_id:
+            self._executed = convert.executed(plan.iteration, said)
         for obj in plan.objects:
             if obj.within_tolerance:
                 continue
             if obj.units != "m":
                 self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: plan in {obj.units!r}, not executed")
                 continue
+            pick = np.array([obj.pick.position.x, obj.pick.position.y, obj.pick.position.z])
             try:
-                pick = np.array([obj.pick.position.x, obj.pick.position.y, obj.pick.position.z])
-                self.scene, target = pick_and_place(self.scene, obj.word, pick, convert.transform_matrix(obj), moved)
+                if self.policy == "named":
+                    self.scene, target = pick_and_place(self.scene, obj.word, pick, convert.transform_matrix(obj),
+                                                        moved)
+                else:
+                    target = self._take_under(pick, obj, moved)
                 if target is None:
                     self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: already moved, skipped")
                     continue
             except (KeyError, ValueError) as exc:
                 self.on_event(f"{self.robot_id}: cannot move {obj.word} {obj.instance}: {exc}")
                 continue
+            said.append((obj.word, obj.instance))
+            if plan.task_id == self.task.task_id:
+                self._executed = convert.executed(plan.iteration, said)
             with self._lock:
                 self.result.moves += 1
             self.on_event(f"{self.robot_id}: moved {obj.word} {obj.instance} by dx={obj.dx:+.3f} dy={obj.dy:+.3f} "
                           f"theta={obj.theta:+.2f}")
+
+    def _take_under(self, pick: np.ndarray, obj: pb.ObjectPlan, taken: set[tuple[str, int]]) -> int | None:
+        """Close the gripper at the pick position and move what it holds, whichever object that is."""
+        under = object_under(self.scene, pick)
+        if under is None:
+            raise KeyError(f"nothing under the pick position {np.round(pick, 3).tolist()}")
+        if under in taken:
+            return None
+        if under[0] != obj.word:
+            self.on_event(f"{self.robot_id}: the pick for {obj.word} {obj.instance} took {under[0]} {under[1]}")
+        taken.add(under)
+        self.scene = apply_camera_transform(self.scene, under[0], under[1], convert.transform_matrix(obj))
+        return under[1]
