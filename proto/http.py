@@ -25,7 +25,7 @@ from paca.limits import (
     MIN_FOCAL_PX,
     MIN_STEPS,
 )
-from paca.matching.track import MAX_TRACKS, Tracks, check_moved
+from paca.matching.track import MAX_TRACKS, MAX_VALUE, Tracks, check_moved
 from paca.matching.track import check_words as check_words_of
 
 Mode = Literal["3dof", "6dof"]
@@ -172,7 +172,7 @@ class Tolerance(BaseModel):
     rotation_deg: float = Field(10.0, gt=0)
 
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_VALUE, le=MAX_VALUE)]
 
 
 class TrackedInstance(BaseModel):

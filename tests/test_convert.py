@@ -242,3 +242,22 @@ def test_a_calibration_for_another_size_and_a_turned_colour_image_are_refused():
     with pytest.raises(InputError) as err:
         convert.frame_to_http(turned)
     assert err.value.field == "rgbd.color" and "orientation 6" in str(err.value)
+
+
+def test_what_a_robot_says_it_moved_reaches_the_request_for_that_plan_only() -> None:
+    from proto.http import Track
+
+    track = Track(looks=1, objects=[dict(word="apple", id=0, pixel=[1.0, 2.0], seen=1),
+                                    dict(word="apple", id=1, pixel=[9.0, 2.0], seen=1)])
+    frame = pb.RGBDFrame(sequence=5)
+    assert convert.executed_moves(frame, 0, track) is None  # the robot does not say
+    frame.executed.CopyFrom(convert.executed(0, [("apple", 1), ("pear", 0)]))
+    moved = convert.executed_moves(frame, 0, track)
+    assert [(m.word, m.instance) for m in moved] == [("apple", 1)]  # what the plan does not have is left out
+    assert convert.executed_moves(frame, 1, track) is None  # a report of another plan
+    assert convert.executed_moves(frame, 0, None) is None
+    empty = pb.RGBDFrame(executed=convert.executed(0, []))
+    assert convert.executed_moves(empty, 0, track) == []  # moved nothing: every object stood still
+    request = convert.rearrange_request(pb.Task(task_id="t", prompt="apple"), convert.Frame(color="x"), track=track,
+                                        moved=moved)
+    assert request.moved == moved and request.track == track

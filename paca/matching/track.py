@@ -40,6 +40,8 @@ from paca.matching.tolerance import Tolerance, within_tolerance
 from paca.matching.types import MatchResult, ObjectMatch, Pose, Unmatched
 
 MAX_TRACKS = 256  # a track is a few numbers per object; more than this is no table
+MAX_ID = 2**20  # instance numbers and look counts a track may carry (new ones count on from them)
+MAX_VALUE = 1e6  # pixels or metres: far past any frame or table, and sums of them stay finite
 
 
 @dataclass(frozen=True)
@@ -97,8 +99,8 @@ class Tracks:
         if not isinstance(data, Mapping):
             raise InputError(where, f"expected an object, got {type(data).__name__}")
         looks = data.get("looks", 0)
-        if not isinstance(looks, int) or looks < 1:
-            raise InputError(f"{where}.looks", f"must be a positive integer, got {looks!r}")
+        if isinstance(looks, bool) or not isinstance(looks, int) or not 1 <= looks <= MAX_ID:
+            raise InputError(f"{where}.looks", f"must be an integer from 1 to {MAX_ID}, got {looks!r}")
         items = data.get("objects", [])
         if not isinstance(items, list) or len(items) > MAX_TRACKS:
             raise InputError(f"{where}.objects", f"expected a list of at most {MAX_TRACKS} tracks")
@@ -120,6 +122,8 @@ def _numbers(value: Any, n: int, field: str) -> tuple[float, ...]:
         raise InputError(field, f"expected {n} numbers, got {value!r}") from None
     if not all(math.isfinite(v) for v in out):
         raise InputError(field, "contains NaN or infinity")
+    if any(abs(v) > MAX_VALUE for v in out):
+        raise InputError(field, f"values must be within +-{MAX_VALUE:g}")
     return out
 
 
@@ -136,8 +140,8 @@ def _track(item: Any, where: str, looks: int) -> Track:
         if v == "none" or (v is None and default == "none"):
             ints[key] = None
             continue
-        if isinstance(v, bool) or not isinstance(v, int) or v < low:
-            raise InputError(f"{where}.{key}", f"must be an integer >= {low}, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= MAX_ID:
+            raise InputError(f"{where}.{key}", f"must be an integer from {low} to {MAX_ID}, got {v!r}")
         ints[key] = v
     if ints["seen"] > looks:
         raise InputError(f"{where}.seen", f"is {ints['seen']}, after the track's {looks} looks")
