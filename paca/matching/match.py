@@ -390,8 +390,9 @@ def match(
             else:
                 result.objects.append(m)
     result.unmatched += capped
-    _one_move_per_object(result, {(i.word, i.index): i for insts in inst_r.values() for i in insts}, cfg)
+    # Numbers first (the track's), so that a shared_pick names the entry that moves the object as the plan does.
     result.track = follow(result, track, moved, tolerance, cfg.track)
+    _one_move_per_object(result, {(i.word, i.index): i for insts in inst_r.values() for i in insts}, cfg)
     return result
 
 
