@@ -46,9 +46,9 @@ def claims(width: int, height: int) -> str:
     return base64.b64encode(bytes(raw)).decode("ascii")
 
 
-def grid(shape: tuple[int, int], rows: int, shift: int = 0, side: int = 19, pitch: int = 20) -> np.ndarray:
-    """side x side squares every `pitch` pixels in the first `rows` rows: one 361 px component each (at 256 px
-    the smallest an instance may be is 328 px, MatchConfig.min_area_share)."""
+def grid(shape: tuple[int, int], rows: int, shift: int = 0, side: int = 15, pitch: int = 16) -> np.ndarray:
+    """side x side squares every `pitch` pixels in the first `rows` rows: one 225 px component each (at 256 px
+    the smallest an instance may be is 197 px, MatchConfig.min_area_share)."""
     m = np.zeros(shape, bool)
     for v in range(0, rows, pitch):
         for u in range(0, shape[1] - side, pitch):
@@ -180,22 +180,22 @@ def test_match_reports_the_smallest_components_past_the_cap():
     assert [m.delta["x"] for m in res.objects] == pytest.approx([6.0, 6.0])
     assert [u.to_dict() for u in res.unmatched] == [
         {"word": "apple", "side": side, "instance": None, "reason": TOO_MANY_INSTANCES,
-         "detail": "1 of its 3 components of at least 46 px (100-100 px) are past the cap of 2 per word: "
+         "detail": "1 of its 3 components of at least 28 px (100-100 px) are past the cap of 2 per word: "
                    "the largest are matched"} for side in ("real", "goal")]
     assert len(match({"apple": {"region": goal}}, {"apple": {"region": real}}).objects) == 3
 
 
 @pytest.mark.parametrize("mode", ["3dof", "6dof"])
 def test_hundreds_of_tiny_components_answer_with_the_cap(url, monkeypatch, mode):
-    """192 squares of 361 px per side from a small PNG: 16 are described and fitted, the rest reported in one
+    """240 squares of 225 px per side from a small PNG: 16 are described and fitted, the rest reported in one
     entry per side (an entry each would be megabytes of answer)."""
-    shape = (256, 322)  # 16 squares a row, the shifted ones of the last column whole
+    shape = (256, 258)  # the shifted squares of the last column whole
     real, goal = grid(shape, 240), grid(shape, 240, shift=2)
     body = dict(mode=mode, real=dict(objects={"apple": {"region": codec.encode_mask(real)}}),
                 goal=dict(objects={"apple": {"region": codec.encode_mask(goal)}}))
     if mode == "6dof":
         z, rel = table(shape)
-        body |= dict(intrinsics=dict(fx=300.0, fy=300.0, cx=161.0, cy=128.0))
+        body |= dict(intrinsics=dict(fx=300.0, fy=300.0, cx=129.0, cy=128.0))
         body["real"]["depth"] = codec.encode_depth_mm(z)
         body["goal"] |= dict(depth=codec.encode_map(rel), depth_kind="relative")
     assert len(codec.encode_mask(real)) < 1000
@@ -207,13 +207,13 @@ def test_hundreds_of_tiny_components_answer_with_the_cap(url, monkeypatch, mode)
     assert len(described) == 2 * MAX_INSTANCES_PER_WORD == 32
     assert len(out["objects"]) == 16
     # the first row's squares on both sides (labels run in raster order, and equal areas keep it)
-    assert sorted(m["pick_pixel"][0] for m in out["objects"]) == [9.0 + 20 * i for i in range(16)]
-    assert sorted(m["place_pixel"][0] for m in out["objects"]) == [11.0 + 20 * i for i in range(16)]
+    assert sorted(m["pick_pixel"][0] for m in out["objects"]) == [7.0 + 16 * i for i in range(16)]
+    assert sorted(m["place_pixel"][0] for m in out["objects"]) == [9.0 + 16 * i for i in range(16)]
     if mode == "3dof":  # in 6dof identical squares' footprints differ by their rasters more than by travel
         assert {m["place_pixel"][0] - m["pick_pixel"][0] for m in out["objects"]} == {2.0}
     assert out["unmatched"] == [
         {"word": "apple", "side": side, "instance": None, "reason": "too_many_instances",
-         "detail": "176 of its 192 components of at least 328 px (361-361 px) are past the cap of 16 per word: "
+         "detail": "224 of its 240 components of at least 197 px (225-225 px) are past the cap of 16 per word: "
                    "the largest are matched"} for side in ("real", "goal")]
     assert len(r.content) < 30_000  # 16 entries and their 16 tracks
 
@@ -228,7 +228,7 @@ def test_max_instances_per_word_is_a_setting(monkeypatch):
     with live_server(create_app(settings)) as u:
         out = httpx.post(u + "/v1/match", json=body, timeout=60).json()
     assert len(out["objects"]) == 4
-    assert [re.match(r"\d+ of its \d+", e["detail"]).group() for e in out["unmatched"]] == ["140 of its 144"] * 2
+    assert [re.match(r"\d+ of its \d+", e["detail"]).group() for e in out["unmatched"]] == ["236 of its 240"] * 2
     monkeypatch.setenv("PACA_MAX_INSTANCES_PER_WORD", "0")
     with pytest.raises(ValidationError, match="max_instances_per_word"):
         MatcherSettings()

@@ -168,7 +168,20 @@ def test_a_new_goal_is_the_best_of_its_seeds(orch):
     assert r.status_code == 200, r.text
     plan = r.json()
     assert plan["goals_generated"] == tried and plan["goal"]["seed"] == 11 + best
-    assert plan["goal"] == alone[best]["goal"] and plan["unmatched"] == alone[best]["unmatched"]
+    # The same goal, to floating point: batched with the inversion in other rows than alone, its pixels
+    # can differ by a level, and then its PNG bytes.
+    kept, single = plan["goal"], alone[best]["goal"]
+    assert {k: v for k, v in kept.items() if k not in ("image", "representations")} == {
+        k: v for k, v in single.items() if k not in ("image", "representations")}
+    diff = np.abs(codec.decode_rgb(kept["image"]).astype(int) - codec.decode_rgb(single["image"]).astype(int))
+    assert diff.max() <= 3, diff.max()
+    assert kept["representations"].keys() == single["representations"].keys()
+    for w, rep in kept["representations"].items():
+        a = codec.decode_mask(rep["region"], "region")
+        b = codec.decode_mask(single["representations"][w]["region"], "region")
+        assert (a ^ b).sum() <= max(2, 0.05 * (a | b).sum()), w
+    assert [(u["word"], u["side"], u["reason"]) for u in plan["unmatched"]] == [
+        (u["word"], u["side"], u["reason"]) for u in alone[best]["unmatched"]]
     assert sum("generating one from seed" in w for w in plan["warnings"]) == tried - 1
     again = httpx.post(orch + "/v1/rearrange", json=body | dict(goal=plan["goal"]), timeout=120).json()
     assert again["goals_generated"] == 0 and again["goal"] == plan["goal"]

@@ -29,12 +29,12 @@ class MatchConfig:
     """Tunables of the matcher; the defaults suit 128-512 px images of a table seen from ~0.3-1 m."""
 
     # Components smaller than min_area_share of the frame's short side squared are attention specks, not
-    # objects (20 px at 64 px, 1152 px at 848x480, 2592 px at 1280x720), never fewer than min_area_floor;
-    # min_area, when set, is a fixed floor in pixels instead. At 64 px a 12 px floor let the toy model's
-    # pen attention spilling onto a book count as a second pen.
+    # objects (691 px at 848x480, 1555 px at 1280x720), and never smaller than min_area_floor (20 px: all
+    # of it at 64 px, where 12 px let the toy model's pen attention spilling onto a book count as a second
+    # pen); min_area, when set, is a fixed floor in pixels instead.
     min_area: int | None = None
-    min_area_share: float = 0.005
-    min_area_floor: int = 8
+    min_area_share: float = 0.003
+    min_area_floor: int = 20
     # Components of one word past this many (the smallest) are reported too_many_instances, not matched:
     # each kept one costs a fit, and a few KB of PNG can draw thousands.
     max_instances_per_word: int | None = MAX_INSTANCES_PER_WORD
