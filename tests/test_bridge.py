@@ -323,9 +323,15 @@ def test_an_orchestrator_refusal_ends_the_task_with_its_detail(orchestrator, rou
         frame = convert.make_frame(np.zeros((8, 60, 3), np.uint8), None, None, robot_id="odd", sequence=1)
         # kept for the test's length: a dropped token is undeclared, and the robot "leaves" after the grace
         token = session.liveliness().declare_token(convert.robot_key("odd", "alive"))
-        session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 8 px high: too small to plan
-        session.put(convert.robot_key("odd", "task"), convert.make_task(PROMPT, task_id="t").SerializeToString())
-        final = wait_for(lambda: [s for s in statuses(seen, "odd") if s.final], 30, "a final status")
+        task = convert.make_task(PROMPT, task_id="t").SerializeToString()
+
+        def final_after_a_frame():
+            # A robot streams its frames: one that reached the bridge before the token did is dropped.
+            session.put(convert.robot_key("odd", "rgbd"), frame.SerializeToString())  # 8 px high: too small to plan
+            return [s for s in statuses(seen, "odd") if s.final]
+
+        session.put(convert.robot_key("odd", "task"), task)
+        final = wait_for(final_after_a_frame, 30, "a final status")
         token.undeclare()
         assert final[0].state == pb.STATE_ERROR and final[0].task_id == "t"
         assert "refused the task (HTTP 422)" in final[0].message
