@@ -277,8 +277,6 @@ class SimRobot:
         """Move each object the plan says is not in place; pixel-unit plans are not executable."""
         moved: set[tuple[str, int]] = set()
         said: list[tuple[str, int]] = []  # the plan's entries it executed, as the plan names them
-        if plan.task_id == self.task.task_id:
-            self._executed = convert.executed(plan.iteration, said)
         for obj in plan.objects:
             if obj.within_tolerance:
                 continue
@@ -299,12 +297,12 @@ class SimRobot:
                 self.on_event(f"{self.robot_id}: cannot move {obj.word} {obj.instance}: {exc}")
                 continue
             said.append((obj.word, obj.instance))
-            if plan.task_id == self.task.task_id:
-                self._executed = convert.executed(plan.iteration, said)
             with self._lock:
                 self.result.moves += 1
             self.on_event(f"{self.robot_id}: moved {obj.word} {obj.instance} by dx={obj.dx:+.3f} dy={obj.dy:+.3f} "
                           f"theta={obj.theta:+.2f}")
+        if plan.task_id == self.task.task_id:  # what its next frames say (frames go out after this returns)
+            self._executed = convert.executed(plan.iteration, said)
 
     def _take_under(self, pick: np.ndarray, obj: pb.ObjectPlan, taken: set[tuple[str, int]]) -> int | None:
         """Close the gripper at the pick position and move what it holds, whichever object that is."""

@@ -35,7 +35,7 @@ from paca.matching import types as reasons
 from paca.matching.instances import Instance
 from paca.matching.poses import PIXEL_NORMAL, PIXEL_TABLE, quaternion_from_matrix, table_delta, turn_and_shift
 from paca.matching.spatial import TablePlane
-from paca.matching.symmetry import CONTINUOUS, NONE, ORDERS
+from paca.matching.symmetry import CONTINUOUS, NONE, ORDERS, fold_turn
 from paca.matching.tolerance import Tolerance, within_tolerance
 from paca.matching.types import MatchResult, ObjectMatch, Pose, Unmatched
 
@@ -218,8 +218,14 @@ def _frame(result: MatchResult, units: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _turn_vector(theta: float, order: int) -> np.ndarray:
+    """(cos k theta, sin k theta), k the symmetry order (0 for round): turns that look the same average as one."""
     k = 0 if order == CONTINUOUS else order
     return np.array([math.cos(k * theta), math.sin(k * theta)])
+
+
+def _mean_turn(turn: Any, order: int) -> float:
+    """The turn whose `_turn_vector` points along `turn` (0 for a round object)."""
+    return 0.0 if order == CONTINUOUS else math.atan2(turn[1], turn[0]) / order
 
 
 def _still(m: ObjectMatch, t: Track, moved: set[tuple[str, int]] | None, tol: Tolerance, cfg: TrackConfig) -> bool:
@@ -228,9 +234,7 @@ def _still(m: ObjectMatch, t: Track, moved: set[tuple[str, int]] | None, tol: To
         return False
     assert t.pick is not None and t.turn is not None
     shift = float(np.linalg.norm(np.asarray(m.pick.position) - t.pick))
-    k = 0 if m.symmetry == CONTINUOUS else m.symmetry
-    mean_theta = math.atan2(t.turn[1], t.turn[0]) / k if k else 0.0
-    turned = abs(math.remainder(k * (m.delta.get("theta", 0.0) - mean_theta), 2 * math.pi)) / max(k, 1)
+    turned = abs(fold_turn(m.delta.get("theta", 0.0) - _mean_turn(t.turn, m.symmetry), m.symmetry))
     limit = tol.translation(m.units)
     if shift > cfg.moved_gate * limit or math.degrees(turned) > cfg.moved_gate * tol.rotation_deg:
         return False  # moved after all, whatever was said
@@ -246,15 +250,14 @@ def _averaged(m: ObjectMatch, t: Track, cfg: TrackConfig, normal: np.ndarray, ro
     pick = (n * np.asarray(t.pick) + m.pick.position) / (n + 1)
     place = (n * np.asarray(t.place) + m.place.position) / (n + 1)
     turn = (n * np.asarray(t.turn) + _turn_vector(m.delta.get("theta", 0.0), m.symmetry)) / (n + 1)
-    k = 0 if m.symmetry == CONTINUOUS else m.symmetry
-    theta = math.atan2(turn[1], turn[0]) / k if k else 0.0
+    theta = _mean_turn(turn, m.symmetry)
     transform = turn_and_shift(pick, place, theta, normal)
     grasp = Rotation.from_quat(m.pick.orientation).as_matrix()
     m.pick = Pose(pick, m.pick.orientation)
     m.place = Pose(place, quaternion_from_matrix(transform[:3, :3] @ grasp))
     m.transform = transform
     m.delta = table_delta(transform, pick, place, normal, rot_table)
-    m.delta["theta"] = float(theta) if k else 0.0
+    m.delta["theta"] = float(theta)
     m.readings = n + 1
     return Track(m.word, t.id, t.pixel, t.seen, readings=n + 1, units=m.units, symmetry=m.symmetry,
                  pick=tuple(pick), place=tuple(place), turn=tuple(turn))
