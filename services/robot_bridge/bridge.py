@@ -253,6 +253,10 @@ class Bridge:
         self._malformed(robot_id, channel, InputError(channel, f"is {size} bytes, over the bridge's limit of "
                                                                f"{limit} (PACA_MAX_PAYLOAD_BYTES)"))
 
+    def refuse(self, robot_id: str, channel: str, exc: InputError, task_id: str = "") -> None:
+        """A message a transport adapter could not turn into a frame or task (a ROS 2 robot's CDR, say)."""
+        self._malformed(robot_id, channel, exc, task_id)
+
     def evict_idle(self) -> int:
         """Robots with no running task that said nothing for `idle_s` let go of their kept frame: a frame that
         old is no view of the table to plan on, and 256 kept 4K frames would be gigabytes. Returns how many."""

@@ -20,6 +20,7 @@ import zenoh
 from proto import convert
 from proto.session import zenoh_config
 from services.robot_bridge.bridge import Bridge
+from services.robot_bridge.ros2 import Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
 
 log = logging.getLogger("paca.robot_bridge.zenoh")
@@ -48,6 +49,7 @@ class ZenohLink:
         self._latest: dict[tuple[str, str], bytes] = {}
         self._runner: asyncio.Task | None = None
         self.closing = False
+        self.ros2 = Ros2Robots(settings, bridge) if settings.ros2_robot_namespaces() else None
 
     @property
     def is_open(self) -> bool:
@@ -89,6 +91,8 @@ class ZenohLink:
                 continue
             self._declare(session)
             self.session = session
+            if self.ros2 is not None:
+                self.ros2.start()
             self.error = "zenoh session open, checking its link"
             log.info("zenoh %s session open (%s)", s.zenoh_mode, s.zenoh_connect)
         await self._watch()
@@ -99,6 +103,8 @@ class ZenohLink:
             session.declare_subscriber(convert.all_robots_key("task"), self._on_sample("task")),
             session.liveliness().declare_subscriber(convert.all_robots_key("alive"), self._on_alive, history=True),
         ]
+        for key, robot_id, name in self.ros2.subscriptions() if self.ros2 is not None else []:
+            self._entities.append(session.declare_subscriber(key, self._on_sample(f"ros2:{name}", robot_id)))
 
     async def _watch(self) -> None:
         """Follow the link's state: the bridge waits before cancelling work while it cannot see robots."""
@@ -120,22 +126,27 @@ class ZenohLink:
         with contextlib.suppress(RuntimeError):  # the loop is closing
             loop.call_soon_threadsafe(fn, *args)
 
-    def _on_sample(self, channel: str) -> Callable[[zenoh.Sample], None]:
+    def _on_sample(self, channel: str, ros2_robot: str | None = None) -> Callable[[zenoh.Sample], None]:
+        """`channel` rgbd or task of any robot (the id is in the key), or `ros2:{input}` of one ROS 2 robot."""
+        counted_as = "task" if channel in ("task", "ros2:task") else "rgbd"
+        counts_stale = channel in ("rgbd", "task", "ros2:color", "ros2:task")
+
         def callback(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             key = str(sample.key_expr)
-            robot_id = key.split("/")[2] if key.count("/") == 3 else key
+            robot_id = ros2_robot or (key.split("/")[2] if key.count("/") == 3 else key)
             size = len(sample.payload)
             if size > self.settings.max_payload_bytes:  # not copied, not kept: only counted and answered
-                self._call(self.bridge.on_oversize, robot_id, channel, size)
+                self._call(self.bridge.on_oversize, robot_id, counted_as, size)
                 return
             payload = sample.payload.to_bytes()
             with self._lock:
                 replaced = (robot_id, channel) in self._latest
                 self._latest[(robot_id, channel)] = payload
             if replaced:
-                self._call(self.bridge.on_stale, robot_id, channel)
+                if counts_stale:
+                    self._call(self.bridge.on_stale, robot_id, counted_as)
             else:
                 self._call(self._deliver, robot_id, channel)
 
@@ -148,8 +159,10 @@ class ZenohLink:
             return
         if channel == "rgbd":
             self.bridge.on_frame(robot_id, payload)
-        else:
+        elif channel == "task":
             self.bridge.on_task(robot_id, payload)
+        elif self.ros2 is not None:
+            self.ros2.on_input(robot_id, channel.removeprefix("ros2:"), payload)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
@@ -163,3 +176,7 @@ class ZenohLink:
             log.warning("zenoh session not open: %s dropped", key)
             return
         session.put(key, data)
+        if self.ros2 is not None:  # a ROS 2 robot also hears it on its own topics
+            robot_id, channel = convert.split_key(key)
+            for ros_key, payload, attachment in self.ros2.outputs(robot_id, channel, data):
+                session.put(ros_key, payload, attachment=attachment)

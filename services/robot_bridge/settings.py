@@ -53,6 +53,26 @@ class BridgeSettings(ServiceSettings):
     ready_poll_s: float = Field(2.0, gt=0, description="how often the orchestrator's /readyz is asked")
     error_interval_s: float = Field(1.0, ge=0, description="a refusal (malformed frame or task, robot limit, no "
                                     "token) is answered at most once per interval per robot and kind")
+    # ROS 2 robots (docs/robots.md, "ROS 2 robots"): served by configuration alone, no PACA code on the robot.
+    ros2_robots: str = Field("", description="comma-separated ROS 2 robots, each `id` (its topics under namespace "
+                             "`id`) or `id=namespace` (`id=` for topics without a namespace)")
+    ros2_keys: Literal["ros2dds", "rmw_zenoh"] = Field("ros2dds", description="how topics appear on zenoh: through "
+                                                      "zenoh-bridge-ros2dds, or rmw_zenoh's own keys")
+    ros2_domain: int = Field(0, ge=0, le=232, description="ROS_DOMAIN_ID (rmw_zenoh keys only)")
+    ros2_distro: Literal["humble", "jazzy", "kilted"] = Field("jazzy", description="message definitions (and "
+                                                            "rmw_zenoh's type hashes) of this ROS 2 release")
+    ros2_color_topic: str = Field("/camera/camera/color/image_raw", description="sensor_msgs/Image (rgb8, bgr8) or, "
+                                  "for a topic ending in /compressed, sensor_msgs/CompressedImage")
+    ros2_depth_topic: str = Field("/camera/camera/aligned_depth_to_color/image_raw", description="sensor_msgs/"
+                                  "Image registered to colour (16UC1 mm or 32FC1 m); empty for colour only")
+    ros2_info_topic: str = Field("/camera/camera/color/camera_info", description="sensor_msgs/CameraInfo of the "
+                                 "colour camera; empty for none (pixel plans)")
+    ros2_task_topic: str = Field("/paca/task", description="std_msgs/String: a prompt, or a JSON task")
+    ros2_output_prefix: str = Field("/paca", description="topics out: {prefix}/picks, /places (PoseArray), "
+                                    "/markers (MarkerArray), /plan and /status (String, JSON)")
+    ros2_sync_s: float = Field(0.05, ge=0, description="colour and depth stamps this close are one frame")
+    ros2_rate_hz: float = Field(2.0, gt=0, description="frames assembled per robot and second, at most (the rest "
+                                "are dropped unread: the bridge plans on the latest frame only)")
 
     @model_validator(mode="after")
     def _identity_complete(self) -> BridgeSettings:
@@ -60,6 +80,22 @@ class BridgeSettings(ServiceSettings):
         if self.zenoh_identity is not None:
             check_identity(self.zenoh_identity, self.connect_endpoints() + self.listen_endpoints())
         return self
+
+    @model_validator(mode="after")
+    def _ros2_robots_valid(self) -> BridgeSettings:
+        self.ros2_robot_namespaces()
+        return self
+
+    def ros2_robot_namespaces(self) -> dict[str, str]:
+        """Robot id -> topic namespace of each configured ROS 2 robot."""
+        robots: dict[str, str] = {}
+        for entry in filter(None, (e.strip() for e in self.ros2_robots.split(","))):
+            robot_id, _, namespace = entry.partition("=")
+            robot_id = robot_id.strip()
+            if not robot_id or set("/*$?#") & set(robot_id) or robot_id in robots:
+                raise ValueError(f"PACA_ROS2_ROBOTS: {entry!r} needs a unique id without any of '/*$?#'")
+            robots[robot_id] = (namespace if "=" in entry else robot_id).strip().strip("/")
+        return robots
 
     def connect_endpoints(self) -> list[str]:
         return endpoints(self.zenoh_connect)
