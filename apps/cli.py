@@ -206,6 +206,13 @@ def main(argv: list[str] | None = None) -> int:
     sim = sub.add_parser("sim-robot", help="a simulated robot: synthetic frames and a task over zenoh, executes plans")
     add_arguments(sim)
     sim.set_defaults(func=run_sim_robot)
+    from apps.replay import add_arguments as add_replay_arguments
+    from apps.replay import run_replay
+
+    rp = sub.add_parser("replay", help="play a bridge's recording (MCAP) back to a bridge as a robot; --check "
+                        "compares the plans")
+    add_replay_arguments(rp)
+    rp.set_defaults(func=run_replay)
     r = sub.add_parser("rearrange", help="plan one frame in-process: pick and place poses as JSON")
     r.add_argument("--rgb", required=True, help="PNG or JPEG, any size (16 to 4096 px a side)")
     r.add_argument("--depth", help="16-bit PNG in millimetres")

@@ -19,6 +19,7 @@ from paca.goal import generate_goal
 from paca.limits import MODES
 from paca.matching import match
 from paca.models import Models, ModelSpec, load_models
+from paca.pictures import outline
 from paca.real import invert_real
 from paca.scenes.world import SIZE, world_prompt, world_scene
 
@@ -43,28 +44,10 @@ def model_note(model: str) -> str:
     return TOY_NOTE if model == "toy" else ""
 
 
-def outline(image: np.ndarray, region: np.ndarray, core: np.ndarray | None) -> np.ndarray:
-    """Region outlined in white, core in green, on a copy of `image`."""
-    out = np.ascontiguousarray(image.copy())
-    for mask, colour in ((region, (255, 255, 255)), (core, (0, 255, 0))):
-        if mask is None:
-            continue
-        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(out, contours, -1, colour, 1)
-    return out
-
-
 def overlay(rgb: np.ndarray, rep: Representation) -> np.ndarray:
     """The T/2 map as a heat map over the image, region outlined in white, core in green."""
     heat = cv2.cvtColor(cv2.applyColorMap((rep.mid * 255).astype(np.uint8), cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
     return outline((0.5 * rgb + 0.5 * heat).astype(np.uint8), rep.region, rep.core)
-
-
-def overlay_masks(rgb: np.ndarray, region: np.ndarray, core: np.ndarray | None) -> np.ndarray:
-    """What a client sees of a representation (masks only): region tinted red over the image."""
-    tint = rgb.astype(np.float32)
-    tint[region] = 0.5 * tint[region] + 0.5 * np.array([255, 0, 0])
-    return outline(tint.astype(np.uint8), region, core)
 
 
 PICTURE_SIDE = 512  # the demo's pictures are at least this big on their shorter side, so a person can read them

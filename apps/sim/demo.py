@@ -20,9 +20,10 @@ import numpy as np
 from google.protobuf.json_format import MessageToDict
 from PIL import Image
 
-from apps.demo import arrows, enlarge, enlargement, model_note, overlay_masks, sheet
+from apps.demo import arrows, enlarge, enlargement, model_note, sheet
 from apps.sim.robot import SimRobot
 from paca import codec
+from paca.pictures import overlay_masks
 
 PROMPT = "apple, orange, plate"
 

@@ -7,6 +7,7 @@ the other services in one process.
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -16,6 +17,7 @@ from fastapi import FastAPI
 from services.common.app import Metrics, install
 from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.link import ZenohLink
+from services.robot_bridge.record import LiveView, Recorder
 from services.robot_bridge.settings import BridgeSettings
 
 
@@ -28,6 +30,10 @@ def create_app(settings: BridgeSettings | None = None) -> FastAPI:
         limits = httpx.Limits(max_connections=settings.max_inflight + 2)
         async with httpx.AsyncClient(limits=limits) as http:
             bridge = Bridge(settings, http, metrics)
+            if settings.record_dir is not None or settings.foxglove_port is not None:
+                live = None if settings.foxglove_port is None else LiveView(settings.foxglove_host,
+                                                                            settings.foxglove_port)
+                bridge.recorder = Recorder(settings.record_dir, live)
             link = ZenohLink(settings, bridge)
             app.state.bridge, app.state.link = bridge, link
             await bridge.start()
@@ -38,6 +44,8 @@ def create_app(settings: BridgeSettings | None = None) -> FastAPI:
                 link.closing = True  # no new messages in; cancelled tasks can still say so
                 await bridge.stop()
                 await link.stop()
+                if bridge.recorder is not None:
+                    await asyncio.to_thread(bridge.recorder.close)
 
     app = FastAPI(title="PACA robot bridge", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings

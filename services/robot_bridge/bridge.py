@@ -27,6 +27,7 @@ from proto import paca_pb2 as pb
 from proto.http import Goal, RearrangeResponse, Track
 from services.common.app import Metrics, describe_detail, response_detail
 from services.common.timeouts import TIMEOUT_HEADER, margin
+from services.robot_bridge.record import Recorder
 from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
 
@@ -138,6 +139,7 @@ class Bridge:
         # The latest task of each robot whose token has not arrived yet (bounded; see `token_wait_s`).
         self._waiting: OrderedDict[str, pb.Task] = OrderedDict()
         self.slots = FairSlots(settings.max_inflight)
+        self.recorder: Recorder | None = None  # recordings and the live view, when asked for
         self.link_up_since: float | None = None
         self.orchestrator: tuple[bool, str] = (False, "orchestrator not asked yet")
         self._poller: asyncio.Task | None = None
@@ -375,6 +377,8 @@ class Bridge:
                 self._untracked_errors.popitem(last=False)
         status = convert.make_status(robot_id, task_id, pb.STATE_ERROR, message, final=final)
         self._publish(robot_id, "status", status.SerializeToString())
+        if self.recorder is not None:
+            self.recorder.status(robot_id, status)
 
     def _publish(self, robot_id: str, channel: str, data: bytes) -> None:
         try:
@@ -384,6 +388,8 @@ class Bridge:
 
     def _send(self, robot: Robot, status: pb.Status) -> None:
         self._publish(robot.id, "status", status.SerializeToString())
+        if self.recorder is not None:
+            self.recorder.status(robot.id, status)
 
     def _status(self, robot: Robot, task: pb.Task, state: int, message: str, progress: float = 0.0, *,
                 final: bool | None = None) -> None:
@@ -395,6 +401,8 @@ class Bridge:
 
     def _end(self, robot: Robot, task: pb.Task, state: int, message: str) -> None:
         self._status(robot, task, state, message, progress=1.0, final=True)
+        if self.recorder is not None:
+            self.recorder.task_ended(robot.id, task)
         robot.ended.append(task.task_id)
         self.metrics.outcomes.labels(convert.state_name(state)).inc()
 
@@ -411,6 +419,8 @@ class Bridge:
         answered = 0  # frames up to this number were sent before the last plan
         iteration = 0
         waiting = "waiting for a frame" if robot.frame is None else "starting on the latest frame"
+        if self.recorder is not None:
+            self.recorder.task_started(robot.id, task)
         self._status(robot, task, pb.STATE_ACCEPTED, waiting)
         try:
             while True:
@@ -423,6 +433,8 @@ class Bridge:
                     self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
                                  "waiting for the next frame", final=False)
                     continue
+                if self.recorder is not None:
+                    self.recorder.frame_used(robot.id, task, frame)
                 body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps,
                                                  goal_attempts=s.goal_attempts, track=track,
                                                  moved=convert.executed_moves(frame, iteration - 1, track))
@@ -432,6 +444,8 @@ class Bridge:
                 answered = robot.frame_no
                 data = plan.SerializeToString()
                 self._publish(robot.id, "plan", data)
+                if self.recorder is not None:
+                    self.recorder.planned(robot.id, task, frame, plan, resp)
                 # Zenoh keeps nothing: a plan put while the robot (or our link) is away is lost, so it is sent
                 # again when the robot's token is back. Only then: a robot that got it would execute it twice.
                 reachable = self.link_up_since is not None and robot.present is not False

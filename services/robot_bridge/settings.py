@@ -53,6 +53,11 @@ class BridgeSettings(ServiceSettings):
     ready_poll_s: float = Field(2.0, gt=0, description="how often the orchestrator's /readyz is asked")
     error_interval_s: float = Field(1.0, ge=0, description="a refusal (malformed frame or task, robot limit, no "
                                     "token) is answered at most once per interval per robot and kind")
+    record_dir: Path | None = Field(None, description="write one MCAP file per task here ({dir}/{robot}/{task}.mcap:"
+                                    " frames, goal, attention, poses, statuses; opens in Foxglove)")
+    foxglove_port: int | None = Field(None, ge=0, le=65535, description="serve the same channels live on a Foxglove "
+                                      "WebSocket server on this port (0: any free port)")
+    foxglove_host: str = Field("127.0.0.1", description="the live view's address (0.0.0.0 for other machines)")
     # ROS 2 robots (docs/robots.md, "ROS 2 robots"): served by configuration alone, no PACA code on the robot.
     ros2_robots: str = Field("", description="comma-separated ROS 2 robots, each `id` (its topics under namespace "
                              "`id`) or `id=namespace` (`id=` for topics without a namespace)")

@@ -1,0 +1,161 @@
+"""Recordings and the live view: every task the bridge runs as an MCAP file, and on a Foxglove WebSocket server.
+
+The bridge tells this what happened (a task began, a frame was used, a plan made, a status sent, the task
+ended); the Foxglove messages (`proto.foxglove`) are built and written by one worker thread, in order, so
+PNG overlays and disk writes never hold up the bridge's loop. The queue is bounded: when the disk or the
+viewer falls that far behind, events are dropped and counted, and the robots are served as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from mcap_protobuf.schema import build_file_descriptor_set
+from mcap_protobuf.writer import Writer
+
+from proto import foxglove
+from proto import paca_pb2 as pb
+from proto.http import RearrangeResponse
+
+log = logging.getLogger("paca.robot_bridge.record")
+QUEUE = 256  # events waiting for the worker; more are dropped
+
+
+def task_file(directory: Path, robot_id: str, task_id: str) -> Path:
+    """`{dir}/{robot}/{task}.mcap`, the task id made a safe file name; a second run of one id gets `-1`, ..."""
+    stem = re.sub(r"[^A-Za-z0-9._-]", "_", task_id)[:100] or "task"
+    folder = directory / robot_id
+    folder.mkdir(parents=True, exist_ok=True)
+    path, n = folder / f"{stem}.mcap", 0
+    while path.exists():
+        n += 1
+        path = folder / f"{stem}-{n}.mcap"
+    return path
+
+
+class LiveView:
+    """A Foxglove WebSocket server (foxglove-sdk) with a channel per topic, made when its first message comes."""
+
+    def __init__(self, host: str, port: int) -> None:
+        import foxglove as fg  # the SDK starts a runtime on import: only when the live view is asked for
+
+        self._fg = fg
+        self.context = fg.Context()
+        self.server = fg.start_server(name="PACA robot bridge", host=host, port=port, context=self.context)
+        self.port = self.server.port
+        self.channels: dict[str, object] = {}
+
+    def log(self, record: foxglove.Record) -> None:
+        channel = self.channels.get(record.topic)
+        if channel is None:
+            descriptor = record.message.DESCRIPTOR
+            schema = self._fg.Schema(name=descriptor.full_name, encoding="protobuf",
+                                     data=build_file_descriptor_set(type(record.message)).SerializeToString())
+            channel = self.channels[record.topic] = self._fg.Channel(record.topic, message_encoding="protobuf",
+                                                                     schema=schema, context=self.context)
+        channel.log(record.message.SerializeToString(), log_time=record.time_ns)
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+class Recorder:
+    def __init__(self, record_dir: Path | None, live: LiveView | None = None) -> None:
+        self.dir = record_dir
+        self.live = live
+        self.dropped = 0
+        self.files: list[Path] = []  # every recording made, in order
+        self._writers: dict[tuple[str, str], tuple[Writer, Path]] = {}
+        self._queue: queue.Queue = queue.Queue(maxsize=QUEUE)
+        self._thread = threading.Thread(target=self._work, name="paca-bridge-record", daemon=True)
+        self._thread.start()
+
+    # -- from the bridge's loop ---------------------------------------------------------------------------
+    def task_started(self, robot_id: str, task: pb.Task) -> None:
+        self._put(self._open, robot_id, task)
+
+    def frame_used(self, robot_id: str, task: pb.Task, frame: pb.RGBDFrame) -> None:
+        self._put(self._write, robot_id, task.task_id, foxglove.frame_records, frame)
+
+    def planned(self, robot_id: str, task: pb.Task, frame: pb.RGBDFrame, plan: pb.Plan,
+                resp: RearrangeResponse) -> None:
+        self._put(self._write, robot_id, task.task_id, lambda r, p, t: foxglove.plan_records(r, p, resp, frame, t),
+                  plan)
+
+    def status(self, robot_id: str, status: pb.Status) -> None:
+        self._put(self._write, robot_id, status.task_id, foxglove.status_records, status)
+
+    def task_ended(self, robot_id: str, task: pb.Task) -> None:
+        self._put(self._close, robot_id, task.task_id)
+
+    def close(self, timeout: float = 30.0) -> None:
+        """Write what is queued, close every file and the server."""
+        self._queue.put(None)
+        self._thread.join(timeout)
+        for writer, path in self._writers.values():
+            self._finish(writer, path)
+        self._writers.clear()
+        if self.live is not None:
+            self.live.close()
+
+    def flush(self, timeout: float = 30.0) -> None:
+        """Wait until everything queued so far is written (tests, shutdown)."""
+        done = threading.Event()
+        self._queue.put((done.set, ()))
+        done.wait(timeout)
+
+    def _put(self, fn: Callable, *args) -> None:
+        try:
+            self._queue.put_nowait((fn, args))
+        except queue.Full:
+            self.dropped += 1
+            if self.dropped in (1, 10, 100) or self.dropped % 1000 == 0:
+                log.warning("recording falls behind: %d events dropped", self.dropped)
+
+    # -- on the worker --------------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fn, args = item
+            try:
+                fn(*args)
+            except Exception:  # a recording that fails must not stop the next one, nor the robots
+                log.exception("recording %s failed", getattr(fn, "__name__", fn))
+
+    def _open(self, robot_id: str, task: pb.Task) -> None:
+        if self.dir is not None and (robot_id, task.task_id) not in self._writers:
+            path = task_file(self.dir, robot_id, task.task_id)
+            self._writers[(robot_id, task.task_id)] = (Writer(str(path)), path)
+            self.files.append(path)
+        self._emit(robot_id, task.task_id, foxglove.task_records(robot_id, task, time.time_ns()))
+
+    def _write(self, robot_id: str, task_id: str, make: Callable, message) -> None:
+        if self.live is None and (robot_id, task_id) not in self._writers:
+            return  # nothing would see it
+        self._emit(robot_id, task_id, make(robot_id, message, time.time_ns()))
+
+    def _emit(self, robot_id: str, task_id: str, records: list[foxglove.Record]) -> None:
+        entry = self._writers.get((robot_id, task_id))
+        for record in records:
+            if entry is not None:
+                entry[0].write_message(record.topic, record.message, log_time=record.time_ns,
+                                       publish_time=record.time_ns)
+            if self.live is not None:
+                self.live.log(record)
+
+    def _close(self, robot_id: str, task_id: str) -> None:
+        entry = self._writers.pop((robot_id, task_id), None)
+        if entry is not None:
+            self._finish(*entry)
+
+    @staticmethod
+    def _finish(writer: Writer, path: Path) -> None:
+        with contextlib.suppress(Exception):
+            writer.finish()
+        log.info("recording written: %s", path)

@@ -1,0 +1,139 @@
+"""Recordings and the live view, with the real bridge, router, orchestrator and services (tiny model):
+a task written as MCAP with Foxglove's schemas, read back with mcap's reader, played back with `paca replay`,
+and the same channels served live on a Foxglove WebSocket server."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import time
+
+import pytest
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from apps.replay import differences, read_recording, run_replay
+from apps.sim import SimRobot
+from proto import convert
+from proto import paca_pb2 as pb
+from tests.conftest import free_port
+from tests.test_bridge import PROMPT, SIZE, bridge, listener, orchestrator, router, wait_for  # noqa: F401
+
+pytestmark = pytest.mark.timeout(300)
+WORDS = [w.strip() for w in PROMPT.split(",")]
+
+
+def run_task(orchestrator, router, robot_id: str, **settings):  # noqa: F811
+    with bridge(orchestrator, router, max_iterations=1, **settings), listener(router, "plan") as (_, seen):
+        sim = SimRobot(robot_id, connect=router.endpoint, prompt=PROMPT, seed=6, rate_hz=4.0, size=SIZE).start()
+        try:
+            res = sim.wait(180)
+        finally:
+            sim.stop()
+        time.sleep(0.2)
+    return sim, res, [m for k, m in seen if k == convert.robot_key(robot_id, "plan")]
+
+
+def test_a_task_is_one_mcap_file_foxglove_reads_and_replay_gives_its_plans_again(orchestrator, router,  # noqa: F811
+                                                                                  tmp_path, capsys):
+    sim, res, published = run_task(orchestrator, router, "rec1", record_dir=tmp_path)
+    assert res.final_state == "INCOMPLETE" and len(published) == 2, res.statuses
+    files = list(tmp_path.glob("*/*.mcap"))
+    assert [f.relative_to(tmp_path).as_posix() for f in files] == [f"rec1/{res.task_id}.mcap"]
+
+    with open(files[0], "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {s.name for s in summary.schemas.values()}
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+        decoded = {}
+        for _, channel, _, message in reader.iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append(message)
+    assert {"foxglove.CompressedImage", "foxglove.RawImage", "foxglove.CameraCalibration", "foxglove.PosesInFrame",
+            "foxglove.SceneUpdate", "foxglove.Log", "paca.v1.Plan", "paca.v1.RGBDFrame", "paca.v1.Task"} <= schemas
+    for name in ("rgbd", "color", "depth", "calibration", "plan", "poses/pick", "poses/place", "arrows"):
+        assert counts[f"/rec1/{name}"] == 2, name  # one per plan: the frame it used, and what it made
+    assert counts["/rec1/goal"] == 1 and counts["/rec1/task"] == 1
+    for word in WORDS:  # an overlay per object: of the goal once, of the real frame per plan
+        assert counts[f"/rec1/attention/goal/{word}"] == 1 and counts[f"/rec1/attention/real/{word}"] == 2
+    assert counts["/rec1/log"] == counts["/rec1/status"] == len(res.statuses)
+
+    # The plans in the file are the ones the robot got, byte for byte; their poses and arrows are its moves.
+    assert [p.SerializeToString() for p in decoded["/rec1/plan"]] == [p.SerializeToString() for p in published]
+    for plan, picks, arrows in zip(published, decoded["/rec1/poses/pick"], decoded["/rec1/arrows"], strict=True):
+        moves = [o for o in plan.objects if not o.within_tolerance]
+        assert moves and len(picks.poses) == len(moves) == len(arrows.entities[0].arrows)
+        for pose, o in zip(picks.poses, moves, strict=True):
+            assert (pose.position.x, pose.position.y, pose.position.z) == (o.pick.position.x, o.pick.position.y,
+                                                                           o.pick.position.z)
+    finals = [m for m in decoded["/rec1/log"] if "INCOMPLETE" in m.message]
+    assert len(finals) == 1 and finals[0].level == Log.WARNING
+
+    # Played back to a bridge as another robot, the recording gives the same plans.
+    recording = read_recording(files[0])
+    assert recording.robot_id == "rec1" and len(recording.frames) == 2 and recording.task == sim.task
+    with bridge(orchestrator, router, max_iterations=1):
+        code = run_replay(argparse.Namespace(file=str(files[0]), robot="replay1", recorded_robot=None,
+                                             connect=router.endpoint, identity=None, task_id=None, check=True,
+                                             tolerance_m=0.005, timeout=180.0))
+    out = capsys.readouterr().out
+    assert code == 0 and "plans match the recording" in out, out
+    assert "plan 0:" in out and "plan 1:" in out and "final: INCOMPLETE (recorded: INCOMPLETE)" in out
+
+
+def test_plans_that_differ_from_the_recording_are_named():
+    a = pb.Plan(iteration=0, objects=[pb.ObjectPlan(word="apple", instance=0, units="m",
+                                                    pick=pb.Pose(position=pb.Vector3(x=0.1)))])
+    b = pb.Plan()
+    b.CopyFrom(a)
+    assert differences([a], [b]) == []
+    b.objects[0].pick.position.x = 0.11
+    b.objects[0].within_tolerance = True
+    assert differences([a], [b]) == ["plan 0: apple#0 pick 0.01 m from the recorded one",
+                                     "plan 0: apple#0 within_tolerance True, recorded False"]
+    assert differences([a], []) == ["0 plans, the recording has 1"]
+
+
+def test_a_recording_without_the_robot_asked_for_is_refused(tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file")
+    code = run_replay(argparse.Namespace(file=str(bad), robot="r", recorded_robot=None, connect="tcp/127.0.0.1:1",
+                                         identity=None, task_id=None, check=False, tolerance_m=0.005, timeout=1.0))
+    assert code == 2 and "paca replay:" in capsys.readouterr().out
+
+
+def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orchestrator, router):  # noqa: F811
+    from websockets.sync.client import connect
+
+    port = free_port()
+    with bridge(orchestrator, router, max_iterations=3, foxglove_port=port):
+        sim = SimRobot("live1", connect=router.endpoint, prompt=PROMPT, seed=6, rate_hz=4.0, size=SIZE).start()
+        try:
+            with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None,
+                         open_timeout=10) as ws:
+                channels, got = {}, None
+                deadline = time.monotonic() + 150
+                while got is None and time.monotonic() < deadline:
+                    message = ws.recv(timeout=deadline - time.monotonic())
+                    if isinstance(message, str):
+                        op = json.loads(message)
+                        if op["op"] == "advertise":
+                            new = [c for c in op["channels"] if c["topic"].startswith("/live1/")]
+                            channels.update({c["id"]: c for c in new})
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                {"id": c["id"], "channelId": c["id"]} for c in new]}))
+                    elif message[0] == 0x01:
+                        sub, _ = struct.unpack_from("<IQ", message, 1)
+                        got = (channels[sub], message[13:])
+        finally:
+            sim.stop()
+    assert got is not None, f"no message on {sorted(c['topic'] for c in channels.values())}"
+    topics = {c["topic"]: c for c in channels.values()}
+    assert topics["/live1/log"]["schemaName"] == "foxglove.Log" and topics["/live1/log"]["encoding"] == "protobuf"
+    channel, payload = got
+    if channel["schemaName"] == "foxglove.Log":
+        assert "task" in Log.FromString(payload).message
+    else:
+        assert channel["schemaName"].startswith(("foxglove.", "paca.v1.")) and payload
