@@ -30,6 +30,12 @@ def test_demo_runs_the_whole_stack_over_zenoh(tmp_path):
     assert record["final_state"] in ("DONE", "INCOMPLETE")
     assert len(record["plans"]) >= 2 and all(p["robotId"] == "demo" for p in record["plans"])
     assert [p["iteration"] for p in record["plans"]][:2] == [0, 1]
+    from apps.replay import read_recording  # the task's MCAP beside plan.json: its task, frames and plans
+
+    recording = read_recording(out / "task.mcap")
+    assert recording.robot_id == "demo" and len(recording.plans) == len(record["plans"]) == len(recording.frames)
+    assert [p.iteration for p in recording.plans] == [p["iteration"] for p in record["plans"]]
+    assert not (out / ".recordings").exists()
 
 
 def test_serve_all_serves_three_robots_and_shrugs_off_garbage():

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -93,7 +94,10 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    env = os.environ | {"PACA_STEPS": str(steps), "PACA_MAX_ITERATIONS": str(iterations)}
+    recordings = out / ".recordings"  # the bridge's PACA_RECORD_DIR; the task's file becomes out/task.mcap
+    shutil.rmtree(recordings, ignore_errors=True)
+    env = os.environ | {"PACA_STEPS": str(steps), "PACA_MAX_ITERATIONS": str(iterations),
+                        "PACA_RECORD_DIR": str(recordings)}
     orchestrator = f"http://127.0.0.1:{OrchestratorSettings().port}"
     bridge = f"http://127.0.0.1:{BridgeSettings().port}"
     router = RouterSettings().router_listen
@@ -120,6 +124,7 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
                       k: first[k] for k in ("objects", "unmatched", "done", "timings", "warnings")}}
         for p in record["plans"]:
             p.get("goalImage", {}).pop("data", None)  # the picture is goal.png
+        record["recording"] = "task.mcap"
         (out / "plan.json").write_text(json.dumps(record, indent=2))
     finally:
         proc.send_signal(signal.SIGINT)
@@ -127,6 +132,10 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
-    print(f"plan.json and pictures written to {out.resolve()}")
+    files = sorted(recordings.glob("demo/*.mcap"), key=lambda p: p.stat().st_mtime)
+    if files:  # written whole once the bridge has stopped
+        shutil.move(files[-1], out / "task.mcap")
+    shutil.rmtree(recordings, ignore_errors=True)
+    print(f"plan.json, task.mcap (open it in Foxglove, or `paca replay`) and pictures written to {out.resolve()}")
     print(model_note(os.environ.get("PACA_MODEL", "toy")))
     return 0 if result.finished else 1
