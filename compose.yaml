@@ -162,6 +162,14 @@ services:
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
       PACA_GOAL_ATTEMPTS:
+      # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder, the
+      # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port.
+      PACA_ROS2_ROBOTS:
+      PACA_ROS2_KEYS:
+      PACA_ROS2_DOMAIN:
+      PACA_RECORD_DIR:
+      PACA_FOXGLOVE_PORT:
+      PACA_FOXGLOVE_HOST:
     volumes:
       - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/bridge:/zenoh/bridge:ro
     expose:

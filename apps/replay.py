@@ -76,24 +76,20 @@ def replay(recording: Recording, connect: str, robot_id: str, *, task_id: str | 
     task.task_id = out.task_id
     changed = threading.Condition()
 
-    def on_plan(sample: zenoh.Sample) -> None:
-        plan = pb.Plan.FromString(sample.payload.to_bytes())
-        if plan.task_id == out.task_id:
-            with changed:
-                out.plans.append(plan)
-                changed.notify_all()
+    def collect(kind: type, into: list):
+        def callback(sample: zenoh.Sample) -> None:
+            message = kind.FromString(sample.payload.to_bytes())
+            if message.task_id == out.task_id:
+                with changed:
+                    into.append(message)
+                    changed.notify_all()
 
-    def on_status(sample: zenoh.Sample) -> None:
-        status = pb.Status.FromString(sample.payload.to_bytes())
-        if status.task_id == out.task_id:
-            with changed:
-                out.statuses.append(status)
-                changed.notify_all()
+        return callback
 
     session = zenoh.open(zenoh_config("client", connect, identity=identity))
     try:
-        subs = [session.declare_subscriber(convert.robot_key(robot_id, "plan"), on_plan),
-                session.declare_subscriber(convert.robot_key(robot_id, "status"), on_status)]
+        subs = [session.declare_subscriber(convert.robot_key(robot_id, "plan"), collect(pb.Plan, out.plans)),
+                session.declare_subscriber(convert.robot_key(robot_id, "status"), collect(pb.Status, out.statuses))]
         token = session.liveliness().declare_token(convert.robot_key(robot_id, "alive"))
         deadline = time.monotonic() + timeout_s
         sequence = 0
