@@ -24,7 +24,7 @@ from proto import convert, ros2
 from proto import paca_pb2 as pb
 from proto.http import RearrangeResponse
 from proto.session import zenoh_config
-from services.robot_bridge.ros2 import OUTPUTS
+from services.robot_bridge.ros2 import OUTPUTS, Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
 from tests.test_bridge import PROMPT, SIZE, STEPS, bridge, orchestrator, router, wait_for  # noqa: F401
 
@@ -76,6 +76,27 @@ def test_images_depth_and_camera_info_become_the_frame_they_describe():
     assert got_k == k and frame.sequence == 7 and frame.timestamp.ToNanoseconds() == 5 * 10**9
     metres = ros2.depth_image(image((mm / 1000.0).astype(np.float32), "32FC1", 0))
     assert np.allclose(convert.depth_metres(metres), mm / 1000.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["png", "jpeg"])
+def test_a_compressed_colour_is_passed_on_as_it_came(kind):
+    import cv2
+
+    rgb = np.zeros((16, 32, 3), np.uint8)
+    rgb[:, :16] = (200, 30, 30)
+    _, data = cv2.imencode(f".{kind}", rgb[..., ::-1])
+    msg = T[ros2.COMPRESSED](header=header(10**9), format=f"rgb8; {kind} compressed bgr8",
+                             data=np.frombuffer(data.tobytes(), np.uint8))
+    color = ros2.color_image(ros2.decode(cdr(msg), ros2.COMPRESSED, "color"), ros2.COMPRESSED)
+    assert color.format == kind and color.data == data.tobytes()
+    got, _, _ = convert.frame_arrays(ros2.rgbd_frame("r1", 1, color, None, None))
+    error = np.abs(got.astype(int) - rgb)
+    assert error.max() == 0 if kind == "png" else error.mean() < 3  # the JPEG decoded, not reinterpreted
+    settings = BridgeSettings(ros2_robots="r1", ros2_color_topic="/camera/camera/color/image_raw/compressed")
+    assert Ros2Robots(settings, bridge=None).color_type == ros2.COMPRESSED
+    with pytest.raises(InputError, match="neither JPEG nor PNG"):
+        ros2.color_image(T[ros2.COMPRESSED](header=header(0), format="bmp", data=np.zeros(8, np.uint8)),
+                         ros2.COMPRESSED)
 
 
 @pytest.mark.parametrize(("msg", "field"), [
