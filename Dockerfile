@@ -10,6 +10,9 @@ FROM python:3.11-slim
 # image build with --build-arg TORCH_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu (pip then prefers
 # 2.13.0+cpu); compose.cpu.yaml does that.
 ARG TORCH_EXTRA_INDEX_URL=
+# Optional extras of pyproject.toml, comma-separated: `--build-arg PACA_EXTRAS=ray` for the image that
+# deploy/ray/rayservice.yaml runs (Ray Serve on KubeRay).
+ARG PACA_EXTRAS=
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -28,7 +31,9 @@ WORKDIR /app
 
 # Dependencies first, in their own layer, so that editing the code does not download torch again.
 COPY pyproject.toml README.md ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+RUN PACA_EXTRAS="$PACA_EXTRAS" python -c "import os, tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+extras = [e for e in os.environ['PACA_EXTRAS'].split(',') if e]; \
+print('\n'.join(p['dependencies'] + [d for e in extras for d in p['optional-dependencies'][e]]))" \
         > /tmp/requirements.txt \
     && pip install ${TORCH_EXTRA_INDEX_URL:+--extra-index-url "$TORCH_EXTRA_INDEX_URL"} -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
@@ -37,6 +42,7 @@ COPY paca/ paca/
 COPY services/ services/
 COPY proto/ proto/
 COPY apps/ apps/
+COPY deploy/ deploy/
 COPY scripts/ scripts/
 RUN pip install --no-deps . && rm -rf build *.egg-info
 # The project's trained toy model (tens of MB), a plain diffusers folder: PACA_MODEL=/opt/paca/toy.

@@ -82,9 +82,57 @@ def _router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve_ray(args: argparse.Namespace) -> int:
+    """deploy/ray/serve.yaml on a Ray cluster: a local one by default, or `--ray-address`'s; until Ctrl-C."""
+    import signal
+    import threading
+
+    try:
+        from deploy.ray import run
+    except ImportError as exc:
+        print(f"paca serve --ray needs the Ray extra: pip install -e '.[ray]' ({exc})", file=sys.stderr)
+        return 2
+    if args.names:
+        print("--ray serves every service (deploy/ray/serve.yaml): give no names", file=sys.stderr)
+        return 2
+    config = run.load_config(args.ray_config) if args.ray_config else run.load_config()
+    deployments = {}
+    if args.ray_address is None:  # this machine alone: logical CPUs small enough for a laptop, GPUs as found
+        import torch
+
+        gpus = args.num_gpus if args.num_gpus is not None else float(torch.cuda.is_available())
+        deployments = {"model": {"ray_actor_options": {"num_cpus": 0.5, "num_gpus": gpus}},
+                       "matcher": {"ray_actor_options": {"num_cpus": 0.25}},
+                       "orchestrator": {"ray_actor_options": {"num_cpus": 0.25}}}
+    elif args.num_gpus is not None:
+        deployments = {"model": {"ray_actor_options": {"num_gpus": args.num_gpus}}}
+    port = args.port if args.port is not None else config["http_options"]["port"]
+    config = run.adjust(config, port=port, host=args.host, deployments=deployments)
+    run.start(config, address=args.ray_address)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        run.wait_running()
+        host = args.host or config["http_options"]["host"]
+        print(f"paca on Ray Serve: http://{host}:{port} (orchestrator), /model/generator, /model/attention, "
+              "/matcher", flush=True)
+        stop.wait()
+    finally:
+        run.stop()
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     from services.common.serve import serve
 
+    if args.ray:
+        return _serve_ray(args)
+    unknown = [n for n in args.names if n not in (*SERVICES, "all")]
+    if not args.names or unknown:
+        print(f"name the services to serve: {', '.join(SERVICES)}, or all, or --ray"
+              + (f" (not {', '.join(unknown)})" if unknown else ""), file=sys.stderr)
+        return 2
     names = list(dict.fromkeys(args.names))
     if "all" in names:
         if len(names) > 1 or args.port is not None:
@@ -173,9 +221,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="paca", description="PACA: tidy a table from a sentence")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("serve", help="run services (several names: one process, one shared model)")
-    p.add_argument("names", nargs="+", choices=(*SERVICES, "all"))
+    p.add_argument("names", nargs="*", metavar="NAME", help=f"one or more of {', '.join(SERVICES)}, or all")
     p.add_argument("--host", default=None)
     p.add_argument("--port", type=int, default=None)
+    p.add_argument("--ray", action="store_true", help="every service as Ray Serve deployments (deploy/ray/serve.yaml)"
+                   " on a local Ray cluster, or the one at --ray-address; needs pip install -e '.[ray]'")
+    p.add_argument("--ray-address", default=None, help="a running Ray cluster (e.g. ray://head:10001 or auto)")
+    p.add_argument("--ray-config", default=None, help="a Serve config other than deploy/ray/serve.yaml")
+    p.add_argument("--num-gpus", type=float, default=None, help="GPUs per model replica (fractions share a card; "
+                   "default: the config's, or on a local cluster 1 with CUDA, else 0)")
     p.add_argument("--log-level", default="info")
     p.set_defaults(func=_serve)
     z = sub.add_parser("router", help="a zenoh router alone (PACA_ROUTER_LISTEN; PACA_ROUTER_SITE for TLS and "

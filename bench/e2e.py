@@ -1,10 +1,13 @@
 """One rearrangement through the HTTP services against the same method in-process, side by side.
 
 Prints time per stage and the ratio (target <= 1.05: what the services add), then, with
-`--robots`, plans per minute through the zenoh bridge with 1, 2 and 4 simulated robots.
+`--robots`, plans per minute through the zenoh bridge with 1, 2 and 4 simulated robots. With `--ray`
+the same plan also goes through Ray Serve (deploy/ray/serve.yaml on a local cluster: the proxy and
+its replicas), side by side, and plans per minute are measured with 1 and 2 model replicas.
 
     python bench/e2e.py                    # tiny preset, 128 px, 50 steps, 3 repeats
     python bench/e2e.py --robots 1,2,4     # also plans per minute through the bridge
+    python bench/e2e.py --ray              # also Ray Serve (needs pip install -e '.[ray]')
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import argparse
 import statistics
 import threading
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 
 import httpx
 import uvicorn
@@ -67,6 +70,8 @@ def main() -> None:
     ap.add_argument("--base-port", type=int, default=18000)
     ap.add_argument("--robots", default="", help="e.g. 1,2,4: plans per minute through the zenoh bridge")
     ap.add_argument("--window", type=float, default=60.0, help="seconds each robot count is measured")
+    ap.add_argument("--ray", action="store_true", help="also through Ray Serve on a local cluster")
+    ap.add_argument("--clients", type=int, default=4, help="concurrent plans while Ray's throughput is measured")
     args = ap.parse_args()
 
     spec = ModelSpec(model=args.model, device=args.device)
@@ -102,16 +107,27 @@ def main() -> None:
             r.raise_for_status()
             return r.json()["timings"]
 
-        in_process()  # warm-up
-        over_http()
-        runs: dict[str, list[tuple[float, dict]]] = {"in-process": [], "HTTP services": []}
+        paths = [("in-process", in_process), ("HTTP services", over_http)]
+        if args.ray:
+            ray_url = stack.enter_context(ray_serve(args, p + 20, replicas=1))
+
+            def over_ray() -> dict:
+                r = httpx.post(ray_url + "/v1/rearrange", json=body, timeout=600)
+                r.raise_for_status()
+                return r.json()["timings"]
+
+            paths.append(("Ray Serve", over_ray))
+        for _, fn in paths:  # warm-up
+            fn()
+        runs: dict[str, list[tuple[float, dict]]] = {name: [] for name, _ in paths}
         for _ in range(args.repeats):
-            for name, fn in (("in-process", in_process), ("HTTP services", over_http)):
+            for name, fn in paths:
                 t0 = time.perf_counter()
                 stages = fn()
                 runs[name].append((time.perf_counter() - t0, stages))
         # After the side-by-side runs: in-process calls share the services' pipeline, which is single-threaded.
         throughput = bridge_throughput(o.url, args, p + 10) if args.robots else {}
+        ray_rates = ray_throughput(args, body, p + 20) if args.ray else {}
     print(f"model={args.model} device={models.info['device']} mode={args.mode} size={args.size} "
           f"steps={args.steps} repeats={args.repeats}")
     print("(in-process runs generation then inversion; the orchestrator runs them concurrently on one "
@@ -122,9 +138,68 @@ def main() -> None:
         stages = {k: statistics.median(s[k] for _, s in rs if k in s) for k in ("generate", "invert", "match")}
         print(f"{name:14s}: {med[name]:7.3f} s   " + "  ".join(f"{k} {v:.3f}" for k, v in stages.items()))
     print(f"ratio HTTP / in-process: {med['HTTP services'] / med['in-process']:.3f}  (target <= 1.05)")
+    if "Ray Serve" in med:
+        print(f"ratio Ray Serve / HTTP: {med['Ray Serve'] / med['HTTP services']:.3f}  (target <= 1.05)")
+    for replicas, (plans, seconds) in ray_rates.items():
+        print(f"Ray Serve, {replicas} model replica(s), {args.clients} clients: {plans * 60 / seconds:6.1f} plans/min")
     for n, (plans, per_robot) in throughput.items():
         print(f"{n} robot(s) through the bridge: {plans * 60 / args.window:6.1f} plans/min "
               f"(per robot: {', '.join(str(c) for c in per_robot)} plans in {args.window:g} s)")
+
+
+@contextmanager
+def ray_serve(args, port: int, replicas: int):
+    """deploy/ray/serve.yaml on a local Ray cluster with `replicas` model replicas (sharing the GPU, if any)."""
+    from deploy.ray import run
+
+    gpus = 0.0 if "cuda" not in engine_device(args) else 1.0 / replicas
+    config = run.adjust(run.load_config(), port=port, host="127.0.0.1",
+                        settings={"model": {"model": args.model, "device": args.device, "warmup": False}},
+                        deployments={"model": {"num_replicas": replicas,
+                                               "ray_actor_options": {"num_cpus": 0.25, "num_gpus": gpus}},
+                                     "matcher": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.25}},
+                                     "orchestrator": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.25}}})
+    run.start(config)
+    try:
+        run.wait_running()
+        url = f"http://127.0.0.1:{port}"
+        while httpx.get(url + "/readyz", timeout=10).status_code != 200:
+            time.sleep(0.5)
+        yield url
+    finally:
+        run.stop()
+
+
+def engine_device(args) -> str:
+    from paca.models.device import resolve_device
+
+    return str(resolve_device(args.device))
+
+
+def ray_throughput(args, body: dict, port: int) -> dict[int, tuple[int, float]]:
+    """Plans finished by `args.clients` concurrent callers in `args.window` seconds, per model replica count."""
+    out = {}
+    for replicas in (1, 2):
+        with ray_serve(args, port, replicas) as url:
+            httpx.post(url + "/v1/rearrange", json=body, timeout=600).raise_for_status()  # every replica warm
+            done: list[float] = []
+            stop = time.monotonic() + args.window
+
+            t0 = time.monotonic()
+            threads = [threading.Thread(target=_plan_until, args=(url, body, stop, done)) for _ in range(args.clients)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            out[replicas] = (len(done), time.monotonic() - t0)
+    return out
+
+
+def _plan_until(url: str, body: dict, stop: float, done: list[float]) -> None:
+    with httpx.Client(timeout=600) as c:
+        while time.monotonic() < stop:
+            if c.post(url + "/v1/rearrange", json=body).status_code == 200:
+                done.append(time.monotonic())
 
 
 def bridge_throughput(orchestrator: str, args, port: int) -> dict[int, tuple[int, list[int]]]:

@@ -475,3 +475,33 @@ def test_dockerfile() -> None:
     ignored = (ROOT / ".dockerignore").read_text().split()
     for path in (".venv", "out", ".git"):
         assert path in ignored, f".dockerignore should list {path}"
+
+
+def test_the_rayservice_manifest_serves_deploy_ray_serve_yaml() -> None:
+    """KubeRay's serveConfigV2 is the Serve config as it is, on the Dockerfile's image with the Ray extra."""
+    root = ROOT
+    manifest = yaml.safe_load((root / "deploy" / "ray" / "rayservice.yaml").read_text())
+    serve_config = yaml.safe_load((root / "deploy" / "ray" / "serve.yaml").read_text())
+    assert manifest["kind"] == "RayService"
+    assert yaml.safe_load(manifest["spec"]["serveConfigV2"]) == serve_config
+    assert {a["name"]: a["route_prefix"] for a in serve_config["applications"]} == {
+        "model": "/model", "matcher": "/matcher", "orchestrator": "/"}
+    cluster = manifest["spec"]["rayClusterConfig"]
+    gpu = next(g for g in cluster["workerGroupSpecs"] if g["groupName"] == "gpu")
+    assert gpu["template"]["spec"]["containers"][0]["resources"]["limits"]["nvidia.com/gpu"] == "1"
+    assert "PACA_EXTRAS" in (root / "Dockerfile").read_text() and "ray = [" in (root / "pyproject.toml").read_text()
+
+
+def test_ray_config_adjustments_replace_only_what_they_name() -> None:
+    from deploy.ray import run
+
+    base = run.load_config()
+    out = run.adjust(base, port=8123, settings={"model": {"model": "tiny"}},
+                     deployments={"matcher": {"num_replicas": 3, "ray_actor_options": {"num_cpus": 0.25}}})
+    matcher = run.application(out, "matcher")["deployments"][0]
+    assert matcher["num_replicas"] == 3 and "autoscaling_config" not in matcher
+    assert matcher["ray_actor_options"] == {"num_cpus": 0.25}
+    assert run.application(out, "orchestrator")["args"]["proxy"] == "http://127.0.0.1:8123"
+    assert run.application(out, "model")["args"]["settings"] == {"model": "tiny"}
+    assert out["http_options"]["port"] == 8123 and base["http_options"]["port"] == 8000  # a copy
+    assert run.application(out, "model")["deployments"][0] == run.application(base, "model")["deployments"][0]

@@ -1,0 +1,145 @@
+"""PACA on Ray Serve: a local Ray cluster started here (2 CPUs), deploy/ray/serve.yaml with the tiny model.
+
+The Serve endpoint must plan as the compose path does, spread matcher work over its two replicas, replace
+a replica killed under load while requests go on, and leave no Ray process behind.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray", reason="the Ray extra is not installed (pip install -e '.[ray]')")
+
+from deploy.ray import run  # noqa: E402
+from deploy.ray.deployments import REPLICA_HEADER  # noqa: E402
+from paca import codec  # noqa: E402
+from paca.scenes import make_goal_pair, top_down_camera  # noqa: E402
+from paca.scenes.world import world_scene  # noqa: E402
+from tests.conftest import free_port  # noqa: E402
+from tests.test_bridge import PROMPT, SIZE, STEPS, orchestrator  # noqa: E402, F401
+from tests.test_matcher_service import intrinsics, wire  # noqa: E402
+from tests.test_matching import oracle  # noqa: E402
+
+pytestmark = pytest.mark.timeout(900)
+TINY = {"model": "tiny", "device": "cpu", "max_side": 512, "warmup": False}
+
+
+def ray_processes() -> list[str]:
+    import psutil
+
+    out = []
+    for p in psutil.process_iter(["name", "cmdline"]):
+        line = " ".join(p.info["cmdline"] or [])
+        if p.info["name"] in ("raylet", "gcs_server") or "ray::" in line or "ray/_private/" in line:
+            out.append(f"{p.pid} {line[:100]}")
+    return out
+
+
+@pytest.fixture(scope="module")
+def serve_url():
+    port = free_port()
+    config = run.adjust(run.load_config(), port=port, host="127.0.0.1", settings={"model": TINY}, deployments={
+        "model": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.5, "num_gpus": 0}},
+        "matcher": {"num_replicas": 2, "ray_actor_options": {"num_cpus": 0.25}},
+        "orchestrator": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.25}}})
+    run.start(config, num_cpus=2, num_gpus=0)
+    try:
+        run.wait_running(timeout_s=300)
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 180
+        while httpx.get(url + "/readyz", timeout=10).status_code != 200:  # the model loads after Serve's start
+            assert time.monotonic() < deadline, httpx.get(url + "/readyz", timeout=10).text
+            time.sleep(0.5)
+        yield url
+    finally:
+        run.stop()
+    deadline = time.monotonic() + 30
+    while (left := ray_processes()) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not left, f"Ray processes left after shutdown: {left}"
+
+
+def rearrange_body() -> dict:
+    scene = world_scene(PROMPT, "3dof", 6, SIZE)
+    fx, fy, cx, cy = scene.intrinsics
+    frame = dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                 intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))
+    return dict(prompt=PROMPT, seed=6, steps=STEPS, frame=frame)
+
+
+def match_body() -> dict:
+    real, goal, _ = make_goal_pair(["apple", "fork", "plate"], camera=top_down_camera(128), seed=3)
+    return dict(mode="3dof", intrinsics=intrinsics(real),
+                real=dict(objects=wire(oracle(real)), depth=codec.encode_depth_mm(real.depth)),
+                goal=dict(objects=wire(oracle(goal))))
+
+
+def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrator):  # noqa: F811
+    body = rearrange_body()
+    via_ray = httpx.post(serve_url + "/v1/rearrange", json=body, timeout=300)
+    via_http = httpx.post(orchestrator.url + "/v1/rearrange", json=body, timeout=300)
+    assert via_ray.status_code == via_http.status_code == 200, via_ray.text
+    a, b = via_ray.json(), via_http.json()
+    assert via_ray.headers[REPLICA_HEADER].startswith("SERVE_REPLICA::orchestrator#orchestrator#")
+    assert [(o["word"], o["instance"]) for o in a["objects"]] == [(o["word"], o["instance"]) for o in b["objects"]]
+    assert len(a["objects"]) == 3 and a["done"] == b["done"]
+    for oa, ob in zip(a["objects"], b["objects"], strict=True):
+        assert np.allclose(oa["pick"]["position"], ob["pick"]["position"], atol=1e-4)
+        assert np.allclose(oa["place"]["position"], ob["place"]["position"], atol=1e-4)
+        assert oa["within_tolerance"] == ob["within_tolerance"]
+    assert sorted(u["reason"] for u in a["unmatched"]) == sorted(u["reason"] for u in b["unmatched"])
+    assert a["goal"]["seed"] == b["goal"]["seed"]
+
+
+def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_url):
+    body = match_body()
+    replicas = set()
+    for _ in range(24):
+        r = httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120)
+        assert r.status_code == 200, r.text
+        replicas.add(r.headers[REPLICA_HEADER])
+    assert len(replicas) == 2, replicas  # Serve's router spreads requests over both
+
+    statuses: list[int] = []
+    stop = threading.Event()
+
+    def load() -> None:
+        with httpx.Client(timeout=120) as client:
+            while not stop.is_set():
+                statuses.append(client.post(serve_url + "/matcher/v1/match", json=body).status_code)
+
+    workers = [threading.Thread(target=load) for _ in range(2)]
+    for w in workers:
+        w.start()
+    time.sleep(2.0)
+    before = len(statuses)
+    ray.kill(ray.get_actor(sorted(replicas)[0], namespace="serve"), no_restart=True)
+    deadline = time.monotonic() + 180
+    while True:  # Serve's controller starts a new replica in its place
+        running = ray.serve.status().applications["matcher"].deployments["matcher"].replica_states.get("RUNNING", 0)
+        if running == 2 and len(statuses) > before + 20:
+            break
+        assert time.monotonic() < deadline, f"matcher not back to 2 replicas: {running}"
+        time.sleep(0.5)
+    stop.set()
+    for w in workers:
+        w.join(120)
+    failed = [s for s in statuses if s != 200]
+    assert len(failed) <= 2 and all(s in (500, 502, 503) for s in failed), failed  # only those in flight
+    assert statuses[-10:] == [200] * 10
+    after = set()
+    for _ in range(24):
+        after.add(httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120).headers[REPLICA_HEADER])
+    assert len(after) == 2 and sorted(replicas)[0] not in after  # the dead one's place is a new replica
+
+
+def test_bad_input_through_serve_gets_the_orchestrators_own_422(serve_url):
+    body = rearrange_body() | {"frame": {"color": codec.encode_rgb(np.zeros((40, 40, 3), np.uint8))},
+                               "mode": "6dof"}
+    r = httpx.post(serve_url + "/v1/rearrange", json=body, timeout=120)
+    assert r.status_code == 422 and "depth" in r.text  # the orchestrator's own checks, through the proxy
