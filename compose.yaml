@@ -164,6 +164,7 @@ services:
       PACA_GOAL_ATTEMPTS:
       # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder, the
       # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port.
+      PACA_ROBOTS:
       PACA_ROS2_ROBOTS:
       PACA_ROS2_KEYS:
       PACA_ROS2_DOMAIN:

@@ -63,11 +63,18 @@ def robot_key(robot_id: str, channel: str) -> str:
     return f"{PREFIX}/{check_robot_id(robot_id)}/{channel}"
 
 
-def all_robots_key(channel: str) -> str:
-    """`paca/robots/*/{channel}`: what the bridge subscribes to."""
+def all_robots_key(channel: str, robots: str = "*") -> str:
+    """`paca/robots/{robots}/{channel}`: what the bridge subscribes to; `robots` is one key chunk, `*` for every
+    robot or a zenoh chunk pattern such as `lab1-$*` (the ids that start with `lab1-`)."""
     if channel not in CHANNELS:
         raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
-    return f"{PREFIX}/*/{channel}"
+    return f"{PREFIX}/{check_robots_pattern(robots)}/{channel}"
+
+
+def check_robots_pattern(robots: str) -> str:
+    if not robots or set("/?#") & set(robots) or ("*" in robots.replace("$*", "") and robots != "*"):
+        raise ValueError(f"must be one key chunk: '*' or ids with '$*' wildcards (e.g. 'lab1-$*'), got {robots!r}")
+    return robots
 
 
 def split_key(key: str) -> tuple[str, str]:

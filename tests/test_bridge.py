@@ -233,6 +233,27 @@ def test_three_robots_get_their_own_plans_and_a_malformed_one_gets_errors(orches
         assert httpx.get(url + "/healthz").status_code == 200
 
 
+def test_two_bridges_on_one_router_split_the_robots_by_id(orchestrator, router):
+    """PACA_ROBOTS: each bridge serves the ids its pattern names; a robot's plans come from one bridge only."""
+    with (bridge(orchestrator, router, robots="lab1-$*") as one, bridge(orchestrator, router, robots="lab2-$*") as two,
+          listener(router, "plan") as (_, seen)):
+        robots = [robot(router, "lab1-arm"), robot(router, "lab2-arm", seed=1)]
+        for r in robots:
+            r.start()
+        results = [r.wait(120) for r in robots]
+        assert [res.final_state for res in results] == ["INCOMPLETE", "INCOMPLETE"], [res.states for res in results]
+        # per-robot series go when a robot leaves: read them while both are present
+        assert metric(one, "paca_bridge_plans_total", robot="lab1-arm") == 1
+        assert metric(one, "paca_bridge_frames_total", robot="lab2-arm") == 0  # never even seen
+        assert metric(two, "paca_bridge_plans_total", robot="lab2-arm") == 1
+        assert metric(two, "paca_bridge_frames_total", robot="lab1-arm") == 0
+        for r in robots:
+            r.stop()
+    assert sorted(m.robot_id for _, m in seen) == ["lab1-arm", "lab2-arm"]  # one plan each, not two
+    with pytest.raises(ValueError, match="PACA_ROBOTS"):
+        BridgeSettings(robots="lab1/*")
+
+
 def test_orchestrator_outage_is_reported_and_the_task_resumes(orchestrator, router):
     with bridge(orchestrator, router, max_iterations=2) as url:
         sim = robot(router, "outage", rate_hz=5.0).start()

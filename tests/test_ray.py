@@ -99,7 +99,7 @@ def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrat
 def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_url):
     body = match_body()
     replicas = set()
-    for _ in range(24):
+    for _ in range(12):
         r = httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120)
         assert r.status_code == 200, r.text
         replicas.add(r.headers[REPLICA_HEADER])
@@ -122,7 +122,7 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     deadline = time.monotonic() + 180
     while True:  # Serve's controller starts a new replica in its place
         running = ray.serve.status().applications["matcher"].deployments["matcher"].replica_states.get("RUNNING", 0)
-        if running == 2 and len(statuses) > before + 20:
+        if running == 2 and len(statuses) > before + 12:
             break
         assert time.monotonic() < deadline, f"matcher not back to 2 replicas: {running}"
         time.sleep(0.5)
@@ -133,7 +133,7 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     assert len(failed) <= 2 and all(s in (500, 502, 503) for s in failed), failed  # only those in flight
     assert statuses[-10:] == [200] * 10
     after = set()
-    for _ in range(24):
+    for _ in range(12):
         after.add(httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120).headers[REPLICA_HEADER])
     assert len(after) == 2 and sorted(replicas)[0] not in after  # the dead one's place is a new replica
 

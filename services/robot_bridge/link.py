@@ -99,12 +99,15 @@ class ZenohLink:
 
     def _declare(self, session: zenoh.Session) -> None:
         self._entities = [
-            session.declare_subscriber(convert.all_robots_key("rgbd"), self._on_sample("rgbd")),
-            session.declare_subscriber(convert.all_robots_key("task"), self._on_sample("task")),
-            session.liveliness().declare_subscriber(convert.all_robots_key("alive"), self._on_alive, history=True),
+            session.declare_subscriber(self._key("rgbd"), self._on_sample("rgbd")),
+            session.declare_subscriber(self._key("task"), self._on_sample("task")),
+            session.liveliness().declare_subscriber(self._key("alive"), self._on_alive, history=True),
         ]
         for key, robot_id, name in self.ros2.subscriptions() if self.ros2 is not None else []:
             self._entities.append(session.declare_subscriber(key, self._on_sample(f"ros2:{name}", robot_id)))
+
+    def _key(self, channel: str) -> str:
+        return convert.all_robots_key(channel, self.settings.robots)
 
     async def _watch(self) -> None:
         """Follow the link's state: the bridge waits before cancelling work while it cannot see robots."""

@@ -7,6 +7,7 @@ from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
 from proto.access import MAX_MESSAGE_BYTES, check_identity
+from proto.convert import check_robots_pattern
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
 
@@ -29,6 +30,8 @@ class BridgeSettings(ServiceSettings):
     max_iterations: int = Field(10, ge=0, description="re-observations of one task before it ends INCOMPLETE")
     settle_s: float = Field(0.5, ge=0, description="frames arriving this soon after a plan are not re-observed "
                                                "(the robot is still acting on it)")
+    robots: str = Field("*", description="the robot ids this bridge serves: `*` for all, or a zenoh chunk pattern "
+                        "such as `lab1-$*`, so that two bridges on one router split the robots between them")
     max_robots: int = Field(256, ge=1, description="robots tracked at once (those whose liveliness token is "
                             "up); more are refused")
     idle_s: float = Field(300.0, gt=0, description="a robot with no running task that sends nothing this long "
@@ -87,7 +90,11 @@ class BridgeSettings(ServiceSettings):
         return self
 
     @model_validator(mode="after")
-    def _ros2_robots_valid(self) -> BridgeSettings:
+    def _robots_valid(self) -> BridgeSettings:
+        try:
+            check_robots_pattern(self.robots)
+        except ValueError as exc:
+            raise ValueError(f"PACA_ROBOTS {exc}") from None
         self.ros2_robot_namespaces()
         return self
 
