@@ -115,7 +115,8 @@ def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orche
                          open_timeout=10) as ws:
                 channels, got = {}, None
                 deadline = time.monotonic() + 150
-                while got is None and time.monotonic() < deadline:
+                topics = lambda: {c["topic"] for c in channels.values()}  # noqa: E731
+                while (got is None or "/live1/log" not in topics()) and time.monotonic() < deadline:
                     message = ws.recv(timeout=deadline - time.monotonic())
                     if isinstance(message, str):
                         op = json.loads(message)
@@ -124,7 +125,7 @@ def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orche
                             channels.update({c["id"]: c for c in new})
                             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                                 {"id": c["id"], "channelId": c["id"]} for c in new]}))
-                    elif message[0] == 0x01:
+                    elif message[0] == 0x01 and got is None:
                         sub, _ = struct.unpack_from("<IQ", message, 1)
                         got = (channels[sub], message[13:])
         finally:

@@ -138,6 +138,7 @@ class Bridge:
         self._untracked_errors: OrderedDict[tuple[str, str], float] = OrderedDict()
         # The latest task of each robot whose token has not arrived yet (bounded; see `token_wait_s`).
         self._waiting: OrderedDict[str, pb.Task] = OrderedDict()
+        self._tokenless: OrderedDict[str, float] = OrderedDict()  # when each untracked robot's first frame came
         self.slots = FairSlots(settings.max_inflight)
         self.recorder: Recorder | None = None  # recordings and the live view, when asked for
         self.link_up_since: float | None = None
@@ -338,6 +339,15 @@ class Bridge:
             return robot
         if len(self.robots) >= self.settings.max_robots:
             return self._robot(robot_id)  # refused for room, whether or not its token is up: it says so
+        if channel == "rgbd" and self.settings.token_wait_s:
+            # a robot's token and its first frames reach the bridge in either order: frames are dropped
+            # quietly for token_wait_s after the first one, then answered
+            first = self._tokenless.setdefault(robot_id, time.monotonic())
+            self._tokenless.move_to_end(robot_id)
+            while len(self._tokenless) > UNTRACKED_ERRORS:
+                self._tokenless.popitem(last=False)
+            if time.monotonic() - first < self.settings.token_wait_s:
+                return None
         what = "frames" if channel == "rgbd" else f"task {task_id}" if task_id else "a task"
         self._error_once(robot_id, "token", task_id if channel == "task" else "",
                          f"no liveliness token from robot {robot_id}: declare {convert.robot_key(robot_id, 'alive')} "
@@ -362,7 +372,9 @@ class Bridge:
         robot = self.robots.get(robot_id)
         now = time.monotonic()
         if robot is not None:
-            if now - robot.last_error.get(what, -1e9) < self.settings.error_interval_s:
+            # the same problem answered while the robot was untracked (its token on the way) counts too
+            last = max(robot.last_error.get(what, -1e9), self._untracked_errors.get((robot_id, what), -1e9))
+            if now - last < self.settings.error_interval_s:
                 return
             robot.last_error[what] = now
             if len(robot.last_error) > 64:
