@@ -96,13 +96,25 @@ def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrat
     assert a["goal"]["seed"] == b["goal"]["seed"]
 
 
+def answering(url: str, body: dict, rounds: int = 10) -> set[str]:
+    """The matcher replicas that answer pairs of concurrent requests (a busy replica makes Serve pick the other)."""
+    seen: set[str] = set()
+    with httpx.Client(timeout=120) as client:
+        for _ in range(rounds):
+            threads = [threading.Thread(target=lambda: seen.add(
+                client.post(url + "/matcher/v1/match", json=body).headers[REPLICA_HEADER])) for _ in range(2)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            if len(seen) == 2:
+                break
+    return seen
+
+
 def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_url):
     body = match_body()
-    replicas = set()
-    for _ in range(12):
-        r = httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120)
-        assert r.status_code == 200, r.text
-        replicas.add(r.headers[REPLICA_HEADER])
+    replicas = answering(serve_url, body)
     assert len(replicas) == 2, replicas  # Serve's router spreads requests over both
 
     statuses: list[int] = []
@@ -132,9 +144,7 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     failed = [s for s in statuses if s != 200]
     assert len(failed) <= 2 and all(s in (500, 502, 503) for s in failed), failed  # only those in flight
     assert statuses[-10:] == [200] * 10
-    after = set()
-    for _ in range(12):
-        after.add(httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120).headers[REPLICA_HEADER])
+    after = answering(serve_url, body)
     assert len(after) == 2 and sorted(replicas)[0] not in after  # the dead one's place is a new replica
 
 
