@@ -198,6 +198,7 @@ class Bridge:
         robot.last_seen = time.monotonic()
         if alive:
             robot.absent_since = None
+            self._tokenless.pop(robot_id, None)  # a robot that leaves and comes back gets its grace again
             if (waiting := self._waiting.pop(robot_id, None)) is not None:
                 self._take(robot, waiting)
             if was is False:  # back after a break: what it may have missed, the plan before its status

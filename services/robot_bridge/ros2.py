@@ -23,7 +23,6 @@ from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.settings import BridgeSettings
 
 log = logging.getLogger("paca.robot_bridge.ros2")
-INPUTS = ("color", "depth", "info", "task")
 PARTS_WAIT_S = 2.0  # depth and CameraInfo may come this long after the first colour before their absence is an error
 OUTPUTS = {"picks": ros2.POSE_ARRAY, "places": ros2.POSE_ARRAY, "markers": ros2.MARKER_ARRAY,
            "plan": ros2.STRING, "status": ros2.STRING}
