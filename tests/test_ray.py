@@ -45,7 +45,8 @@ def serve_url():
     port = free_port()
     config = run.adjust(run.load_config(), port=port, host="127.0.0.1", settings={"model": TINY}, deployments={
         "model": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.5, "num_gpus": 0}},
-        "matcher": {"num_replicas": 2, "ray_actor_options": {"num_cpus": 0.25}},
+        # one request at a time per matcher replica, so concurrent requests must use both
+        "matcher": {"num_replicas": 2, "max_ongoing_requests": 1, "ray_actor_options": {"num_cpus": 0.25}},
         "orchestrator": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.25}}})
     run.start(config, num_cpus=2, num_gpus=0)
     try:
@@ -97,12 +98,12 @@ def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrat
 
 
 def answering(url: str, body: dict, rounds: int = 10) -> set[str]:
-    """The matcher replicas that answer pairs of concurrent requests (a busy replica makes Serve pick the other)."""
+    """The matcher replicas that answer rounds of concurrent requests (a busy replica makes Serve pick the other)."""
     seen: set[str] = set()
     with httpx.Client(timeout=120) as client:
         for _ in range(rounds):
             threads = [threading.Thread(target=lambda: seen.add(
-                client.post(url + "/matcher/v1/match", json=body).headers[REPLICA_HEADER])) for _ in range(2)]
+                client.post(url + "/matcher/v1/match", json=body).headers[REPLICA_HEADER])) for _ in range(3)]
             for t in threads:
                 t.start()
             for t in threads:
