@@ -2,8 +2,8 @@
 
 Prints time per stage and the ratio (target <= 1.05: what the services add), then, with
 `--robots`, plans per minute through the zenoh bridge with 1, 2 and 4 simulated robots. With `--ray`
-the same plan also goes through Ray Serve (deploy/ray/serve.yaml on a local cluster: the proxy and
-its replicas), side by side, and plans per minute are measured with 1 and 2 model replicas.
+the same plan also goes through Ray Serve (deploy/ray/serve.yaml on a local cluster: the proxy, the
+orchestrator's handles and the replicas), side by side, and plans per minute are measured with 1 and 2 model replicas.
 
     python bench/e2e.py                    # tiny preset, 128 px, 50 steps, 3 repeats
     python bench/e2e.py --robots 1,2,4     # also plans per minute through the bridge
@@ -71,7 +71,8 @@ def main() -> None:
     ap.add_argument("--robots", default="", help="e.g. 1,2,4: plans per minute through the zenoh bridge")
     ap.add_argument("--window", type=float, default=60.0, help="seconds each robot count is measured")
     ap.add_argument("--ray", action="store_true", help="also through Ray Serve on a local cluster")
-    ap.add_argument("--clients", type=int, default=4, help="concurrent plans while Ray's throughput is measured")
+    ap.add_argument("--clients", type=int, default=4,
+                    help="concurrent plans while Ray's throughput is measured (0: only the side-by-side plan)")
     args = ap.parse_args()
 
     spec = ModelSpec(model=args.model, device=args.device)
@@ -127,7 +128,7 @@ def main() -> None:
                 runs[name].append((time.perf_counter() - t0, stages))
         # After the side-by-side runs: in-process calls share the services' pipeline, which is single-threaded.
         throughput = bridge_throughput(o.url, args, p + 10) if args.robots else {}
-        ray_rates = ray_throughput(args, body, p + 20) if args.ray else {}
+        ray_rates = ray_throughput(args, body, p + 20) if args.ray and args.clients else {}
     print(f"model={args.model} device={models.info['device']} mode={args.mode} size={args.size} "
           f"steps={args.steps} repeats={args.repeats}")
     print("(in-process runs generation then inversion; the orchestrator runs them concurrently on one "

@@ -114,7 +114,8 @@ def goal_side(url: str, n: int, steps: int, modes: tuple[str, ...] = MODES) -> d
 
 
 def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
-               modes: tuple[str, ...] = MODES, policy: str = "named") -> dict[str, dict]:
+               modes: tuple[str, ...] = MODES, policy: str = "named", only: set[int] | None = None,
+               events: bool = False) -> dict[str, dict]:
     from apps.sim.robot import SimRobot
 
     ports = {k: base_port + i for i, k in enumerate(("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE"))}
@@ -140,9 +141,12 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
             done_plans: list[int] = []
             t0 = time.perf_counter()
             for i in range(tasks):
+                if only is not None and i not in only:
+                    continue
                 scene = world_scene(None, mode, UNSEEN + 10_000 + i)
                 robot = SimRobot(f"bench{i}", scene=scene, connect=router, mode=mode, seed=i, rate_hz=4.0,
-                                 policy=policy, on_event=lambda line: None)
+                                 policy=policy, on_event=(lambda line: print("   ", line, flush=True)) if events
+                                 else (lambda line: None))
                 result = robot.run(600)
                 n = len(scene.objects)
                 ok = sum(result.objects_in_place())
@@ -177,6 +181,8 @@ def main() -> None:
                     help="re-observations per task (default: the robot bridge's, PACA_MAX_ITERATIONS)")
     ap.add_argument("--policy", choices=("named", "pick-point"), default="named",
                     help="what the simulated robots' arms take: the named object at the pick, or whatever is under it")
+    ap.add_argument("--only", default="", help="comma-separated task indices to run (default: all of --tasks)")
+    ap.add_argument("--events", action="store_true", help="print what each simulated arm did, plan by plan")
     ap.add_argument("--base-port", type=int, default=18100)
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: real, goal, e2e")
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated views to measure")
@@ -197,7 +203,9 @@ def main() -> None:
             results["goal"] = goal_side(g.url, args.goals, args.steps, modes)
     if "e2e" not in skip:
         os.environ["PACA_MODEL"] = args.model
-        results["e2e"] = end_to_end(args.tasks, args.steps, args.iterations, args.base_port + 20, modes, args.policy)
+        only = {int(i) for i in args.only.split(",") if i} or None
+        results["e2e"] = end_to_end(args.tasks, args.steps, args.iterations, args.base_port + 20, modes, args.policy,
+                                    only, args.events)
     if args.markdown and len(modes) == len(MODES):
         print("\n| measure | 3-DoF (top-down) | 6-DoF (oblique) |\n|---|---|---|")
         if "real" in results:

@@ -1,5 +1,12 @@
 from __future__ import annotations
 
+import os
+
+# One torch thread per process, unless the caller says otherwise: the tests run services side by side
+# (in threads and in subprocesses, which inherit this), and on a small CPU their threads would fight
+# for the same cores (a 6-DoF loop test takes 1.5x as long with two threads on two cores).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import socket
 import threading
 import time
@@ -12,6 +19,8 @@ import torch
 import uvicorn
 
 from paca.models import Models, ModelSpec, load_models
+
+torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 def pytest_collection_modifyitems(config, items):

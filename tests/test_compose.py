@@ -501,7 +501,6 @@ def test_ray_config_adjustments_replace_only_what_they_name() -> None:
     matcher = run.application(out, "matcher")["deployments"][0]
     assert matcher["num_replicas"] == 3 and "autoscaling_config" not in matcher
     assert matcher["ray_actor_options"] == {"num_cpus": 0.25}
-    assert run.application(out, "orchestrator")["args"]["proxy"] == "http://127.0.0.1:8123"
     assert run.application(out, "model")["args"]["settings"] == {"model": "tiny"}
     assert out["http_options"]["port"] == 8123 and base["http_options"]["port"] == 8000  # a copy
     assert run.application(out, "model")["deployments"][0] == run.application(base, "model")["deployments"][0]

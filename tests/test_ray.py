@@ -154,3 +154,29 @@ def test_bad_input_through_serve_gets_the_orchestrators_own_422(serve_url):
                                "mode": "6dof"}
     r = httpx.post(serve_url + "/v1/rearrange", json=body, timeout=120)
     assert r.status_code == 422 and "depth" in r.text  # the orchestrator's own checks, through the proxy
+
+
+async def _through_handles(app: str, path: str, **kwargs) -> httpx.Response:
+    from deploy.ray.handles import HandleTransport
+
+    async with httpx.AsyncClient(mounts={f"http://{app}": HandleTransport(app)}) as client:
+        return await client.post(f"http://{app}{path}", **kwargs)
+
+
+def test_handles_answer_as_http_does_and_fail_as_the_clients_expect(serve_url):
+    import asyncio
+
+    body = match_body()
+    direct = httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120)
+    handled = asyncio.run(_through_handles("matcher", "/v1/match", json=body, timeout=120))
+    assert handled.status_code == direct.status_code == 200
+    assert handled.json()["objects"] == direct.json()["objects"]
+    assert handled.headers[REPLICA_HEADER].startswith("SERVE_REPLICA::matcher#matcher#")
+    bad = asyncio.run(_through_handles("matcher", "/v1/match", json=body | {"mode": "4dof"}, timeout=120))
+    assert bad.status_code == 422 and "mode" in bad.text  # the service's own refusal, whole
+    slow = dict(prompt=PROMPT, seed=1, steps=50)
+    with pytest.raises(httpx.ReadTimeout):  # what the orchestrator's clients turn into a 504 naming the service
+        asyncio.run(_through_handles("model", "/generator/v1/generate", json=slow,
+                                     timeout=httpx.Timeout(0.05, connect=5)))
+    with pytest.raises(httpx.ConnectError, match="nowhere"):  # retried, then a 503 naming the service
+        asyncio.run(_through_handles("nowhere", "/v1/match", json=body, timeout=10))

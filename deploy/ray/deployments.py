@@ -5,9 +5,9 @@ Three Serve applications, each behind Serve's HTTP proxy under its own prefix (`
   engine as `paca serve generator attention` does (`/model/generator/...`, `/model/attention/...`);
   `num_gpus` is the config's, fractional to share a card;
 - `matcher` (`/matcher`): CPU replicas;
-- `orchestrator` (`/`): the ingress; it reaches the others through the proxy with its usual httpx
-  clients, so timeouts, retries, error mapping (503/504 naming the service) and request ids are the
-  ones of the compose path.
+- `orchestrator` (`/`): the ingress; it reaches the others through their deployment handles, under
+  its usual httpx clients (`handles.HandleTransport`), so timeouts, retries, error mapping (503/504
+  naming the service) and request ids are the ones of the compose path.
 Every response names the replica that answered (`x-paca-replica`), so a test (or an operator) can see
 the load spread. Settings come from the applications' `args` (field names of the services' settings)
 over the `PACA_*` environment of the replica.
@@ -23,8 +23,12 @@ from fastapi import FastAPI, Request
 from ray import serve
 from ray.serve import Application
 
+from deploy.ray.handles import Forwarding, HandleTransport
+
 REPLICA_HEADER = "x-paca-replica"
-PROXY = "http://127.0.0.1:8000"  # the Serve proxy of the replica's own node
+APPS = ("model", "matcher")  # the applications the orchestrator calls, by their names in serve.yaml
+URLS = {"generator_url": "http://model/generator", "attention_url": "http://model/attention",
+        "matcher_url": "http://matcher"}
 
 
 def _replica_header(app: FastAPI) -> FastAPI:
@@ -63,22 +67,21 @@ def model_services(settings: dict[str, Any] | None = None) -> FastAPI:
     return app
 
 
-@serve.deployment(name="model", max_ongoing_requests=64)
-@serve.ingress()
-class ModelService:
+class _Service(Forwarding):
     def __init__(self, settings: dict[str, Any] | None = None) -> None:
         self.settings = settings or {}
 
+
+@serve.deployment(name="model", max_ongoing_requests=64)
+@serve.ingress()
+class ModelService(_Service):
     def __serve_build_asgi_app__(self) -> FastAPI:
         return _replica_header(model_services(self.settings))
 
 
 @serve.deployment(name="matcher", max_ongoing_requests=16)
 @serve.ingress()
-class MatcherService:
-    def __init__(self, settings: dict[str, Any] | None = None) -> None:
-        self.settings = settings or {}
-
+class MatcherService(_Service):
     def __serve_build_asgi_app__(self) -> FastAPI:
         from services.matcher.app import create_app
         from services.matcher.settings import MatcherSettings
@@ -88,15 +91,13 @@ class MatcherService:
 
 @serve.deployment(name="orchestrator", max_ongoing_requests=256)
 @serve.ingress()
-class OrchestratorService:
-    def __init__(self, settings: dict[str, Any] | None = None) -> None:
-        self.settings = settings or {}
-
+class OrchestratorService(_Service):
     def __serve_build_asgi_app__(self) -> FastAPI:
         from services.orchestrator.app import create_app
         from services.orchestrator.settings import OrchestratorSettings
 
-        return _replica_header(create_app(OrchestratorSettings(**self.settings)))
+        mounts = {f"http://{name}": HandleTransport(name) for name in APPS}
+        return _replica_header(create_app(OrchestratorSettings(**self.settings), mounts))
 
 
 def _settings(args: dict[str, Any] | None) -> dict[str, Any]:
@@ -113,8 +114,5 @@ def matcher(args: dict[str, Any] | None = None) -> Application:
 
 
 def orchestrator(args: dict[str, Any] | None = None) -> Application:
-    """The ingress; `args: {proxy: URL}` is where the model and matcher applications are served."""
-    proxy = str((args or {}).get("proxy") or PROXY).rstrip("/")
-    urls = {"generator_url": f"{proxy}/model/generator", "attention_url": f"{proxy}/model/attention",
-            "matcher_url": f"{proxy}/matcher"}
-    return OrchestratorService.bind(urls | _settings(args))
+    """The ingress, reaching the `model` and `matcher` applications of its cluster through their handles."""
+    return OrchestratorService.bind(URLS | _settings(args))

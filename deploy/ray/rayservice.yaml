@@ -59,7 +59,6 @@ spec:
         route_prefix: /
         import_path: deploy.ray.deployments:orchestrator
         args:
-          proxy: http://127.0.0.1:8000
           settings: {}
         deployments:
           - name: orchestrator

@@ -30,8 +30,6 @@ def adjust(config: dict[str, Any], *, port: int | None = None, host: str | None 
     out = copy.deepcopy(config)
     if port is not None:
         out["http_options"]["port"] = port
-        orchestrator = application(out, "orchestrator")
-        orchestrator.setdefault("args", {})["proxy"] = f"http://127.0.0.1:{port}"
     if host is not None:
         out["http_options"]["host"] = host
     for name, values in (settings or {}).items():

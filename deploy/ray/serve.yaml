@@ -47,7 +47,6 @@ applications:
     route_prefix: /
     import_path: deploy.ray.deployments:orchestrator
     args:
-      proxy: http://127.0.0.1:8000
       settings: {}
     deployments:
       - name: orchestrator

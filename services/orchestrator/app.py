@@ -239,12 +239,15 @@ async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> Rearr
                              timings=timings, warnings=warnings)
 
 
-def create_app(settings: OrchestratorSettings | None = None) -> FastAPI:
+def create_app(settings: OrchestratorSettings | None = None,
+               mounts: dict[str, httpx.AsyncBaseTransport] | None = None) -> FastAPI:
+    """`mounts`: httpx transports by URL prefix, for services reached other than over TCP (Ray Serve's
+    deployment handles, `deploy/ray`); the clients, timeouts and error mapping stay the same."""
     settings = settings or OrchestratorSettings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        async with httpx.AsyncClient() as http:
+        async with httpx.AsyncClient(mounts=mounts) as http:
             app.state.clients = Clients(settings, http)
             yield
 
