@@ -126,16 +126,25 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
             while not stop.is_set():
                 statuses.append(client.post(serve_url + "/matcher/v1/match", json=body).status_code)
 
-    workers = [threading.Thread(target=load) for _ in range(2)]
+    plans: list[tuple[float, int, str]] = []  # (time, status, body) of plans, whose matching goes through handles
+
+    def plan() -> None:
+        with httpx.Client(timeout=300) as client:
+            while not stop.is_set():
+                r = client.post(serve_url + "/v1/rearrange", json=rearrange_body())
+                plans.append((time.monotonic(), r.status_code, r.text))
+
+    workers = [threading.Thread(target=load) for _ in range(2)] + [threading.Thread(target=plan)]
     for w in workers:
         w.start()
     time.sleep(2.0)
     before = len(statuses)
+    killed = time.monotonic()
     ray.kill(ray.get_actor(sorted(replicas)[0], namespace="serve"), no_restart=True)
     deadline = time.monotonic() + 180
     while True:  # Serve's controller starts a new replica in its place
         running = ray.serve.status().applications["matcher"].deployments["matcher"].replica_states.get("RUNNING", 0)
-        if running == 2 and len(statuses) > before + 12:
+        if running == 2 and len(statuses) > before + 12 and any(t > killed and c == 200 for t, c, _ in plans):
             break
         assert time.monotonic() < deadline, f"matcher not back to 2 replicas: {running}"
         time.sleep(0.5)
@@ -145,6 +154,8 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     failed = [s for s in statuses if s != 200]
     assert len(failed) <= 2 and all(s in (500, 502, 503) for s in failed), failed  # only those in flight
     assert statuses[-10:] == [200] * 10
+    # The orchestrator retries a call whose replica died; one it cannot place is a 503 naming the matcher.
+    assert all(c == 200 or (c == 503 and "matcher" in text) for _, c, text in plans), plans
     after = answering(serve_url, body)
     assert len(after) == 2 and sorted(replicas)[0] not in after  # the dead one's place is a new replica
 
