@@ -221,3 +221,33 @@ def test_a_region_that_bleeds_onto_the_table_keeps_its_pick(bleed_px) -> None:
     for m in res.objects:
         err = float(np.linalg.norm(m.pick.position - _top_centre(real, m.word, m.instance)))
         assert err < 0.005, (m.word, bleed_px, err)
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_a_pick_next_to_another_object_moves_where_a_gripper_takes_only_its_own(mode) -> None:
+    """A pen 1.5 cm from a book, its region spilling onto the book (as attention does): the footprint's
+    centre lies over the book's edge, where a gripper closing would take the book. The pick moves across
+    the pen's own footprint, clear of the book; with no clearance asked it takes the book."""
+    import cv2
+
+    from paca.matching import MatchConfig
+    from paca.scenes import object_under
+
+    cam = top_down_camera(256, height=0.6)
+    real, goal, _ = make_goal_pair(["book", "pen"], camera=cam, seed=5, poses=[(0.0, 0.0, 0.0), (0.0, 0.09, 0.0)],
+                                   moves=[PlanarMove(0.0, -0.25, 0.0), PlanarMove(0.05, 0.2, 0.0)], size_jitter=0.0)
+    seen = oracle(real)
+    spill = cv2.dilate(seen["pen"]["region"].astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+    seen["pen"] = {"region": spill, "core": seen["pen"]["core"]}  # 7 px (1.6 cm) all round: onto the book
+    kwargs = dict(real_depth=real.depth, intrinsics=real.intrinsics)
+    if mode == "6dof":  # seen from above, a relative goal depth has no slope to scale by: metric
+        kwargs |= dict(goal_depth=goal.depth_clean, goal_depth_kind="metric")
+
+    def pen_pick(clearance: float) -> np.ndarray:
+        res = match(oracle(goal), seen, mode=mode, config=MatchConfig(grip_clearance_m=clearance), **kwargs)
+        pen = next(m for m in res.objects if m.word == "pen")
+        np.testing.assert_allclose(pen.place.position, pen.transform[:3, :3] @ pen.pick.position + pen.transform[:3, 3])
+        return pen.pick.position
+
+    assert object_under(real, pen_pick(0.0)) == ("book", 0)  # the centre of what the region covers
+    assert object_under(real, pen_pick(MatchConfig().grip_clearance_m)) == ("pen", 0)

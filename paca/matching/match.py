@@ -15,7 +15,7 @@ from paca.limits import MAX_INSTANCES_PER_WORD, check_intrinsics, check_mode
 from paca.matching import spatial
 from paca.matching import types as reasons
 from paca.matching.assign import assign
-from paca.matching.instances import Instance, capped_instances, principal_axes, split_merged
+from paca.matching.instances import Footprint, Instance, capped_instances, principal_axes, split_merged
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import PIXEL_TABLE, grasp_frame, quaternion_from_matrix, table_delta
 from paca.matching.symmetry import NONE, fold_turn, pair_symmetry
@@ -39,6 +39,9 @@ class MatchConfig:
     # each kept one costs a fit, and a few KB of PNG can draw thousands.
     max_instances_per_word: int | None = MAX_INSTANCES_PER_WORD
     shared_pick_m: float = 0.01  # picks closer than this are one object's
+    # A pick closer than this to another real object's footprint moves along its own footprint, away from it:
+    # a gripper closing there would take the neighbour (a pen against a book, an orange against an apple).
+    grip_clearance_m: float = 0.012
     travel_weight: float = 0.05
     core_weight: float = 0.5
     pixel_tolerance: float = 2.0
@@ -347,6 +350,18 @@ def match(
                     inst.footprint = spatial.footprint(inst, depth, geo.k, geo.plane, cfg.footprint_cell,
                                                    depth_points_needed(inst, cfg))
 
+    # Where each real object stands, seen from above: the pick's footprint, and what other picks must clear.
+    stands: dict[tuple[str, int], Footprint | None] = {}
+    if geo is not None:
+        for word_insts in inst_r.values():
+            for inst in word_insts:
+                stands[(inst.word, inst.index)] = spatial.footprint(
+                    inst, geo.depth, geo.k, geo.plane, cfg.footprint_cell, depth_points_needed(inst, cfg), fill=True)
+    cells = {key: spatial.footprint_cells(fp) for key, fp in stands.items() if fp is not None}
+
+    def grasp(r: Instance) -> _Grasp:
+        return _Grasp(stands.get((r.word, r.index)), [c for key, c in cells.items() if key != (r.word, r.index)])
+
     for word in list(dict.fromkeys(list(reps_r) + list(reps_g))):
         if word not in reps_g:
             result.unmatched += [Unmatched(word, "real", i.index, reasons.WORD_NOT_IN_GOAL, "no goal representation")
@@ -381,10 +396,10 @@ def match(
         ]
         for i, j, cost in pairs:
             if mode == "3dof":
-                m = _match_3dof(rs[i], gs[j], cost, geo, cfg)
+                m = _match_3dof(rs[i], gs[j], cost, geo, cfg, grasp(rs[i]))
             else:
                 assert geo is not None and aligned_goal is not None
-                m = _match_6dof(rs[i], gs[j], cost, geo, aligned_goal, cfg)
+                m = _match_6dof(rs[i], gs[j], cost, geo, aligned_goal, cfg, grasp(rs[i]))
             if isinstance(m, Unmatched):
                 result.unmatched.append(m)
             else:
@@ -466,20 +481,31 @@ def _object_match(r: Instance, g: Instance, cost: float, fit: tuple[float, float
     )
 
 
-def _top_grasp(r: Instance, geo: _Geometry, cfg: MatchConfig, fallback: np.ndarray,
+@dataclass
+class _Grasp:
+    """A real instance's footprint for the pick (filled where depth is missing, see spatial.footprint,
+    unlike the assignment's; None with too little depth) and the other real objects' footprint cells."""
+
+    footprint: Footprint | None
+    others: list[np.ndarray]
+
+
+def _top_grasp(grasp: _Grasp, geo: _Geometry, cfg: MatchConfig, fallback: np.ndarray,
                axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pick point and grasp frame: above the real footprint's centre at the object's top, x along its
-    principal axis. Seen obliquely, the visible points lie on the camera-facing side at mid-height, so
-    their mean is no place for a top-down grasp; without a footprint (too little depth) it is what is left.
-    The footprint is filled where depth is missing (see spatial.footprint), unlike the assignment's."""
+    principal axis, moved along the footprint where the centre is within reach of another object.
+    Seen obliquely, the visible points lie on the camera-facing side at mid-height, so their mean is no
+    place for a top-down grasp; without a footprint (too little depth) it is what is left."""
     normal = geo.plane.normal
-    fp = spatial.footprint(r, geo.depth, geo.k, geo.plane, cfg.footprint_cell, depth_points_needed(r, cfg), fill=True)
+    fp = grasp.footprint
     if fp is None:
         return fallback, grasp_frame(normal, axis)
-    return spatial.top_centre(fp, geo.plane), grasp_frame(normal, spatial.footprint_axis(fp, geo.plane))
+    at = spatial.clear_point(fp, grasp.others, cfg.grip_clearance_m)
+    return spatial.top_centre(fp, geo.plane, at), grasp_frame(normal, spatial.footprint_axis(fp, geo.plane))
 
 
-def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cfg: MatchConfig) -> ObjectMatch:
+def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cfg: MatchConfig,
+                grasp: _Grasp) -> ObjectMatch:
     order = pair_symmetry(r.symmetry, g.symmetry)
     fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points, symmetry=order)
     axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
@@ -503,7 +529,7 @@ def _match_3dof(r: Instance, g: Instance, cost: float, geo: _Geometry | None, cf
         normal,
         geo.plane.offset,
     )
-    pick, frame = _top_grasp(r, geo, cfg, pts.mean(axis=0), a[1] - a[0])
+    pick, frame = _top_grasp(grasp, geo, cfg, pts.mean(axis=0), a[1] - a[0])
     return _object_match(r, g, cost, (fit.fitness, fit.rmse), t, pick, frame, normal,
                          geo.plane.table_from_camera_rotation(), "m", order)
 
@@ -515,7 +541,7 @@ def depth_points_needed(inst: Instance, cfg: MatchConfig) -> int:
 
 
 def _match_6dof(
-    r: Instance, g: Instance, cost: float, geo: _Geometry, goal_depth: np.ndarray, cfg: MatchConfig
+    r: Instance, g: Instance, cost: float, geo: _Geometry, goal_depth: np.ndarray, cfg: MatchConfig, grasp: _Grasp
 ) -> ObjectMatch | Unmatched:
     src = spatial.lift_mask(r.mask, geo.depth, geo.k, r.origin)
     dst = spatial.lift_mask(g.mask, goal_depth, geo.k, g.origin)
@@ -541,7 +567,7 @@ def _match_6dof(
     )
     e1, e2 = geo.plane.basis()
     _, _, ang, _ = principal_axes(np.stack([src @ e1, src @ e2], axis=1))
-    pick, frame = _top_grasp(r, geo, cfg, src.mean(axis=0), math.cos(ang) * e1 + math.sin(ang) * e2)
+    pick, frame = _top_grasp(grasp, geo, cfg, src.mean(axis=0), math.cos(ang) * e1 + math.sin(ang) * e2)
     t = fit.transform
     if order == NONE:
         t = _twin_by_outline(t, r, g, pick, geo.plane.normal, cfg)

@@ -423,11 +423,59 @@ def footprint(
     return Footprint(shape, cell, top, lo)
 
 
-def top_centre(fp: Footprint, plane: TablePlane) -> np.ndarray:
-    """Camera-frame point above the footprint's centre at the object's top: where a top-down grasp closes."""
+def top_centre(fp: Footprint, plane: TablePlane, at: np.ndarray | None = None) -> np.ndarray:
+    """Camera-frame point above the footprint's centre (or in-plane point `at`) at the object's top:
+    where a top-down grasp closes."""
     e1, e2 = plane.basis()
-    c = fp.centre
+    c = fp.centre if at is None else at
     return c[0] * e1 + c[1] * e2 + (fp.height - plane.offset) * plane.normal
+
+
+def footprint_cells(fp: Footprint) -> np.ndarray:
+    """The footprint's raster cells as (e1, e2) points on the table plane, metres."""
+    rows, cols = np.nonzero(fp.shape.mask)
+    r0, c0 = fp.shape.origin
+    return fp.origin + np.stack([cols + c0, rows + r0], axis=1) * fp.cell
+
+
+def clear_point(fp: Footprint, others: list[np.ndarray], clearance: float) -> np.ndarray:
+    """Where on the footprint a top-down gripper closes without reaching another object: its centre when
+    every other object's footprint cell (`others`, (e1, e2) points) is `clearance` or more away, else the
+    footprint point nearest the centre that is, among those at least half as deep inside the footprint as
+    the deepest (a pen lying against a book is picked by its free end, not next to the book). With no such
+    point, the one farthest from the others."""
+    own = fp.shape.mask
+    r0, c0 = fp.shape.origin
+    pad = math.ceil(clearance / fp.cell) + 1
+    lo = fp.origin + (np.array([c0, r0]) - pad) * fp.cell  # (e1, e2) of the padded box's cell (0, 0)
+    size = (own.shape[0] + 2 * pad, own.shape[1] + 2 * pad)
+    inside = np.zeros(size, bool)
+    inside[pad:pad + own.shape[0], pad:pad + own.shape[1]] = own
+    taken = np.zeros(size, bool)
+    for pts in others:
+        if len(pts):
+            idx = np.rint((pts - lo) / fp.cell).astype(int)
+            keep = (idx[:, 0] >= 0) & (idx[:, 0] < size[1]) & (idx[:, 1] >= 0) & (idx[:, 1] < size[0])
+            u, v = idx[keep, 0], idx[keep, 1]
+            if inside[v, u].sum() > 0.5 * len(pts):
+                continue  # mostly this footprint: the same object read twice (the plan's shared_pick)
+            taken[v, u] = True
+    if not taken.any():
+        return fp.centre
+    room = ndimage.distance_transform_edt(~taken) * fp.cell
+    u, v = np.rint((fp.centre - lo) / fp.cell).astype(int)
+    if 0 <= v < size[0] and 0 <= u < size[1] and room[v, u] >= clearance:
+        return fp.centre
+    depth = ndimage.distance_transform_edt(inside)
+    ok = inside & (room >= clearance)
+    if ok.any():
+        ok &= depth >= 0.5 * depth[ok].max()
+        vs, us = np.nonzero(ok)
+        i = int(np.argmin(np.hypot(us - u, vs - v)))
+    else:
+        vs, us = np.nonzero(inside)
+        i = int(np.argmax(room[vs, us]))
+    return lo + np.array([us[i], vs[i]]) * fp.cell
 
 
 def footprint_axis(fp: Footprint, plane: TablePlane) -> np.ndarray:
