@@ -129,9 +129,10 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     plans: list[tuple[float, int, str]] = []  # (time, status, body) of plans, whose matching goes through handles
 
     def plan() -> None:
+        plan_body = rearrange_body()
         with httpx.Client(timeout=300) as client:
             while not stop.is_set():
-                r = client.post(serve_url + "/v1/rearrange", json=rearrange_body())
+                r = client.post(serve_url + "/v1/rearrange", json=plan_body)
                 plans.append((time.monotonic(), r.status_code, r.text))
 
     workers = [threading.Thread(target=load) for _ in range(2)] + [threading.Thread(target=plan)]

@@ -15,7 +15,7 @@ from typing import Any
 import httpx
 from ray import serve
 from ray.exceptions import RayActorError
-from ray.serve.exceptions import BackPressureError, DeploymentUnavailableError, RayServeException
+from ray.serve.exceptions import BackPressureError, RayServeException
 
 Forwarded = tuple[int, list[tuple[bytes, bytes]], bytes]
 _BODY_HEADERS = {b"content-length", b"content-encoding", b"transfer-encoding"}  # of the body as it was sent
@@ -66,7 +66,7 @@ class HandleTransport(httpx.AsyncBaseTransport):
         except BackPressureError:  # the application's queue is full: what a busy service answers
             return httpx.Response(429, json={"detail": f"{self.app_name}: every replica's queue is full"},
                                   request=request)
-        except (RayActorError, DeploymentUnavailableError, RayServeException) as exc:
+        except (RayActorError, RayServeException) as exc:  # DeploymentUnavailableError is one of the latter
             # The replica died under the request or none is up: retried, then reported 503 naming the service.
             raise httpx.ConnectError(f"{self.app_name}: {type(exc).__name__}: {exc}", request=request) from exc
         return httpx.Response(status, headers=headers, content=content, request=request)
