@@ -191,6 +191,33 @@ def test_two_words_read_on_one_object_get_one_move(dining_pair, oblique_pair, mo
     assert is_done([True], [shared[0].reason])  # an entry on another's object does not keep a task from done
 
 
+def test_an_object_two_words_claim_goes_to_the_word_with_no_other_object() -> None:
+    """A pen's attention covers the pen and the stapler beside it, and the goal draws two pens: the stapler
+    is claimed by a pen entry that fits better than the stapler's own weak region. It goes to the stapler,
+    the one word with no other object, not to the better fit (which left the stapler nothing to move)."""
+    def bar(cx: int, cy: int, length: int = 16) -> np.ndarray:
+        m = np.zeros((64, 64), bool)
+        m[cy - 2:cy + 2, cx - length // 2:cx + length // 2] = True
+        return m
+
+    empty = np.zeros((64, 64), bool)
+    goal = {"pen": {"region": bar(14, 12) | bar(14, 52), "core": empty},
+            "stapler": {"region": bar(50, 52), "core": empty}}
+    real = {"pen": {"region": bar(40, 20) | bar(40, 44), "core": empty},
+            "stapler": {"region": bar(42, 44, length=8), "core": empty}}  # its own region: weak, short
+    res = match(goal, real)
+    by_word = {m.word: m for m in res.objects}
+    assert sorted(by_word) == ["pen", "stapler"] and len(res.objects) == 2, (res.objects, res.unmatched)
+    assert math.dist(by_word["stapler"].pick_pixel, (42, 44)) < 2
+    assert math.dist(by_word["pen"].pick_pixel, (40, 20)) < 2
+    (shared,) = [u for u in res.unmatched if u.reason == SHARED_PICK]
+    assert shared.word == "pen" and f"stapler#{by_word['stapler'].instance}" in shared.detail
+    # the better fit alone would have given the stapler to the pen entry
+    alone = {w: match({w: goal[w]}, {w: {"region": bar(40, 44) if w == "pen" else real[w]["region"], "core": empty}})
+             for w in goal}
+    assert alone["pen"].objects[0].cost < alone["stapler"].objects[0].cost
+
+
 def test_3dof_180_degree_ambiguity() -> None:
     cam = top_down_camera(256)
     moves = [PlanarMove(0.12, 0.02, math.radians(172.0)), PlanarMove(-0.05, 0.1, math.radians(178.0))]

@@ -174,14 +174,14 @@ def test_tracks_read_back_and_refuse_what_is_not_one() -> None:
 
 
 def test_a_shared_pick_names_the_entry_by_its_tracked_number() -> None:
-    """Two apples swap image order between looks, and the orange's attention sits on one of them: the entry
-    reported shared_pick names the one that moves the object by the number the plan gives it."""
-    goal = {"apple": _rep(_disc(12, 56), _disc(52, 6)), "orange": _rep(_disc(30, 30))}
-    first = match(goal, {"apple": _rep(_disc(12, 12), _disc(52, 40)), "orange": _rep(_disc(30, 30))})
-    real = {"apple": _rep(_disc(12, 56), _disc(52, 6)), "orange": _rep(_disc(52, 7, 4))}
+    """Two apples swap image order between looks, and the attention of one of two oranges sits on an apple:
+    the entry reported shared_pick names the one that moves the object by the number the plan gives it."""
+    goal = {"apple": _rep(_disc(12, 56), _disc(52, 6)), "orange": _rep(_disc(30, 30), _disc(40, 20))}
+    first = match(goal, {"apple": _rep(_disc(12, 12), _disc(52, 40)), "orange": _rep(_disc(30, 30), _disc(40, 20))})
+    real = {"apple": _rep(_disc(12, 56), _disc(52, 6)), "orange": _rep(_disc(30, 30), _disc(52, 7, 4))}
     again = match(goal, real, track=first.track, moved={("apple", 0), ("apple", 1)})
     (shared,) = [u for u in again.unmatched if u.reason == "shared_pick"]
     named = shared.detail.split("lies on ")[1].split(",")[0]
     assert named in {f"{m.word}#{m.instance}" for m in again.objects}, (named, again.objects)
     moved_apple = next(m for m in again.objects if m.word == "apple" and math.dist(m.pick_pixel, (52, 6)) < 1.5)
-    assert named in (f"apple#{moved_apple.instance}", "orange#0")
+    assert shared.word == "orange" and named == f"apple#{moved_apple.instance}", (shared, named)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
@@ -413,18 +414,75 @@ def match(
 
 def _one_move_per_object(result: MatchResult, real: dict[tuple[str, int], Instance], cfg: MatchConfig) -> None:
     """Two entries whose picks are one object (each pick inside the other's region, or the picks closer than
-    `shared_pick_m`) would send a gripper to the same place twice: the better fit moves it, the other is
-    reported `shared_pick`."""
-    kept: list[ObjectMatch] = []
-    for m in sorted(result.objects, key=lambda o: o.cost):
-        other = next((k for k in kept if _same_pick(m, k, real, cfg)), None)
-        if other is None:
-            kept.append(m)
+    `shared_pick_m`) would send a gripper to the same place twice: one of them moves it, the other is reported
+    `shared_pick`.
+
+    Which one: the choice that moves the most objects, then leaves the most of the plan's words an object,
+    then fits best. Attention of one word spilling onto its neighbour of another word (a fork's onto the
+    spoon beside it, a pen's onto a stapler) claims the neighbour twice, and the spilling word has its own
+    object elsewhere; taking the better fit alone gave the neighbour to the spilling word and left its own
+    word with nothing to move.
+    """
+    entries = sorted(result.objects, key=lambda o: o.cost)
+    clash = [{j for j, b in enumerate(entries) if j != i and _same_pick(a, b, real, cfg)}
+             for i, a in enumerate(entries)]
+    chosen: set[int] = set()
+    groups: list[list[frozenset[int]]] = []  # per group of clashing entries, the ways to keep one per object
+    seen: set[int] = set()
+    for i in range(len(entries)):
+        if i in seen:
             continue
-        result.unmatched.append(Unmatched(m.word, "real", m.instance, reasons.SHARED_PICK,
-                                          f"its pick lies on {other.word}#{other.instance}, which is moved instead"))
-    moved = {id(m) for m in kept}
+        group, todo = [], [i]
+        while todo:
+            j = todo.pop()
+            if j not in seen:
+                seen.add(j)
+                group.append(j)
+                todo += clash[j]
+        if len(group) == 1:
+            chosen |= set(group)
+        else:
+            groups.append(_keeps(sorted(group), clash))
+    ways = math.prod(len(g) for g in groups)
+    combos = itertools.product(*groups) if ways <= _MAX_WAYS else [tuple(g[0] for g in groups)]
+    fixed = {entries[i].word for i in chosen}
+
+    def score(combo: tuple[frozenset[int], ...]) -> tuple[int, int, float]:
+        kept = set().union(*combo)
+        return (-len(kept), -len(fixed | {entries[i].word for i in kept}), sum(entries[i].cost for i in kept))
+
+    chosen |= set().union(*min(combos, key=score, default=()))
+    for i, m in enumerate(entries):
+        if i not in chosen:
+            other = next(entries[j] for j in sorted(clash[i]) if j in chosen)
+            detail = f"its pick lies on {other.word}#{other.instance}, which is moved instead"
+            result.unmatched.append(Unmatched(m.word, "real", m.instance, reasons.SHARED_PICK, detail))
+    moved = {id(entries[i]) for i in chosen}
     result.objects = [m for m in result.objects if id(m) in moved]
+
+
+_MAX_WAYS = 4096  # beyond this many combinations (a hostile plan), each group keeps its best fits greedily
+
+
+def _keeps(group: list[int], clash: list[set[int]]) -> list[frozenset[int]]:
+    """The maximal sets of a group's entries (in cost order) that keep no two clashing ones, best fits first.
+
+    A group of n entries has at most 2^n subsets; groups past 10 entries keep only the greedy choice.
+    """
+    greedy: set[int] = set()
+    for i in group:
+        if not clash[i] & greedy:
+            greedy.add(i)
+    if len(group) > 10:
+        return [frozenset(greedy)]
+    out = [frozenset(greedy)]
+    for bits in range(1, 1 << len(group)):
+        pick = frozenset(group[k] for k in range(len(group)) if bits >> k & 1)
+        free = all(not clash[i] & pick for i in pick)
+        maximal = free and all(clash[j] & pick for j in group if j not in pick)
+        if maximal and pick != out[0]:
+            out.append(pick)
+    return out
 
 
 def _same_pick(a: ObjectMatch, b: ObjectMatch, real: dict[tuple[str, int], Instance], cfg: MatchConfig) -> bool:
