@@ -48,7 +48,7 @@ def claims(width: int, height: int) -> str:
 
 def grid(shape: tuple[int, int], rows: int, shift: int = 0, side: int = 15, pitch: int = 16) -> np.ndarray:
     """side x side squares every `pitch` pixels in the first `rows` rows: one 225 px component each (at 256 px
-    the smallest an instance may be is 197 px, MatchConfig.min_area_share)."""
+    the smallest an instance may be is 66 px, MatchConfig.min_area_share)."""
     m = np.zeros(shape, bool)
     for v in range(0, rows, pitch):
         for u in range(0, shape[1] - side, pitch):
@@ -180,7 +180,7 @@ def test_match_reports_the_smallest_components_past_the_cap():
     assert [m.delta["x"] for m in res.objects] == pytest.approx([6.0, 6.0])
     assert [u.to_dict() for u in res.unmatched] == [
         {"word": "apple", "side": side, "instance": None, "reason": TOO_MANY_INSTANCES,
-         "detail": "1 of its 3 components of at least 28 px (100-100 px) are past the cap of 2 per word: "
+         "detail": "1 of its 3 components of at least 20 px (100-100 px) are past the cap of 2 per word: "
                    "the largest are matched"} for side in ("real", "goal")]
     assert len(match({"apple": {"region": goal}}, {"apple": {"region": real}}).objects) == 3
 
@@ -213,7 +213,7 @@ def test_hundreds_of_tiny_components_answer_with_the_cap(url, monkeypatch, mode)
         assert {m["place_pixel"][0] - m["pick_pixel"][0] for m in out["objects"]} == {2.0}
     assert out["unmatched"] == [
         {"word": "apple", "side": side, "instance": None, "reason": "too_many_instances",
-         "detail": "224 of its 240 components of at least 197 px (225-225 px) are past the cap of 16 per word: "
+         "detail": "224 of its 240 components of at least 66 px (225-225 px) are past the cap of 16 per word: "
                    "the largest are matched"} for side in ("real", "goal")]
     assert len(r.content) < 30_000  # 16 entries and their 16 tracks
 

@@ -884,7 +884,7 @@ def test_the_smallest_instance_is_a_share_of_the_frame() -> None:
     from paca.matching import MatchConfig, area_floor
 
     cfg = MatchConfig()
-    assert [area_floor(cfg, s) for s in ((64, 64), (480, 848), (720, 1280), (16, 16))] == [20, 691, 1555, 20]
+    assert [area_floor(cfg, s) for s in ((64, 64), (480, 848), (720, 1280), (16, 16))] == [20, 230, 518, 20]
     assert area_floor(MatchConfig(min_area=20), (720, 1280)) == 20
     for shape, expect in (((64, 64), 1), ((720, 1280), 0)):
         pen, goal = np.zeros(shape, bool), np.zeros(shape, bool)

@@ -30,11 +30,12 @@ class MatchConfig:
     """Tunables of the matcher; the defaults suit 128-512 px images of a table seen from ~0.3-1 m."""
 
     # Components smaller than min_area_share of the frame's short side squared are attention specks, not
-    # objects (691 px at 848x480, 1555 px at 1280x720), and never smaller than min_area_floor (20 px: all
+    # objects (230 px at 848x480, 518 px at 1280x720), and never smaller than min_area_floor (20 px: all
     # of it at 64 px, where 12 px let the toy model's pen attention spilling onto a book count as a second
-    # pen); min_area, when set, is a fixed floor in pixels instead.
+    # pen); min_area, when set, is a fixed floor in pixels instead. The share keeps a pen seen obliquely at
+    # 256 px (71 px in bench/matching.py's scenes, 0.11% of 256^2): 0.3% dropped every fifth knife or pen.
     min_area: int | None = None
-    min_area_share: float = 0.003
+    min_area_share: float = 0.001
     min_area_floor: int = 20
     # Components of one word past this many (the smallest) are reported too_many_instances, not matched:
     # each kept one costs a fit, and a few KB of PNG can draw thousands.
