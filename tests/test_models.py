@@ -49,7 +49,7 @@ def test_local_folder_loads_through_from_pretrained(tiny, tmp_path):
     loaded = load_models(spec, depth=False)
     assert loaded.info["model"] == str(tmp_path / "sd")
     pairs = [(getattr(tiny.sd, n), getattr(loaded.sd, n)) for n in ("unet", "vae", "text_encoder")]
-    for saved, read in pairs + [(tiny.controlnet.controlnet, loaded.controlnet.controlnet)]:
+    for saved, read in [*pairs, (tiny.controlnet.controlnet, loaded.controlnet.controlnet)]:
         a_state, b_state = saved.state_dict(), read.state_dict()
         assert a_state.keys() == b_state.keys() and all(torch.equal(a_state[k], b_state[k]) for k in a_state)
     rgb = np.full((64, 64, 3), 90, dtype=np.uint8)
@@ -60,7 +60,8 @@ def test_local_folder_loads_through_from_pretrained(tiny, tmp_path):
         # Same weights, same seed: the same picture up to float rounding (weights read from a file may sit
         # at other addresses, and one CPU kernel can then sum in another order: a level on a few pixels).
         diff = np.abs(a.image.astype(int) - b.image.astype(int))
-        assert diff.max() <= 1 and np.count_nonzero(diff) <= diff.size // 1000, (mode, diff.max(), np.count_nonzero(diff))
+        changed = np.count_nonzero(diff)
+        assert diff.max() <= 1 and changed <= diff.size // 1000, (mode, diff.max(), changed)
 
 
 def test_goal_depth_is_relative(tiny):
