@@ -10,6 +10,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from scipy.sparse.csgraph import connected_components
 
 from paca.errors import InputError
 from paca.limits import MAX_INSTANCES_PER_WORD, check_intrinsics, check_mode
@@ -425,25 +426,21 @@ def _one_move_per_object(result: MatchResult, real: dict[tuple[str, int], Instan
     word with nothing to move.
     """
     entries = sorted(result.objects, key=lambda o: o.cost)
-    clash = [{j for j, b in enumerate(entries) if j != i and _same_pick(a, b, real, cfg)}
-             for i, a in enumerate(entries)]
+    n = len(entries)
+    pairs = np.zeros((n, n), bool)
+    for i in range(n):
+        for j in range(i):  # _same_pick is symmetric
+            pairs[i, j] = pairs[j, i] = _same_pick(entries[i], entries[j], real, cfg)
+    clash = [{int(j) for j in np.flatnonzero(row)} for row in pairs]
     chosen: set[int] = set()
     groups: list[list[frozenset[int]]] = []  # per group of clashing entries, the ways to keep one per object
-    seen: set[int] = set()
-    for i in range(len(entries)):
-        if i in seen:
-            continue
-        group, todo = [], [i]
-        while todo:
-            j = todo.pop()
-            if j not in seen:
-                seen.add(j)
-                group.append(j)
-                todo += clash[j]
+    labels = connected_components(pairs, directed=False)[1] if n else np.zeros(0, int)
+    for label in np.unique(labels):
+        group = [int(i) for i in np.flatnonzero(labels == label)]
         if len(group) == 1:
             chosen |= set(group)
         else:
-            groups.append(_keeps(sorted(group), clash))
+            groups.append(_keeps(group, clash))
     ways = math.prod(len(g) for g in groups)
     combos = itertools.product(*groups) if ways <= _MAX_WAYS else [tuple(g[0] for g in groups)]
     fixed = {entries[i].word for i in chosen}
