@@ -108,9 +108,9 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
         _wait_ready(bridge, proc, 60)
         robot = SimRobot("demo", connect=router, prompt=PROMPT, mode=mode, seed=seed, size=size, rate_hz=2.0,
                          on_event=lambda line: print(f"  robot: {line}", flush=True))
-        scene = robot.scene
-        fx, fy, cx, cy = scene.intrinsics
-        frame = dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+        look = robot.body.observe(0)
+        fx, fy, cx, cy = look.camera.intrinsics
+        frame = dict(color=codec.encode_rgb(look.rgb), depth=codec.encode_depth_mm(look.depth),
                      intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))
         print(f"robot 'demo' asks for {robot.task.prompt!r} ({mode}) over zenoh at {router}", flush=True)
         result = robot.run(timeout_s)

@@ -1,12 +1,11 @@
-"""A simulated robot: what a real one does on the wire, with `paca.scenes` as its camera and its arm.
+"""A simulated robot: what a real one does on the wire, with a `Body` as its camera and its arm.
 
-It holds its liveliness token, streams RGBDFrames of its table at `rate_hz`, sends one Task (again if no
-status answers it, since zenoh keeps nothing for late subscribers), and executes each Plan it receives:
-every object not yet within tolerance is moved by the plan's 4x4 camera-frame transform and the table is
-re-rendered, so the next frames show the result; later frames say what it moved (`RGBDFrame.executed`).
-Its `policy` says what it takes: `named`, the object of the entry's word at the pick position; `pick-point`,
-whatever lies under the pick position, as a gripper does. The only part of `paca` that speaks zenoh: it
-is a client tool, not the library.
+It holds its liveliness token, streams RGBDFrames of its table at `rate_hz` while it stands at its
+observation pose, sends one Task (again if no status answers it, since zenoh keeps nothing for late
+subscribers), and hands each Plan it receives to its body, which executes the moves; the next frames
+show the result and say what it moved (`RGBDFrame.executed`). The body is the toy world's table moved
+by the plans' transforms (`apps/sim/teleport.py`, the default) or an xArm 6 in pybullet that carries
+the objects (`apps/sim/physics/`). A client tool, not the library: the only robot code that speaks zenoh.
 """
 
 from __future__ import annotations
@@ -22,8 +21,10 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from apps.sim.body import Body
+from apps.sim.teleport import POLICIES, TeleportBody
 from paca.attention.tokens import split_objects
-from paca.scenes import Scene, apply_camera_transform, object_under, objects_in_place, pick_and_place
+from paca.scenes import Scene, objects_in_place
 from paca.scenes.world import SIZE, world_prompt, world_scene
 from proto import convert
 from proto import paca_pb2 as pb
@@ -70,7 +71,6 @@ def sim_config(connect: str, retry_ms: int = 250, identity: str | Path | None = 
 
 
 DEFAULT_OBJECTS = ["apple", "orange", "plate"]
-POLICIES = ("named", "pick-point")
 
 
 def default_scene(prompt: str | None, mode: str, seed: int, size: int,
@@ -85,22 +85,23 @@ class SimRobot:
                  objects: list[str] | None = None, size: int = SIZE, frame: tuple[int, int] | None = None,
                  task_id: str | None = None,
                  depth_encoding: str = "png", task_resend_s: float = 2.0, identity: str | Path | None = None,
-                 policy: str = "named", report: bool = True,
+                 policy: str = "named", report: bool = True, body: Body | None = None,
                  on_event: Callable[[str], None] | None = None) -> None:
         convert.check_robot_id(robot_id)
         if rate_hz < 0:
             raise ValueError(f"rate_hz must be >= 0 (0: send no frames), got {rate_hz!r}")
         if policy not in POLICIES:
             raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
-        self.policy = policy
         self.report = report  # say in later frames what it moved of each plan
         self._executed: pb.Executed | None = None
         self.robot_id = robot_id
-        self.scene = scene if scene is not None else default_scene(prompt, mode, seed, size, frame)
+        if body is None:
+            body = TeleportBody(scene if scene is not None else default_scene(prompt, mode, seed, size, frame), policy)
+        self.body = body
         self.connect = connect
         self.identity = identity
         # The prompt lists the objects; a 3-DoF task also asks for the top-down view, as the paper's prompts do.
-        words = list(dict.fromkeys(objects or (split_objects(prompt) if prompt else self.scene.words)))
+        words = list(dict.fromkeys(objects or (split_objects(prompt) if prompt else body.judged().words)))
         self.task = convert.make_task(world_prompt(words, mode), objects=words, mode=mode, seed=seed,
                                       task_id=task_id or f"{robot_id}-task")
         self.rate_hz = rate_hz
@@ -203,7 +204,7 @@ class SimRobot:
                       f"{', done' if plan.done else ''}")
         if plan.task_id == self.task.task_id:
             with self._arm:  # a frame sent after this line shows the plan executed
-                self.result.judged = self.scene  # plans are executed in order, so this is the table it saw
+                self.result.judged = self.body.judged()  # plans are executed in order: the table it saw
                 self._plans.put(plan)
             if plan.done:
                 with self._lock:
@@ -265,8 +266,10 @@ class SimRobot:
 
     def _send_frame(self) -> None:
         self._sequence += 1
-        frame = convert.frame_from_scene(self.scene, self.robot_id, self._sequence,
-                                         depth_encoding=self.depth_encoding)
+        look = self.body.observe(self._sequence)
+        frame = convert.make_frame(look.rgb, look.depth, look.camera.intrinsics, robot_id=self.robot_id,
+                                   sequence=self._sequence, depth_encoding=self.depth_encoding,
+                                   camera_to_base=look.camera_to_base)
         if self.report and self._executed is not None:
             frame.executed.CopyFrom(self._executed)
         self._put("rgbd", frame.SerializeToString())
@@ -274,45 +277,9 @@ class SimRobot:
             self.result.frames += 1
 
     def _execute(self, plan: pb.Plan) -> None:
-        """Move each object the plan says is not in place; pixel-unit plans are not executable."""
-        moved: set[tuple[str, int]] = set()
-        said: list[tuple[str, int]] = []  # the plan's entries it executed, as the plan names them
-        for obj in plan.objects:
-            if obj.within_tolerance:
-                continue
-            if obj.units != "m":
-                self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: plan in {obj.units!r}, not executed")
-                continue
-            pick = np.array([obj.pick.position.x, obj.pick.position.y, obj.pick.position.z])
-            try:
-                if self.policy == "named":
-                    self.scene, target = pick_and_place(self.scene, obj.word, pick, convert.transform_matrix(obj),
-                                                        moved)
-                else:
-                    target = self._take_under(pick, obj, moved)
-                if target is None:
-                    self.on_event(f"{self.robot_id}: {obj.word} {obj.instance}: already moved, skipped")
-                    continue
-            except (KeyError, ValueError) as exc:
-                self.on_event(f"{self.robot_id}: cannot move {obj.word} {obj.instance}: {exc}")
-                continue
-            said.append((obj.word, obj.instance))
-            with self._lock:
-                self.result.moves += 1
-            self.on_event(f"{self.robot_id}: moved {obj.word} {obj.instance} by dx={obj.dx:+.3f} dy={obj.dy:+.3f} "
-                          f"theta={obj.theta:+.2f}")
+        """The body moves what the plan says; later frames report the entries it moved."""
+        said = self.body.execute(plan, lambda line: self.on_event(f"{self.robot_id}: {line}"))
+        with self._lock:
+            self.result.moves += len(said)
         if plan.task_id == self.task.task_id:  # what its next frames say (frames go out after this returns)
             self._executed = convert.executed(plan.iteration, said)
-
-    def _take_under(self, pick: np.ndarray, obj: pb.ObjectPlan, taken: set[tuple[str, int]]) -> int | None:
-        """Close the gripper at the pick position and move what it holds, whichever object that is."""
-        under = object_under(self.scene, pick)
-        if under is None:
-            raise KeyError(f"nothing under the pick position {np.round(pick, 3).tolist()}")
-        if under in taken:
-            return None
-        if under[0] != obj.word:
-            self.on_event(f"{self.robot_id}: the pick for {obj.word} {obj.instance} took {under[0]} {under[1]}")
-        taken.add(under)
-        self.scene = apply_camera_transform(self.scene, under[0], under[1], convert.transform_matrix(obj))
-        return under[1]

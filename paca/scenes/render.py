@@ -17,7 +17,8 @@ TABLE_ID = -1
 BACKGROUND_ID = -2
 TABLE_COLOUR = np.array([150.0, 110.0, 70.0])
 BACKGROUND_COLOUR = np.array([40.0, 42.0, 48.0])
-_LIGHT = np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])
+LIGHT = np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])
+AMBIENT, DIFFUSE = 0.6, 0.4  # shade = AMBIENT + DIFFUSE * max(n . LIGHT, 0)
 
 
 @dataclass
@@ -118,7 +119,7 @@ def _primitive_hit(prim: Primitive, pose: np.ndarray, origin: np.ndarray, dirs: 
     return t, n @ rot.T
 
 
-def _table_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def table_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Wood-like grain: smooth stripes along table x, so the table is textured but never object-coloured."""
     grain = 0.06 * np.sin(2 * np.pi * (y * 9.0 + 0.15 * np.sin(2 * np.pi * x * 2.0))) + 0.03 * np.sin(
         2 * np.pi * y * 41.0
@@ -144,7 +145,7 @@ def render(camera: Camera, objects: list[SceneObject], table_size: tuple[float, 
     depth[on_table] = t_table[on_table]
     ids[on_table] = TABLE_ID
     normals[on_table] = (0.0, 0.0, 1.0)
-    colours[on_table] = _table_texture(px[on_table], py[on_table])
+    colours[on_table] = table_texture(px[on_table], py[on_table])
 
     for index, obj in enumerate(objects):
         pose = obj.table_from_object
@@ -164,7 +165,7 @@ def render(camera: Camera, objects: list[SceneObject], table_size: tuple[float, 
             normals[v0:v1, u0:u1][closer] = n[closer]
             colours[v0:v1, u0:u1][closer] = prim.colour
 
-    shade = 0.6 + 0.4 * np.clip(normals @ _LIGHT, 0.0, 1.0)
+    shade = AMBIENT + DIFFUSE * np.clip(normals @ LIGHT, 0.0, 1.0)
     rgb = colours * shade[..., None]
     rgb[ids == BACKGROUND_ID] = BACKGROUND_COLOUR
     depth[~np.isfinite(depth)] = 0.0
