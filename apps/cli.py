@@ -164,7 +164,8 @@ def _demo(args: argparse.Namespace) -> int:
     from apps.sim.demo import run_stack_demo
 
     return run_stack_demo(args.out, mode=args.mode, size=args.size, steps=args.steps, seed=args.seed,
-                          iterations=args.iterations, timeout_s=args.timeout)
+                          iterations=args.iterations, timeout_s=args.timeout, teleport=args.teleport,
+                          tool=args.tool)
 
 
 def _rearrange(args: argparse.Namespace) -> int:
@@ -249,6 +250,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--iterations", type=int, default=10,
                    help="re-observations before the bridge gives up (its own default, PACA_MAX_ITERATIONS)")
     d.add_argument("--timeout", type=float, default=600.0, help="seconds the robot waits for its task to end")
+    d.add_argument("--teleport", action="store_true", help="the robot without an arm: the toy world's table, each "
+                   "object moved by its plan's transform (the default is an xArm 6 in pybullet)")
+    d.add_argument("--tool", choices=("suction", "gripper"), default="suction", help="the arm's tool")
     d.set_defaults(func=_demo)
     from apps.certs import add_arguments as add_certs_arguments
     from apps.certs import run_certs

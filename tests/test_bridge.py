@@ -84,18 +84,29 @@ class Router:
         self.session = None
 
 
-@pytest.fixture(scope="module")
-def orchestrator():
-    engine = Engine(ModelSpec(model="tiny", device="cpu"), queue_size=16)
+@contextmanager
+def orchestrator_server(model: str = "tiny"):
+    """The orchestrator and its three services on loopback, one engine behind generator and attention."""
+    engine = Engine(ModelSpec(model=model, device="cpu"), queue_size=16)
     gen = generator_app(GeneratorSettings(device="cpu", max_side=512), engine)
     att = attention_app(AttentionSettings(device="cpu", max_side=512), engine)
-    with live_server(gen) as g, live_server(att) as a, live_server(matcher_app()) as m:
-        server = Server(lambda: orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a,
-                                                                      matcher_url=m, retries=0)))
-        server.start()
+    try:
+        with live_server(gen) as g, live_server(att) as a, live_server(matcher_app()) as m:
+            server = Server(lambda: orchestrator_app(OrchestratorSettings(generator_url=g, attention_url=a,
+                                                                          matcher_url=m, retries=0)))
+            server.start()
+            try:
+                yield server
+            finally:
+                server.stop()
+    finally:
+        engine.shutdown()
+
+
+@pytest.fixture(scope="module")
+def orchestrator():
+    with orchestrator_server() as server:
         yield server
-        server.stop()
-    engine.shutdown()
 
 
 @pytest.fixture(scope="module")
@@ -389,7 +400,8 @@ def test_robot_with_its_identity_is_served_by_a_site_router(orchestrator, tmp_pa
 
 def test_sim_robot_command_runs_a_task_to_its_end(orchestrator, router, capsys):
     args = argparse.Namespace(id="cli", connect=router.endpoint, prompt=PROMPT, mode="3dof", seed=1, size=SIZE,
-                              frame=None, rate=4.0, timeout=120.0, identity=None, policy="named", no_report=False)
+                              frame=None, rate=4.0, timeout=120.0, identity=None, policy="named", no_report=False,
+                              physics=False, tool="suction", video=None)
     with bridge(orchestrator, router):
         assert run_sim_robot(args) == 0
     out = capsys.readouterr().out

@@ -25,7 +25,8 @@ def test_demo_runs_the_whole_stack_over_zenoh(tmp_path):
     for name in ("real.png", "goal.png", "pick_place.png", "attention_real_plate.png"):  # big enough to see
         assert min(Image.open(out / name).size) >= 512, name
     sheet = Image.open(out / "sheet.png")
-    assert sheet.size[0] >= 4 * 320 and sheet.size[1] >= 3 * 320  # real, goal, ... above; attention rows below
+    real = Image.open(out / "real.png").size  # the wrist camera's 848x480 frame, enlarged
+    assert sheet.size[0] >= 4 * 320 and sheet.size[1] >= 3 * 320 * real[1] // real[0]  # 3 rows: frames, attention
     record = json.loads((out / "plan.json").read_text())
     assert record["final_state"] in ("DONE", "INCOMPLETE")
     assert len(record["plans"]) >= 2 and all(p["robotId"] == "demo" for p in record["plans"])
@@ -36,6 +37,12 @@ def test_demo_runs_the_whole_stack_over_zenoh(tmp_path):
     assert recording.robot_id == "demo" and len(recording.plans) == len(record["plans"]) == len(recording.frames)
     assert [p.iteration for p in recording.plans] == [p["iteration"] for p in record["plans"]]
     assert not (out / ".recordings").exists()
+    import imageio.v2 as imageio  # the physics arm's video of the task, and the frame the README shows
+
+    video = imageio.get_reader(out / "task.mp4")
+    assert video.count_frames() >= 10 and record["video"] == "task.mp4"
+    assert Image.open(out / "video_frame.png").size == (480 + 636, 360)
+    assert record["robot_counts"]["picks"] >= 1
 
 
 def test_serve_all_serves_three_robots_and_shrugs_off_garbage():

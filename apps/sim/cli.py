@@ -21,9 +21,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(e.g. 848x480, 1280x720): the same table, the frame's own size and intrinsics")
     parser.add_argument("--rate", type=float, default=2.0, help="frames per second")
     parser.add_argument("--policy", choices=("named", "pick-point"), default="named", help=(
-        "what the arm takes: the entry's object at the pick position (named), or whatever lies under it (pick-point)"))
+        "without --physics, what the arm takes: the entry's object at the pick position (named), or whatever lies "
+        "under it (pick-point)"))
+    parser.add_argument("--physics", action="store_true", help="an xArm 6 in pybullet carries the objects, with a "
+                        "wrist camera (848x480 unless --frame says otherwise)")
+    parser.add_argument("--tool", choices=("suction", "gripper"), default="suction",
+                        help="with --physics: a suction cup (the paper's vacuum gripper) or the arm's parallel gripper")
+    parser.add_argument("--video", default=None, metavar="FILE.mp4",
+                        help="with --physics: write the task's video (third-person view with the plan's arrows)")
     parser.add_argument("--no-report", action="store_true", help="do not say in frames what was moved")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the task to end")
+
+
+def physics_body(prompt: str | None, mode: str, seed: int, tool: str, frame: tuple[int, int] | None,
+                 video: str | None = None):
+    """The toy world's table for `prompt` and `seed` in pybullet, an xArm 6 with `tool` and its wrist camera."""
+    from apps.sim.physics.camera import D405_FRAME, WristCamera
+    from apps.sim.physics.robot import PhysicsBody
+    from apps.sim.physics.video import TaskVideo
+    from apps.sim.robot import default_scene
+
+    width, height = frame or D405_FRAME
+    body = PhysicsBody(default_scene(prompt, mode, seed, 64), mode, tool, seed=seed,
+                       camera=WristCamera(width, height))
+    if video:
+        body.video = TaskVideo(body, video)
+    return body
 
 
 def run_sim_robot(args: argparse.Namespace) -> int:
@@ -42,6 +65,9 @@ def run_sim_robot(args: argparse.Namespace) -> int:
         if len(frame) != 2 or min(frame) < 16:
             print(f"--frame takes WIDTHxHEIGHT, each at least 16, got {args.frame!r}")
             return 2
+    if not args.physics and (args.video or args.tool != "suction"):
+        print("--tool and --video need --physics (the arm in pybullet)")
+        return 2
     if args.identity:
         from proto.access import check_identity
         from proto.session import endpoints
@@ -51,8 +77,9 @@ def run_sim_robot(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"--identity: {exc}")
             return 2
+    body = physics_body(args.prompt, args.mode, args.seed, args.tool, frame, args.video) if args.physics else None
     robot = SimRobot(args.id, connect=args.connect, prompt=args.prompt, mode=args.mode, seed=args.seed,
-                     rate_hz=args.rate, size=args.size, frame=frame, identity=args.identity,
+                     rate_hz=args.rate, size=args.size, frame=frame, identity=args.identity, body=body,
                      policy=args.policy, report=not args.no_report, on_event=lambda line: print(line, flush=True))
     print(f"{args.id}: {robot.task.prompt!r} ({args.mode}, seed {args.seed}) via {args.connect}", flush=True)
     try:
@@ -60,6 +87,8 @@ def run_sim_robot(args: argparse.Namespace) -> int:
     except ConnectionError as exc:
         print(f"{args.id}: {exc}", flush=True)
         return 1
+    finally:
+        robot.body.close()
     state = result.final_state or f"no final state within {args.timeout:g} s"
     print(f"{args.id}: {state}; {len(result.plans)} plans, {result.moves} moves, {result.frames} frames, "
           f"{result.elapsed_s:.1f} s{' (every object at its goal)' if result.done else ''}", flush=True)

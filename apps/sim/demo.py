@@ -1,8 +1,10 @@
 """`make demo`: the whole stack on this machine, one simulated robot through one task over zenoh.
 
-Starts `paca serve all` (every service, one shared model, an embedded zenoh router), runs a
-SimRobot until its task ends, asks the orchestrator once over HTTP for the pictures of the same
-task (same prompt, seed and first frame), writes them with plan.json, and stops the stack.
+Starts `paca serve all` (every service, one shared model, an embedded zenoh router), runs a robot
+until its task ends (by default an xArm 6 in pybullet with a suction cup and a wrist camera, filmed
+into task.mp4; `teleport=True` is the toy world's table moved by the plans instead), asks the
+orchestrator once over HTTP for the pictures of the same task (same prompt, seed and first frame),
+writes them with plan.json, and stops the stack.
 """
 
 from __future__ import annotations
@@ -87,7 +89,8 @@ def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: 
 
 
 def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, steps: int = 50, seed: int = 0,
-                   iterations: int = 10, timeout_s: float = 600.0) -> int:
+                   iterations: int = 10, timeout_s: float = 600.0, teleport: bool = False,
+                   tool: str = "suction") -> int:
     from services.common.zenoh_router import RouterSettings
     from services.orchestrator.settings import OrchestratorSettings
     from services.robot_bridge.settings import BridgeSettings
@@ -106,8 +109,15 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
     try:
         _wait_ready(orchestrator, proc, 180)
         _wait_ready(bridge, proc, 60)
+        body = None
+        if not teleport:
+            from apps.sim.cli import physics_body
+
+            (out / "task.mp4").unlink(missing_ok=True)
+            body = physics_body(PROMPT, mode, seed, tool, None, video=str(out / "task.mp4"))
+            print(f"robot 'demo': an xArm 6 with a {tool} and a wrist camera, in pybullet", flush=True)
         robot = SimRobot("demo", connect=router, prompt=PROMPT, mode=mode, seed=seed, size=size, rate_hz=2.0,
-                         on_event=lambda line: print(f"  robot: {line}", flush=True))
+                         body=body, on_event=lambda line: print(f"  robot: {line}", flush=True))
         look = robot.body.observe(0)
         fx, fy, cx, cy = look.camera.intrinsics
         frame = dict(color=codec.encode_rgb(look.rgb), depth=codec.encode_depth_mm(look.depth),
@@ -116,6 +126,11 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
         result = robot.run(timeout_s)
         print(f"task ended: {result.final_state or 'timeout'} after {len(result.plans)} plans, "
               f"{result.moves} moves, {result.elapsed_s:.1f} s", flush=True)
+        robot.body.close()
+        video = getattr(robot.body, "video", None)
+        if video is not None and video.still() is not None:
+            _save(out / "video_frame.png", video.still())
+            print(f"task.mp4: {video.frames} frames of the arm at work", flush=True)
         first = pictures(out, orchestrator, robot, frame, steps)
         record = {"robot": "demo", "task": MessageToDict(robot.task), "final_state": result.final_state,
                   "done": result.done, "moves": result.moves, "frames": result.frames,
@@ -125,6 +140,9 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
         for p in record["plans"]:
             p.get("goalImage", {}).pop("data", None)  # the picture is goal.png
         record["recording"] = "task.mcap"
+        if body is not None:
+            record["video"] = "task.mp4"
+            record["robot_counts"] = {k: v for k, v in vars(body.counts).items() if k != "events"}
         (out / "plan.json").write_text(json.dumps(record, indent=2))
     finally:
         proc.send_signal(signal.SIGINT)
@@ -136,6 +154,7 @@ def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, step
     if files:  # written whole once the bridge has stopped
         shutil.move(files[-1], out / "task.mcap")
     shutil.rmtree(recordings, ignore_errors=True)
-    print(f"plan.json, task.mcap (open it in Foxglove, or `paca replay`) and pictures written to {out.resolve()}")
+    written = "plan.json, task.mcap (open it in Foxglove, or `paca replay`)" + (", task.mp4" if not teleport else "")
+    print(f"{written} and pictures written to {out.resolve()}")
     print(model_note(os.environ.get("PACA_MODEL", "toy")))
     return 0 if result.finished else 1
