@@ -193,3 +193,30 @@ def test_a_physics_robot_runs_its_task_through_the_bridge_and_films_it(tmp_path)
     frames = [f for f in reader]
     assert len(frames) == body.video.frames >= 10 and frames[0].shape == (360, 480 + 636, 3)
     assert np.std(frames[len(frames) // 2]) > 10  # a picture, not a blank
+
+
+@pytest.mark.parametrize("style", ["ros2dds", "rmw_zenoh"])
+def test_the_physics_arm_drives_the_ros2_path(style):
+    """The same arm as a ROS 2 robot: RealSense topics as CDR in, PoseArrays out and carried out."""
+    import json
+
+    from apps.sim.cli import physics_body
+    from apps.sim.ros2 import Ros2SimRobot
+    from proto import ros2
+    from tests.test_bridge import PROMPT, Router, bridge, orchestrator_server
+
+    router = Router()
+    router.start()
+    try:
+        with orchestrator_server("toy") as orchestrator, bridge(orchestrator, router, max_iterations=1, steps=10,
+                                                                 ros2_robots="arm2", ros2_keys=style, ros2_domain=3):
+            body = physics_body(PROMPT, "3dof", 0, "suction", (424, 240))
+            bot = Ros2SimRobot(body, router.endpoint, "arm2", json.dumps({"prompt": PROMPT, "task_id": "ros-arm"}),
+                               style=ros2.KeyStyle(style, domain=3))
+            statuses = bot.run(180)
+            body.close()
+    finally:
+        router.stop()
+    assert statuses and statuses[-1]["final"] and statuses[-1]["state"] in ("DONE", "INCOMPLETE"), statuses
+    assert len(bot.plans) >= 1 and bot.moves >= 1 and body.counts.picks >= bot.moves
+    assert max(body.looks) < 1e-3  # its camera was relayed only from the observation pose
