@@ -1,7 +1,7 @@
 """The whole method in-process: goal, real scene, matching, and whether the table is done.
 
 The orchestrator service runs the same steps through the generator, attention and matcher
-services; `within_tolerance` is shared so both decide "done" the same way.
+services; `in_place` is shared so both decide "done" the same way.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from paca.matching import (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
     OFF_TABLE,
+    PLACE_TAKEN,
     SHARED_PICK,
     SPLIT_INSTANCE,
     WORD_NOT_IN_GOAL,
@@ -41,6 +42,12 @@ from paca.real import RealResult, real_program
 MATCH_REFUSED = "match_refused"  # the matcher could not use the representations (e.g. no table left)
 
 
+def in_place(entry: Any, tolerance: Tolerance) -> bool:
+    """An entry (the matcher's `ObjectMatch` or its HTTP form) is at its goal: within tolerance, and not an
+    object that tipped over or came to rest on another since the task's first look (`disturbed`)."""
+    return within_tolerance(entry.delta, entry.units, tolerance, entry.symmetry) and not entry.disturbed
+
+
 def is_done(flags: list[bool], unmatched_reasons: list[str]) -> bool:
     """Every real object matched and in place. A goal instance with no real counterpart (the goal drew
     two oranges for one) does not block: no robot can supply the object it shows; nor does an entry
@@ -54,7 +61,7 @@ NOT_BLOCKING = (NO_REAL_INSTANCE, SHARED_PICK, SPLIT_INSTANCE)
 
 # What a goal image gets wrong, as the matcher sees it: a real object it gives no place (left out, merged
 # with another, drawn beyond the table, seen from another view), not a fault of the real frame.
-GOAL_FAULTS = (NO_GOAL_INSTANCE, OFF_TABLE, DEPTH_UNALIGNED, WORD_NOT_IN_GOAL)
+GOAL_FAULTS = (NO_GOAL_INSTANCE, OFF_TABLE, DEPTH_UNALIGNED, WORD_NOT_IN_GOAL, PLACE_TAKEN)
 
 
 def goal_score(unmatched: Sequence, objects: int) -> tuple[int, int]:
@@ -198,7 +205,7 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
             finished = search.offer(g.seed, (g, m), m.unmatched)
         goal, result = search.best
         warnings = search.warnings
-    within = [within_tolerance(m.delta, m.units, tolerance, m.symmetry) for m in result.objects]
+    within = [in_place(m, tolerance) for m in result.objects]
     timings["total"] = time.perf_counter() - t0
     return Rearrangement(goal=goal, real=real, match=result, within=within,
                          done=is_done(within, [u.reason for u in result.unmatched]), timings=timings,

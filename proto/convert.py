@@ -324,16 +324,19 @@ def object_plan(o: ObjectPlanOut) -> pb.ObjectPlan:
         transform=[float(v) for row in o.transform for v in row],
         dx=o.delta.get("x", 0.0), dy=o.delta.get("y", 0.0), dz=o.delta.get("z", 0.0),
         theta=o.delta.get("theta", 0.0), fitness=o.fitness, rmse=math.inf if o.rmse is None else o.rmse,
-        within_tolerance=o.within_tolerance, units=o.units, readings=o.readings,
+        within_tolerance=o.within_tolerance, units=o.units, readings=o.readings, step=o.step, staged=o.staged,
+        carries=[pb.ObjectRef(word=c.word, instance=c.instance) for c in o.carries], disturbed=o.disturbed,
     )
 
 
 def plan_from_response(resp: RearrangeResponse, *, task_id: str, robot_id: str, frame: pb.RGBDFrame,
-                       iteration: int) -> pb.Plan:
-    """The Plan for one orchestrator answer; the goal image rides along on the first plan only."""
+                       iteration: int, last: bool = False) -> pb.Plan:
+    """The Plan for one orchestrator answer; the goal image rides along on the first plan only. `last`: no
+    look follows it (the re-observation limit), as a done plan's none does."""
     plan = pb.Plan(
         task_id=task_id, robot_id=robot_id, timestamp=timestamp(), frame_sequence=frame.sequence,
         iteration=iteration, objects=[object_plan(o) for o in resp.objects], done=resp.done,
+        last=last or resp.done,
         unmatched=[pb.Unmatched(word=u.word, instance=-1 if u.instance is None else u.instance, side=u.side,
                                 reason=u.reason, detail=u.detail) for u in resp.unmatched],
     )

@@ -192,6 +192,7 @@ class TrackedInstance(BaseModel):
     pick: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
     place: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
     turn: list[FiniteFloat] | None = Field(None, min_length=2, max_length=2)
+    height: FiniteFloat | None = Field(None, description="its top above the table when first seen, metres")
 
 
 class Track(BaseModel):
@@ -246,6 +247,18 @@ class ObjectMatchOut(BaseModel):
         "smaller of a turn and its half-turn twin), 1 none; within_tolerance judges the turn by it"))
     readings: int = Field(1, description=(
         "looks of the task this move averages: more than one while the object stood still between them"))
+    step: int = Field(0, description=(
+        "the move's place in the order an arm must carry the plan out, 1, 2, ... (objects are listed so); 0 when "
+        "it is in place. A move whose place is on an object still to move comes after it; an object standing on "
+        "one that moves comes first"))
+    staged: bool = Field(False, description=(
+        "its place is a free spot on the way to its goal, not the goal (two objects swap places): the next look "
+        "takes it on"))
+    carries: list[ObjectRef] = Field(default_factory=list, description=(
+        "objects standing on this one that stay there and ride along when it moves (fruit on a plate)"))
+    disturbed: str = Field("", description=(
+        "why it is not in place whatever its pose: it tipped over or rests on another object since the task's "
+        "first look (empty: nothing)"))
 
 
 class UnmatchedOut(BaseModel):

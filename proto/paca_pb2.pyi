@@ -199,7 +199,7 @@ class Task(_message.Message):
     def __init__(self, task_id: _Optional[str] = ..., prompt: _Optional[str] = ..., objects: _Optional[_Iterable[str]] = ..., mode: _Optional[_Union[Mode, str]] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class ObjectPlan(_message.Message):
-    __slots__ = ("word", "instance", "goal_instance", "pick", "place", "transform", "dx", "dy", "dz", "theta", "fitness", "rmse", "within_tolerance", "units", "readings")
+    __slots__ = ("word", "instance", "goal_instance", "pick", "place", "transform", "dx", "dy", "dz", "theta", "fitness", "rmse", "within_tolerance", "units", "readings", "step", "staged", "carries", "disturbed")
     WORD_FIELD_NUMBER: _ClassVar[int]
     INSTANCE_FIELD_NUMBER: _ClassVar[int]
     GOAL_INSTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -215,6 +215,10 @@ class ObjectPlan(_message.Message):
     WITHIN_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
     UNITS_FIELD_NUMBER: _ClassVar[int]
     READINGS_FIELD_NUMBER: _ClassVar[int]
+    STEP_FIELD_NUMBER: _ClassVar[int]
+    STAGED_FIELD_NUMBER: _ClassVar[int]
+    CARRIES_FIELD_NUMBER: _ClassVar[int]
+    DISTURBED_FIELD_NUMBER: _ClassVar[int]
     word: str
     instance: int
     goal_instance: int
@@ -230,7 +234,11 @@ class ObjectPlan(_message.Message):
     within_tolerance: bool
     units: str
     readings: int
-    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., goal_instance: _Optional[int] = ..., pick: _Optional[_Union[Pose, _Mapping]] = ..., place: _Optional[_Union[Pose, _Mapping]] = ..., transform: _Optional[_Iterable[float]] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., dz: _Optional[float] = ..., theta: _Optional[float] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., within_tolerance: _Optional[bool] = ..., units: _Optional[str] = ..., readings: _Optional[int] = ...) -> None: ...
+    step: int
+    staged: bool
+    carries: _containers.RepeatedCompositeFieldContainer[ObjectRef]
+    disturbed: str
+    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., goal_instance: _Optional[int] = ..., pick: _Optional[_Union[Pose, _Mapping]] = ..., place: _Optional[_Union[Pose, _Mapping]] = ..., transform: _Optional[_Iterable[float]] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., dz: _Optional[float] = ..., theta: _Optional[float] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., within_tolerance: _Optional[bool] = ..., units: _Optional[str] = ..., readings: _Optional[int] = ..., step: _Optional[int] = ..., staged: _Optional[bool] = ..., carries: _Optional[_Iterable[_Union[ObjectRef, _Mapping]]] = ..., disturbed: _Optional[str] = ...) -> None: ...
 
 class Unmatched(_message.Message):
     __slots__ = ("word", "instance", "side", "reason", "detail")
@@ -247,7 +255,7 @@ class Unmatched(_message.Message):
     def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., side: _Optional[str] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
 
 class Plan(_message.Message):
-    __slots__ = ("task_id", "robot_id", "timestamp", "frame_timestamp", "frame_sequence", "iteration", "objects", "unmatched", "done", "goal_image", "table")
+    __slots__ = ("task_id", "robot_id", "timestamp", "frame_timestamp", "frame_sequence", "iteration", "objects", "unmatched", "done", "goal_image", "table", "last")
     TASK_ID_FIELD_NUMBER: _ClassVar[int]
     ROBOT_ID_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
@@ -259,6 +267,7 @@ class Plan(_message.Message):
     DONE_FIELD_NUMBER: _ClassVar[int]
     GOAL_IMAGE_FIELD_NUMBER: _ClassVar[int]
     TABLE_FIELD_NUMBER: _ClassVar[int]
+    LAST_FIELD_NUMBER: _ClassVar[int]
     task_id: str
     robot_id: str
     timestamp: _timestamp_pb2.Timestamp
@@ -270,7 +279,8 @@ class Plan(_message.Message):
     done: bool
     goal_image: CompressedImage
     table: Pose
-    def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_sequence: _Optional[int] = ..., iteration: _Optional[int] = ..., objects: _Optional[_Iterable[_Union[ObjectPlan, _Mapping]]] = ..., unmatched: _Optional[_Iterable[_Union[Unmatched, _Mapping]]] = ..., done: _Optional[bool] = ..., goal_image: _Optional[_Union[CompressedImage, _Mapping]] = ..., table: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
+    last: bool
+    def __init__(self, task_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_sequence: _Optional[int] = ..., iteration: _Optional[int] = ..., objects: _Optional[_Iterable[_Union[ObjectPlan, _Mapping]]] = ..., unmatched: _Optional[_Iterable[_Union[Unmatched, _Mapping]]] = ..., done: _Optional[bool] = ..., goal_image: _Optional[_Union[CompressedImage, _Mapping]] = ..., table: _Optional[_Union[Pose, _Mapping]] = ..., last: _Optional[bool] = ...) -> None: ...
 
 class Status(_message.Message):
     __slots__ = ("task_id", "robot_id", "timestamp", "state", "message", "progress", "final")

@@ -447,6 +447,7 @@ def test_a_real_cameras_frame_gets_plans_on_its_own_pixels(orchestrator, router,
     assert res.final_state == "INCOMPLETE", res.statuses  # tiny model: never done, but planned
     assert "ERROR" not in res.states, res.statuses
     assert len(res.plans) == 2 and [p.iteration for p in res.plans] == [0, 1]
+    assert [p.last for p in res.plans] == [False, True]  # the re-observation limit: no look follows plan 1
     goal = Image.open(io.BytesIO(res.plans[0].goal_image.data))
     assert goal.size == (w, h)
     for p in res.plans:

@@ -18,6 +18,7 @@ from paca.matching import (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
     OFF_TABLE,
+    PLACE_TAKEN,
     SHARED_PICK,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
@@ -557,11 +558,13 @@ def test_3dof_goal_over_a_drop_is_off_table_and_does_not_take_the_pairing(dining
     assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "goal", NO_REAL_INSTANCE)]
     (m,) = [m for m in res.objects if m.word == "plate"]
     assert np.hypot(*(np.array(m.place_pixel) - [cols.mean(), rows.mean()])) < 1.0
-    # Without the plate on the table, the real plate has nowhere to go.
+    # Without the plate on the table, the real plate has nowhere to go; it stays, and the fork, whose goal lies
+    # 78% on the real plate, would come down on its rim: its place is taken (paca.matching.order).
     g["plate"] = second
     res = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics)
-    assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "real", OFF_TABLE)]
-    assert {m.word for m in res.objects} == {"fork", "knife", "spoon"}
+    assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "real", OFF_TABLE),
+                                                                  ("fork", "real", PLACE_TAKEN)]
+    assert {m.word for m in res.objects} == {"knife", "spoon"}
 
 
 def test_6dof_depth_missing_and_affine_goal(oblique_pair) -> None:

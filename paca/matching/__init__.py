@@ -14,6 +14,7 @@ from paca.matching.instances import (
     split_merged,
 )
 from paca.matching.match import MatchConfig, area_floor, match, parse_intrinsics
+from paca.matching.order import OrderConfig, arrange
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
 from paca.matching.spatial import (
@@ -37,7 +38,9 @@ from paca.matching.types import (
     EMPTY_REPRESENTATION,
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
+    NOT_SEEN,
     OFF_TABLE,
+    PLACE_TAKEN,
     REASONS,
     SHARED_PICK,
     SPLIT_INSTANCE,
@@ -56,9 +59,11 @@ __all__ = [
     "DEPTH_MISSING",
     "DEPTH_UNALIGNED",
     "EMPTY_REPRESENTATION",
+    "NOT_SEEN",
     "NO_GOAL_INSTANCE",
     "NO_REAL_INSTANCE",
     "OFF_TABLE",
+    "PLACE_TAKEN",
     "REASONS",
     "SHARED_PICK",
     "SPLIT_INSTANCE",
@@ -72,6 +77,7 @@ __all__ = [
     "MatchConfig",
     "MatchResult",
     "ObjectMatch",
+    "OrderConfig",
     "PlanarFit",
     "Pose",
     "SpatialFit",
@@ -83,6 +89,7 @@ __all__ = [
     "align_depth",
     "angle_about",
     "area_floor",
+    "arrange",
     "assign",
     "backproject",
     "boundary_points",

@@ -18,6 +18,7 @@ from paca.matching import spatial
 from paca.matching import types as reasons
 from paca.matching.assign import assign
 from paca.matching.instances import Footprint, Instance, capped_instances, principal_axes, split_merged
+from paca.matching.order import OrderConfig, arrange
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import PIXEL_TABLE, grasp_frame, quaternion_from_matrix, table_delta
 from paca.matching.symmetry import NONE, fold_turn, pair_symmetry
@@ -70,6 +71,7 @@ class MatchConfig:
     support_drop: float = 0.03
     seed: int = 0
     track: TrackConfig = TrackConfig()
+    order: OrderConfig = OrderConfig()
 
 
 def area_floor(cfg: MatchConfig, shape: tuple[int, int]) -> int:
@@ -406,12 +408,29 @@ def match(
             if isinstance(m, Unmatched):
                 result.unmatched.append(m)
             else:
+                fp = stands.get((rs[i].word, rs[i].index))
+                m.height = None if fp is None else fp.height
                 result.objects.append(m)
     result.unmatched += capped
+    standing = [(inst, stands.get((inst.word, inst.index))) for insts in inst_r.values() for inst in insts]
     # Numbers first (the track's), so that a shared_pick names the entry that moves the object as the plan does.
     result.track = follow(result, track, moved, tolerance, cfg.track)
     _one_move_per_object(result, {(i.word, i.index): i for insts in inst_r.values() for i in insts}, cfg)
+    _words_not_seen(result, inst_r)
+    arrange(result, {(inst.word, inst.index): fp for inst, fp in standing}, None if geo is None else geo.plane,
+            None if geo is None else geo.k, None if geo is None else geo.depth, tolerance, cfg.order)
     return result
+
+
+def _words_not_seen(result: MatchResult, real: Mapping[str, list[Instance]]) -> None:
+    """A word every region of which is another entry's object (shared_pick) has no object of its own in view:
+    its object fell off the table, or is hidden; the table is not done while it is missing."""
+    kept = {m.word for m in result.objects}
+    for word, insts in real.items():
+        if insts and word not in kept and not any(
+                u.word == word and u.side == "real" and u.reason != reasons.SHARED_PICK for u in result.unmatched):
+            result.unmatched.append(Unmatched(word, "real", None, reasons.NOT_SEEN, (
+                f"each of its {len(insts)} regions lies on another entry's object: no {word} of its own is in view")))
 
 
 def _one_move_per_object(result: MatchResult, real: dict[tuple[str, int], Instance], cfg: MatchConfig) -> None:

@@ -80,6 +80,7 @@ class Track:
     pick: tuple[float, float, float] | None = None
     place: tuple[float, float, float] | None = None
     turn: tuple[float, float] | None = None
+    height: float | None = None  # its top above the table when first seen (metres), to tell a toppled one
 
 
 @dataclass
@@ -154,8 +155,12 @@ def _track(item: Any, where: str, looks: int) -> Track:
            for k, n in (("place_pixel", 2), ("pick", 3), ("place", 3), ("turn", 2))}
     if ints["readings"] and (units is None or opt["pick"] is None or opt["place"] is None or opt["turn"] is None):
         raise InputError(f"{where}.readings", "averaged readings need units, pick, place and turn")
+    height = item.get("height")
+    if height is not None:
+        height = _numbers([height], 1, f"{where}.height")[0]
     return Track(word=word, pixel=_numbers(item.get("pixel"), 2, f"{where}.pixel"),  # type: ignore[arg-type]
-                 in_place=bool(item.get("in_place", False)), units=units, **ints, **opt)  # type: ignore[arg-type]
+                 in_place=bool(item.get("in_place", False)), units=units, height=height,
+                 **ints, **opt)  # type: ignore[arg-type]
 
 
 def check_moved(moved: Any, tracks: Tracks | None, field: str = "moved") -> set[tuple[str, int]] | None:
@@ -316,6 +321,8 @@ def follow(result: MatchResult, previous: Tracks | None, moved: Collection[tuple
             state.pixel = (float(inst.centroid[0]), float(inst.centroid[1]))
             state.seen = look
             state.split_of = t.split_of if t is not None else None
+            state.height = t.height if t is not None and t.height is not None else \
+                (entry.height if isinstance(entry, ObjectMatch) else None)
             if isinstance(entry, ObjectMatch):
                 state.goal_instance = entry.goal_instance
                 state.place_pixel = tuple(entry.place_pixel)  # type: ignore[assignment]

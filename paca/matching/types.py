@@ -24,6 +24,8 @@ OFF_TABLE = "off_table"  # the goal puts the object where the real view shows no
 SHARED_PICK = "shared_pick"  # its pick is another entry's object: that entry moves it
 TOO_MANY_INSTANCES = "too_many_instances"  # components of a word past MatchConfig.max_instances_per_word
 SPLIT_INSTANCE = "split_instance"  # a re-observation's new piece of a region next to its word's instance in place
+PLACE_TAKEN = "place_taken"  # its place lies on another object where that one will stand (paca.matching.order)
+NOT_SEEN = "not_seen"  # a word of the task with no object of its own in view: every region of it is another's
 REASONS: tuple[str, ...] = (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,
@@ -36,6 +38,8 @@ REASONS: tuple[str, ...] = (
     SHARED_PICK,
     TOO_MANY_INSTANCES,
     SPLIT_INSTANCE,
+    PLACE_TAKEN,
+    NOT_SEEN,
 )
 
 
@@ -79,6 +83,11 @@ class ObjectMatch:
     turn to make (theta 0); 2 twofold, theta the smaller of a turn and its half-turn twin; 1 none.
     `readings` is how many looks of a task the move averages (paca.matching.track): more than one while
     the object stood still between them.
+    `step` is the move's place in the order an arm carries the plan out (1, 2, ...; 0 when it is in place),
+    `staged` that its place is a free spot on the way to its goal (a swap: the next look takes it on),
+    `carries` the objects standing on it that ride along, `disturbed` why it is not in place whatever its
+    pose (it tipped over, or rests on another object), and `height` its top above the table (metres, with
+    depth): paca.matching.order.
     """
 
     word: str
@@ -96,6 +105,11 @@ class ObjectMatch:
     place_pixel: tuple[float, float] = (0.0, 0.0)
     symmetry: int = 1
     readings: int = 1
+    step: int = 0
+    staged: bool = False
+    carries: list[tuple[str, int]] = field(default_factory=list)
+    disturbed: str = ""
+    height: float | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready view."""
@@ -115,6 +129,10 @@ class ObjectMatch:
             "place_pixel": [float(v) for v in self.place_pixel],
             "symmetry": int(self.symmetry),
             "readings": int(self.readings),
+            "step": int(self.step),
+            "staged": bool(self.staged),
+            "carries": [{"word": w, "instance": int(i)} for w, i in self.carries],
+            "disturbed": self.disturbed,
         }
 
 

@@ -25,7 +25,7 @@ from paca.deadline import scope as deadline_scope
 from paca.errors import InputError
 from paca.framing import check_frame_side
 from paca.limits import check_cost
-from paca.rearrange import GoalSearch, Tolerance, is_done, refused, within_tolerance
+from paca.rearrange import GoalSearch, Tolerance, in_place, is_done, refused
 from proto.http import (
     GenerateRequest,
     GoalSide,
@@ -228,8 +228,7 @@ async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> Rearr
                                  real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
                                  psnr=inv.psnr, framing=inv.framing, timings=timings,
                                  warnings=[*warnings, f"matcher refused the representations: {refusal}"])
-    plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=within_tolerance(o.delta, o.units, tol, o.symmetry))
-             for o in m.objects]
+    plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=in_place(o, tol)) for o in m.objects]
     timings["total"] = time.perf_counter() - t0
     done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
     return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal, goals_generated=goals,

@@ -453,7 +453,7 @@ class Bridge:
                                                  moved=convert.executed_moves(frame, iteration - 1, track))
                 resp = await self._call(robot, task, body.model_dump_json(exclude_none=True), iteration, frame)
                 plan = convert.plan_from_response(resp, task_id=task.task_id, robot_id=robot.id, frame=frame,
-                                                  iteration=iteration)
+                                                  iteration=iteration, last=iteration >= s.max_iterations)
                 answered = robot.frame_no
                 data = plan.SerializeToString()
                 self._publish(robot.id, "plan", data)

@@ -1,0 +1,161 @@
+"""Plans an arm can carry out (paca.matching.order): places on no other object, moves in an order, swaps
+through a free spot, fruit carried on a plate, toppled objects, words out of view; oracle regions of
+seeded top-down tables with metric depth, so each rule is seen alone."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from paca.matching import NOT_SEEN, PLACE_TAKEN, SHARED_PICK, match
+from paca.matching.tolerance import Tolerance
+from paca.rearrange import in_place, is_done
+from paca.scenes import Primitive, SceneObject, build_object, render_scene, top_down_camera
+from tests.test_matching import oracle
+
+CAM = top_down_camera(256)
+
+
+def obj(word: str, x: float, y: float, theta: float = 0.0, lift: float = 0.0) -> SceneObject:
+    """An instance at (x, y), its parts raised by `lift` (it stands on something that high)."""
+    o = build_object(word, 0, np.random.default_rng(0), size_jitter=0.0, x=x, y=y, theta=theta)
+    if lift:
+        o = replace(o, primitives=tuple(Primitive(p.shape, (p.centre[0], p.centre[1], p.centre[2] + lift), p.size,
+                                                  p.colour, p.yaw) for p in o.primitives))
+    return o
+
+
+def table(*objects: SceneObject):
+    counts: dict[str, int] = {}
+    out = []
+    for o in objects:
+        out.append(replace(o, instance=counts.get(o.word, 0)))
+        counts[o.word] = counts.get(o.word, 0) + 1
+    return render_scene(out, CAM)
+
+
+def plan(real, goal, **kw):
+    return match(oracle(goal), oracle(real), mode="3dof", real_depth=real.depth, intrinsics=real.intrinsics, **kw)
+
+
+def steps(res) -> list[tuple[str, int]]:
+    return [(m.word, m.step) for m in res.objects]
+
+
+def test_two_places_in_one_footprint_stack_nothing_the_worse_fit_is_reported():
+    real = table(obj("apple", -0.15, 0.1), obj("orange", 0.15, 0.1))
+    goal = table(obj("apple", 0.0, -0.1), obj("orange", 0.01, -0.1))  # the goal draws both in one place
+    res = plan(real, goal)
+    assert [(u.word, u.reason) for u in res.unmatched] == [("orange", PLACE_TAKEN)] or \
+        [(u.word, u.reason) for u in res.unmatched] == [("apple", PLACE_TAKEN)]
+    assert len(res.objects) == 1 and res.objects[0].step == 1
+    assert "apple#0" in res.unmatched[0].detail or "orange#0" in res.unmatched[0].detail
+    assert not is_done([True], [u.reason for u in res.unmatched])  # a place taken keeps the task open
+    apart = plan(real, table(obj("apple", 0.0, -0.1), obj("orange", 0.12, -0.1)))  # the same, a hand apart
+    assert not apart.unmatched and [m.step for m in apart.objects] == [1, 2]
+
+
+def test_a_place_on_an_object_still_to_move_waits_for_it():
+    real = table(obj("apple", -0.15, 0.0), obj("orange", 0.1, 0.0))
+    goal = table(obj("apple", 0.1, 0.0), obj("orange", 0.1, -0.18))  # the apple goes where the orange stands
+    res = plan(real, goal)
+    assert not res.unmatched
+    assert steps(res) == [("orange", 1), ("apple", 2)]
+
+
+def test_a_swap_goes_through_a_free_spot_clear_of_everything():
+    real = table(obj("apple", -0.1, 0.0), obj("orange", 0.1, 0.0), obj("mug", 0.0, 0.17))
+    goal = table(obj("apple", 0.1, 0.0), obj("orange", -0.1, 0.0), obj("mug", 0.0, 0.17))
+    res = plan(real, goal)
+    assert not res.unmatched
+    moving = [m for m in res.objects if m.step]
+    assert [m.step for m in moving] == [1, 2] and [m.staged for m in moving] == [True, False]
+    staged, _ = moving
+    assert staged.delta["theta"] == 0.0 and math.hypot(staged.delta["x"], staged.delta["y"]) >= 0.03
+    # The free spot keeps clear of every object where it stands now and where it will stand.
+    place = np.asarray(staged.place.position)
+    on_table = real.camera.table_from_camera @ np.append(place, 1.0)
+    for o in [*real.objects, goal.objects[1]]:
+        if o.word != staged.word:
+            assert math.hypot(on_table[0] - o.x, on_table[1] - o.y) > o.radius + 0.02, o.word
+    assert not in_place(staged, Tolerance())  # a staged move is not its goal: the next look goes on
+    # The next look, with the staged object at its free spot and the other at its goal, finishes the swap.
+    t = real.camera.table_from_camera @ staged.transform @ real.camera.camera_from_table
+    first = next(o for o in real.objects if o.word == staged.word)
+    after = table(*(first.moved(first.x + t[0, 3], first.y + t[1, 3], first.theta) if o.word == staged.word else
+                    goal.objects[[g.word for g in goal.objects].index(o.word)] for o in real.objects))
+    again = plan(after, goal, track=res.track)
+    assert [(m.word, m.staged) for m in again.objects if m.step] == [(staged.word, False)]
+
+
+def test_fruit_on_a_plate_moves_first_or_rides_along():
+    plate = obj("plate", -0.08, 0.0)
+    on_plate = obj("apple", -0.08, 0.0, lift=plate.top)
+    real = table(plate, on_plate, obj("orange", 0.15, 0.1))
+    goal = table(obj("plate", 0.1, -0.12), obj("apple", -0.18, 0.15), obj("orange", 0.15, 0.1))
+    res = plan(real, goal)
+    assert [m.word for m in res.objects if m.step] == ["apple", "plate"]  # the apple comes off first
+    stays = table(obj("plate", 0.1, -0.12), obj("apple", -0.08, 0.0), obj("orange", 0.15, 0.1))
+    carried = plan(real, stays)  # the apple's goal is where it is: the plate's move carries it
+    (mover,) = [m for m in carried.objects if m.step]
+    assert mover.word == "plate" and mover.carries == [("apple", 0)]
+
+
+def test_a_place_on_a_plate_is_the_goal_putting_it_there_and_the_plate_goes_first():
+    real = table(obj("plate", 0.1, 0.1), obj("apple", -0.15, -0.1))
+    goal = table(obj("plate", -0.05, 0.05), obj("apple", -0.05, 0.05, lift=obj("plate", 0, 0).top))
+    res = plan(real, goal)
+    assert not res.unmatched
+    assert steps(res) == [("plate", 1), ("apple", 2)]
+
+
+def test_an_object_that_toppled_since_the_first_look_is_not_in_place():
+    first = table(obj("mug", -0.1, 0.0), obj("apple", 0.12, 0.05))
+    goal = table(obj("mug", -0.1, 0.0), obj("apple", 0.12, 0.05))
+    look1 = plan(first, goal)
+    assert all(in_place(m, Tolerance()) for m in look1.objects)
+    lying = obj("mug", -0.1, 0.0)  # the mug on its side: its top 8 cm up where it was 9, its footprint longer
+    lying = replace(lying, primitives=(Primitive("box", (0.0, 0.0, 0.04), (0.09, 0.08, 0.08), lying.colour),))
+    look2 = plan(table(lying, obj("apple", 0.12, 0.05)), goal, track=look1.track)
+    mug = next(m for m in look2.objects if m.word == "mug")
+    assert not mug.disturbed  # a centimetre lower is within what a reading varies by
+    tall = replace(lying, primitives=(Primitive("box", (0.0, 0.0, 0.065), (0.05, 0.05, 0.13), lying.colour),))
+    look3 = plan(table(tall, obj("apple", 0.12, 0.05)), goal, track=look1.track)
+    mug = next(m for m in look3.objects if m.word == "mug")
+    assert "tipped over or rests on another object" in mug.disturbed and "9.0 cm when first seen" in mug.disturbed
+    assert not in_place(mug, Tolerance()) and in_place(next(m for m in look3.objects if m.word == "apple"),
+                                                       Tolerance())
+    plate = obj("plate", 0.12, 0.05)  # the apple on a plate: its rise is the plate, which the goal may want
+    look4 = plan(table(obj("mug", -0.1, 0.0), plate, obj("apple", 0.12, 0.05, lift=plate.top)),
+                 table(obj("mug", -0.1, 0.0), plate, obj("apple", 0.12, 0.05, lift=plate.top)), track=look1.track)
+    assert not next(m for m in look4.objects if m.word == "apple").disturbed
+
+
+def test_a_word_whose_only_region_is_another_objects_is_not_seen():
+    real = table(obj("apple", -0.1, 0.0), obj("orange", 0.1, 0.0))
+    goal = table(obj("apple", -0.1, 0.1), obj("orange", 0.1, 0.1))
+    reps_r = oracle(real)
+    reps_r["apple"] = {k: v.copy() for k, v in reps_r["orange"].items()}  # the apple fell away; its word sits
+    res = match(oracle(goal), reps_r, mode="3dof", real_depth=real.depth, intrinsics=real.intrinsics)
+    reasons = {(u.word, u.reason) for u in res.unmatched}
+    assert ("apple", SHARED_PICK) in reasons and ("apple", NOT_SEEN) in reasons
+    assert not is_done([True] * len(res.objects), [u.reason for u in res.unmatched])
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_every_plan_numbers_its_moves_in_the_order_it_lists_them(mode):
+    from paca.scenes.world import world_pair
+
+    for seed in range(4):
+        real, goal = world_pair(["apple", "orange", "plate"], mode, seed, size=128)
+        goal_depth = goal.depth_clean if mode == "6dof" else None
+        res = match(oracle(goal), oracle(real), mode=mode, real_depth=real.depth, goal_depth=goal_depth,
+                    goal_depth_kind="metric", intrinsics=real.intrinsics)
+        moving = [m.step for m in res.objects if m.step]
+        assert moving == list(range(1, len(moving) + 1))
+        assert all(m.step == 0 for m in res.objects[len(moving):])
+        for m in res.objects:  # steps travel in every view
+            assert m.to_dict()["step"] == m.step and m.to_dict()["staged"] == m.staged
