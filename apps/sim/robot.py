@@ -46,14 +46,15 @@ class SimResult:
     frames: int = 0  # frames sent
     elapsed_s: float = 0.0
     judged: Scene | None = None  # the table as the latest plan saw it, before that plan was executed
+    judgements: list[Scene] = field(default_factory=list)  # the table as each plan saw it
 
-    def objects_in_place(self) -> list[bool]:
-        """Per object of the table the latest plan judged: is it within tolerance of its goal?"""
-        if not self.plans or self.judged is None:
+    def objects_in_place(self, plan: int = -1) -> list[bool]:
+        """Per object of the table a plan (default the latest) judged: is it within tolerance of its goal?"""
+        if not self.plans or not self.judgements:
             return []
         entries = [(o.word, np.array([o.pick.position.x, o.pick.position.y, o.pick.position.z]), o.within_tolerance)
-                   for o in self.plans[-1].objects]
-        return objects_in_place(self.judged, entries)
+                   for o in self.plans[plan].objects]
+        return objects_in_place(self.judgements[plan], entries)
 
     @property
     def finished(self) -> bool:
@@ -205,6 +206,7 @@ class SimRobot:
         if plan.task_id == self.task.task_id:
             with self._arm:  # a frame sent after this line shows the plan executed
                 self.result.judged = self.body.judged()  # plans are executed in order: the table it saw
+                self.result.judgements.append(self.result.judged)
                 self._plans.put(plan)
             if plan.done:
                 with self._lock:

@@ -16,6 +16,7 @@ gripper's own sensor tells: which entries had an object in the tool when it lift
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -76,12 +77,20 @@ class PhysicsBody:
         self.on_plan: list[Callable[[pb.Plan, Camera], None]] = []  # the video draws the plan's arrows
         self.on_look: list[Callable[[np.ndarray, Camera], None]] = []  # and shows each look
         self.video = None  # a TaskVideo, finished on close
+        self._busy = threading.RLock()  # one thread in the engine at a time: close waits for a plan to finish
 
     # -- looking ----------------------------------------------------------------------------------------
     def camera(self) -> Camera:
         return self.wrist.at(self.arm.flange_pose())
 
     def observe(self, sequence: int) -> Observation:
+        with self._busy:
+            return self._observe(sequence)
+
+    def _observe(self, sequence: int) -> Observation:
+        if self.world.client is None and self._look is None:  # closed while its robot was stopping
+            cam = self.wrist.at(self.wrist.flange_for(world_camera(self.mode).table_from_camera))
+            self._look = (cam, np.zeros((cam.height, cam.width, 3), np.uint8), np.zeros((cam.height, cam.width)))
         if self._look is None:
             cam = self.camera()
             frame = self.world.render(cam)
@@ -89,6 +98,8 @@ class PhysicsBody:
             for hook in self.on_look:
                 hook(frame.rgb, cam)
         cam, rgb, clean = self._look
+        if self.world.client is None:
+            return Observation(rgb, clean, cam, None)
         self.looks.append(float(np.linalg.norm(cam.position - world_camera(self.mode).position)))
         depth = clean if self.wrist.noise is None else \
             self.wrist.noise.apply(clean, np.random.default_rng([self.seed, sequence, 11]))
@@ -96,6 +107,10 @@ class PhysicsBody:
 
     def judged(self) -> Scene:
         """The objects where they stand now (planar poses, as the toy world's bookkeeping keeps them)."""
+        with self._busy:
+            return self._judged()
+
+    def _judged(self) -> Scene:
         cam = self._look[0] if self._look is not None else self.camera()
         square = world_camera(self.mode, 16)
         small = Camera(16, 16, square.fx, square.fy, square.cx, square.cy, cam.table_from_camera)
@@ -103,6 +118,12 @@ class PhysicsBody:
 
     # -- acting -----------------------------------------------------------------------------------------
     def execute(self, plan: pb.Plan, say: Callable[[str], None]) -> list[tuple[str, int]]:
+        with self._busy:
+            if self.world.client is None:
+                return []
+            return self._execute(plan, say)
+
+    def _execute(self, plan: pb.Plan, say: Callable[[str], None]) -> list[tuple[str, int]]:
         cam = self._look[0] if self._look is not None else self.camera()
         for hook in self.on_plan:
             hook(plan, cam)
@@ -189,7 +210,8 @@ class PhysicsBody:
         return any(pt[2] not in tool_bodies for pt in p.getContactPoints(body, physicsClientId=self.world.client))
 
     def close(self) -> None:
-        if self.video is not None:
-            self.video.close()
-        self.arm.close()
-        self.world.close()
+        with self._busy:
+            if self.video is not None:
+                self.video.close()
+            self.arm.close()
+            self.world.close()
