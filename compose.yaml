@@ -46,8 +46,8 @@ x-healthcheck: &healthcheck
 x-env: &env
   PACA_HOST: 0.0.0.0
   PACA_LOG_LEVEL: ${PACA_LOG_LEVEL:-info}
-  # Every service's /v1 routes require `Authorization: Bearer <key>`; the orchestrator passes it on, the bridge
-  # sends it. No default: a stack reachable from the network is not left open.
+  # Every service's routes but /healthz and /readyz require `Authorization: Bearer <key>`; the orchestrator passes
+  # it on, the bridge sends it. No default: a stack reachable from the network is not left open.
   PACA_API_KEY: ${PACA_API_KEY:?set PACA_API_KEY in .env (cp .env.example .env), e.g. openssl rand -hex 32}
 
 x-model-env: &model-env

@@ -308,7 +308,7 @@ def main() -> int:
 
 def _metric(url: str, name: str) -> float:
     try:
-        text = httpx.get(url + "/metrics", timeout=5).text
+        text = httpx.get(url + "/metrics", headers={"Authorization": f"Bearer {API_KEY}"}, timeout=5).text
     except httpx.HTTPError:
         return float("nan")
     for line in text.splitlines():

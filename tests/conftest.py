@@ -44,10 +44,11 @@ def free_port() -> int:
 
 
 @contextmanager
-def live_server(app, ready_path: str | None = "/readyz", timeout: float = 120.0) -> Iterator[str]:
-    """A real uvicorn server on a loopback port, in a thread of the test process."""
+def live_server(app, ready_path: str | None = "/readyz", timeout: float = 120.0, **config) -> Iterator[str]:
+    """A real uvicorn server on a loopback port, in a thread of the test process (`config`: uvicorn's, such as
+    root_path)."""
     port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", **config))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     url = f"http://127.0.0.1:{port}"

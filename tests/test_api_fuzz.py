@@ -92,7 +92,7 @@ def urls():
 
 @pytest.fixture(scope="module")
 def schemas(urls):
-    return {name: schemathesis.openapi.from_url(url + "/openapi.json") for name, url in urls.items()}
+    return {name: schemathesis.openapi.from_url(url + "/openapi.json", headers=AUTH) for name, url in urls.items()}
 
 
 def test_every_operation_is_fuzzed(schemas):

@@ -1,10 +1,15 @@
-"""Every service checks the API key and the body size before it reads the body; costly asks are refused."""
+"""Every service checks the API key and the body size before it reads the body; costly asks are refused.
+
+The key is judged on the route path, so a service mounted under a prefix (Ray Serve's route prefix, the
+`model` application's mounts; tests/test_ray.py has Serve itself) is guarded as on its own port.
+"""
 
 import socket
 import time
 
 import httpx
 import pytest
+from fastapi import FastAPI
 
 from paca.errors import InputError
 from paca.limits import check_cost
@@ -31,7 +36,7 @@ LIMIT = 256 * 1024
 def keyed():
     """The whole stack with one site key; the orchestrator passes it on."""
     engine = Engine(ModelSpec(model="tiny", device="cpu"), queue_size=4)
-    common = dict(api_key=KEY, max_body_bytes=LIMIT, protect_metrics=True)
+    common = dict(api_key=KEY, max_body_bytes=LIMIT)
     with (live_server(generator_app(GeneratorSettings(device="cpu", max_cost=2.0, **common), engine)) as g,
           live_server(attention_app(AttentionSettings(device="cpu", **common), engine)) as a,
           live_server(matcher_app(MatcherSettings(**common))) as m):
@@ -67,8 +72,57 @@ def test_no_key_is_401_before_the_body_is_read(keyed, service):
                             "Content-Length: 10000000000\r\n\r\n")
     assert status == 401 and took < 2.0
     assert httpx.get(url + "/healthz", timeout=10).status_code == 200  # health stays open
-    assert httpx.get(url + "/metrics", timeout=10).status_code == 401  # PACA_PROTECT_METRICS
+    assert httpx.get(url + "/metrics", timeout=10).status_code == 401  # PACA_PROTECT_METRICS, on by default
     assert httpx.get(url + "/metrics", headers=AUTH, timeout=10).status_code == 200
+
+
+@pytest.mark.parametrize("service", list(ROUTES))
+def test_every_route_but_the_probes_needs_the_key(keyed, service):
+    url = keyed[service]
+    for path in ("/openapi.json", "/docs", "/redoc", "/metrics", "/nowhere", "/healthz/", "/healthzx", "/v1"):
+        r = httpx.get(url + path, timeout=10)
+        assert r.status_code == 401, (path, r.status_code)
+    assert httpx.get(url + "/openapi.json", headers=AUTH, timeout=10).status_code == 200
+    assert httpx.get(url + "/nowhere", headers=AUTH, timeout=10).status_code == 404
+    assert httpx.get(url + "/healthz", timeout=10).status_code == 200
+    assert httpx.get(url + "/readyz", timeout=10).status_code in (200, 503)  # open, whatever it says
+
+
+def test_a_mounted_service_checks_the_key_on_its_route_path(keyed):
+    """As Ray Serve runs them: a root path (Serve's route prefix) and mounts (the `model` application's
+    /generator and /attention). The route a request reaches needs the key, whatever prefix is before it."""
+    engine_apps = {"generator": generator_app(GeneratorSettings(device="cpu", api_key=KEY)),
+                   "matcher": matcher_app(MatcherSettings(api_key=KEY))}
+    parent = FastAPI(docs_url=None, redoc_url=None, openapi_url=None)
+    parent.mount("/model/generator", engine_apps["generator"])
+    parent.mount("/matcher", engine_apps["matcher"])
+    with live_server(parent, ready_path="/matcher/healthz", root_path="/serve") as url:
+        for path in ("/matcher/v1/match", "/model/generator/v1/generate"):
+            assert httpx.post(url + path, json={}, timeout=10).status_code == 401, path
+            wrong = httpx.post(url + path, json={}, headers={"Authorization": "Bearer nope"}, timeout=10)
+            assert wrong.status_code == 401, path
+            keyed_call = httpx.post(url + path, json={}, headers=AUTH, timeout=10)
+            assert keyed_call.status_code == 422, (path, keyed_call.text)  # through the guard, to the service's checks
+        assert httpx.get(url + "/matcher/metrics", timeout=10).status_code == 401
+        assert httpx.get(url + "/matcher/openapi.json", timeout=10).status_code == 401
+        assert httpx.get(url + "/matcher/healthz", timeout=10).status_code == 200
+        assert httpx.get(url + "/model/generator/readyz", timeout=10).status_code in (200, 503)
+
+
+def test_metrics_can_be_opened_alone(keyed):
+    with live_server(matcher_app(MatcherSettings(api_key=KEY, protect_metrics=False))) as url:
+        assert httpx.get(url + "/metrics", timeout=10).status_code == 200
+        assert httpx.get(url + "/openapi.json", timeout=10).status_code == 401
+        assert httpx.post(url + "/v1/match", json={}, timeout=10).status_code == 401
+
+
+def test_a_request_id_is_kept_only_when_it_is_a_plain_token(keyed):
+    url = keyed["matcher"]
+    kept = httpx.get(url + "/healthz", headers={"X-Request-ID": "abc-123.x:y"}, timeout=10)
+    assert kept.headers["x-request-id"] == "abc-123.x:y"
+    for given in ("two words", "x" * 129, "forged\tINFO line", "é".encode()):
+        r = httpx.get(url + "/healthz", headers={"X-Request-ID": given}, timeout=10)
+        assert r.headers["x-request-id"] not in (given, "é") and len(r.headers["x-request-id"]) == 32, given
 
 
 @pytest.mark.parametrize("service", list(ROUTES))

@@ -1,7 +1,9 @@
-"""PACA on Ray Serve: a local Ray cluster started here (2 CPUs), deploy/ray/serve.yaml with the tiny model.
+"""PACA on Ray Serve: a local Ray cluster started here (2 CPUs), deploy/ray/serve.yaml with the tiny model and
+a site API key.
 
-The Serve endpoint must plan as the compose path does, spread matcher work over its two replicas, replace
-a replica killed under load while requests go on, and leave no Ray process behind.
+The Serve endpoint must plan as the compose path does, check the key on every application's routes as the
+compose path does, spread matcher work over its two replicas, replace a replica killed under load while
+requests go on, and leave no Ray process behind.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from tests.test_matcher_service import intrinsics, wire  # noqa: E402
 from tests.test_matching import oracle  # noqa: E402
 
 pytestmark = pytest.mark.timeout(900)
+KEY = "ray-site-key"
+AUTH = {"Authorization": f"Bearer {KEY}"}
 TINY = {"model": "tiny", "device": "cpu", "max_side": 512, "warmup": False}
 
 
@@ -43,7 +47,9 @@ def ray_processes() -> list[str]:
 @pytest.fixture(scope="module")
 def serve_url():
     port = free_port()
-    config = run.adjust(run.load_config(), port=port, host="127.0.0.1", settings={"model": TINY}, deployments={
+    keyed = {"api_key": KEY}
+    settings = {"model": TINY | keyed, "matcher": keyed, "orchestrator": keyed}
+    config = run.adjust(run.load_config(), port=port, host="127.0.0.1", settings=settings, deployments={
         "model": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.5, "num_gpus": 0}},
         # one request at a time per matcher replica, so concurrent requests must use both
         "matcher": {"num_replicas": 2, "max_ongoing_requests": 1, "ray_actor_options": {"num_cpus": 0.25}},
@@ -82,7 +88,7 @@ def match_body() -> dict:
 
 def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrator):  # noqa: F811
     body = rearrange_body()
-    via_ray = httpx.post(serve_url + "/v1/rearrange", json=body, timeout=300)
+    via_ray = httpx.post(serve_url + "/v1/rearrange", json=body, headers=AUTH, timeout=300)
     via_http = httpx.post(orchestrator.url + "/v1/rearrange", json=body, timeout=300)
     assert via_ray.status_code == via_http.status_code == 200, via_ray.text
     a, b = via_ray.json(), via_http.json()
@@ -100,7 +106,7 @@ def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrat
 def answering(url: str, body: dict, rounds: int = 10) -> set[str]:
     """The matcher replicas that answer rounds of concurrent requests (a busy replica makes Serve pick the other)."""
     seen: set[str] = set()
-    with httpx.Client(timeout=120) as client:
+    with httpx.Client(timeout=120, headers=AUTH) as client:
         for _ in range(rounds):
             threads = [threading.Thread(target=lambda: seen.add(
                 client.post(url + "/matcher/v1/match", json=body).headers[REPLICA_HEADER])) for _ in range(3)]
@@ -113,6 +119,28 @@ def answering(url: str, body: dict, rounds: int = 10) -> set[str]:
     return seen
 
 
+WORK_ROUTES = ["/v1/rearrange", "/matcher/v1/match", "/model/generator/v1/generate", "/model/attention/v1/invert"]
+
+
+def test_every_application_checks_the_key_on_its_routes(serve_url):
+    """Serve hands each application its path under the route prefix (root_path /matcher, /model, and the model's
+    own mounts): the key is judged on the route path all the same. Probes stay open."""
+    for path in [*WORK_ROUTES, "/openapi.json", "/matcher/openapi.json", "/model/generator/metrics",
+                 "/model/attention/docs"]:
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": KEY}):
+            r = httpx.request("GET" if not path.startswith(tuple(WORK_ROUTES)) else "POST", serve_url + path,
+                              json={}, headers=headers, timeout=60)
+            assert r.status_code == 401, (path, headers, r.status_code, r.text[:200])
+    for path in WORK_ROUTES:  # with the key: the service's own checks of the empty body
+        r = httpx.post(serve_url + path, json={}, headers=AUTH, timeout=60)
+        assert r.status_code == 422, (path, r.text[:200])
+    ok = httpx.post(serve_url + "/matcher/v1/match", json=match_body(), headers=AUTH, timeout=120)
+    assert ok.status_code == 200 and ok.json()["objects"], ok.text[:200]
+    for path in ("/healthz", "/readyz", "/matcher/healthz", "/matcher/readyz", "/model/generator/healthz",
+                 "/model/attention/readyz"):
+        assert httpx.get(serve_url + path, timeout=60).status_code == 200, path
+
+
 def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_url):
     body = match_body()
     replicas = answering(serve_url, body)
@@ -122,7 +150,7 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     stop = threading.Event()
 
     def load() -> None:
-        with httpx.Client(timeout=120) as client:
+        with httpx.Client(timeout=120, headers=AUTH) as client:
             while not stop.is_set():
                 statuses.append(client.post(serve_url + "/matcher/v1/match", json=body).status_code)
 
@@ -130,7 +158,7 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
 
     def plan() -> None:
         plan_body = rearrange_body()
-        with httpx.Client(timeout=300) as client:
+        with httpx.Client(timeout=300, headers=AUTH) as client:
             while not stop.is_set():
                 r = client.post(serve_url + "/v1/rearrange", json=plan_body)
                 plans.append((time.monotonic(), r.status_code, r.text))
@@ -164,14 +192,14 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
 def test_bad_input_through_serve_gets_the_orchestrators_own_422(serve_url):
     body = rearrange_body() | {"frame": {"color": codec.encode_rgb(np.zeros((40, 40, 3), np.uint8))},
                                "mode": "6dof"}
-    r = httpx.post(serve_url + "/v1/rearrange", json=body, timeout=120)
+    r = httpx.post(serve_url + "/v1/rearrange", json=body, headers=AUTH, timeout=120)
     assert r.status_code == 422 and "depth" in r.text  # the orchestrator's own checks, through the proxy
 
 
 async def _through_handles(app: str, path: str, **kwargs) -> httpx.Response:
     from deploy.ray.handles import HandleTransport
 
-    async with httpx.AsyncClient(mounts={f"http://{app}": HandleTransport(app)}) as client:
+    async with httpx.AsyncClient(mounts={f"http://{app}": HandleTransport(app)}, headers=AUTH) as client:
         return await client.post(f"http://{app}{path}", **kwargs)
 
 
@@ -179,7 +207,7 @@ def test_handles_answer_as_http_does_and_fail_as_the_clients_expect(serve_url):
     import asyncio
 
     body = match_body()
-    direct = httpx.post(serve_url + "/matcher/v1/match", json=body, timeout=120)
+    direct = httpx.post(serve_url + "/matcher/v1/match", json=body, headers=AUTH, timeout=120)
     handled = asyncio.run(_through_handles("matcher", "/v1/match", json=body, timeout=120))
     assert handled.status_code == direct.status_code == 200
     assert handled.json()["objects"] == direct.json()["objects"]

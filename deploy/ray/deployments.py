@@ -60,7 +60,9 @@ def model_services(settings: dict[str, Any] | None = None) -> FastAPI:
                 await stack.enter_async_context(sub.router.lifespan_context(sub))
             yield
 
-    app = FastAPI(title="PACA model (generator + attention)", lifespan=lifespan)
+    # No routes of its own (no docs): every path is one of the two services', each guarded by its API key.
+    app = FastAPI(title="PACA model (generator + attention)", lifespan=lifespan, docs_url=None, redoc_url=None,
+                  openapi_url=None)
     app.mount("/generator", generator)
     app.mount("/attention", attention)
 

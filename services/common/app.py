@@ -11,6 +11,7 @@ import hmac
 import inspect
 import json
 import logging
+import re
 import time
 import uuid
 from collections.abc import Awaitable, Callable
@@ -29,6 +30,7 @@ from prometheus_client import (
     generate_latest,
 )
 from pydantic import BaseModel, Field
+from starlette._utils import get_route_path  # what Starlette's router matches routes on
 from starlette.datastructures import Headers, MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -38,6 +40,8 @@ from services.common.settings import ServiceSettings
 
 log = logging.getLogger("paca.http")
 REQUEST_ID = "X-Request-ID"
+REQUEST_ID_CHARS = re.compile(r"[A-Za-z0-9._:-]{1,128}")  # a caller's id, kept only when it is this: it is logged
+OPEN_ROUTES = ("/healthz", "/readyz")  # the routes that need no API key: probes, which say nothing of the work
 DISCONNECT_POLL_S = 0.25
 T = TypeVar("T")
 
@@ -183,34 +187,44 @@ class Guard:
     """The API key and the body size, checked before a byte of the body is read (plain ASGI).
 
     FastAPI dependencies run after the body is parsed, so a key checked there still lets anyone make
-    the service buffer a body of any size. The key is compared in constant time; a body is refused by
-    its Content-Length, or as it streams in past the limit (chunked uploads have no length).
+    the service buffer a body of any size. The key is required on every route but `OPEN_ROUTES` (and
+    `/metrics` when `protect_metrics` is off), judged on the route path: the path with the ASGI
+    `root_path` stripped, as the router matches it, so a service mounted under a prefix (Ray Serve's
+    route prefix, the `model` application's `/generator`) is guarded as it is on its own port. The key
+    is compared in constant time; a body is refused by its Content-Length, or as it streams in past the
+    limit (chunked uploads have no length).
     """
 
     def __init__(self, app: ASGIApp, api_key: str | None, max_body_bytes: int, protect_metrics: bool) -> None:
         self.app = app
         self.expected = f"Bearer {api_key}".encode() if api_key else None
         self.limit = max_body_bytes
-        self.protect_metrics = protect_metrics
+        self.open = OPEN_ROUTES if protect_metrics else (*OPEN_ROUTES, "/metrics")
 
-    def guarded(self, path: str) -> bool:
-        return path.startswith("/v1/") or (self.protect_metrics and path == "/metrics")
+    def guarded(self, scope: Scope) -> bool:
+        return get_route_path(scope) not in self.open
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
         headers = Headers(scope=scope)
-        if self.expected is not None and self.guarded(scope["path"]):
+        if self.expected is not None and self.guarded(scope):
             given = headers.get("authorization", "").encode()
             if not hmac.compare_digest(given, self.expected):
-                await refuse(send, 401, "missing or wrong API key (Authorization: Bearer <key>)",
-                             [(b"www-authenticate", b"Bearer")])
+                if scope["type"] == "websocket":
+                    await send({"type": "websocket.close", "code": 1008})
+                else:
+                    await refuse(send, 401, "missing or wrong API key (Authorization: Bearer <key>)",
+                                 [(b"www-authenticate", b"Bearer")])
                 return
+        if scope["type"] == "websocket":
+            await self.app(scope, receive, send)
+            return
         length = headers.get("content-length")
         if length is not None:
             if not length.isdigit():
-                await refuse(send, 400, f"Content-Length {length!r} is not a number of bytes")
+                await refuse(send, 400, f"Content-Length {length[:32]!r} is not a number of bytes")
                 return
             if int(length) > self.limit:
                 await refuse(send, 413, f"request body of {length} bytes is over the limit of {self.limit} bytes "
@@ -253,7 +267,8 @@ class RequestIdAndMetrics:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        rid = Headers(scope=scope).get(REQUEST_ID) or uuid.uuid4().hex
+        given = Headers(scope=scope).get(REQUEST_ID, "")
+        rid = given if REQUEST_ID_CHARS.fullmatch(given) else uuid.uuid4().hex  # no caller text in the log as is
         scope.setdefault("state", {})["request_id"] = rid
         status = [500]
 

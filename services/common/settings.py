@@ -17,9 +17,10 @@ class ServiceSettings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = 8000
     log_level: str = "info"
-    api_key: str | None = Field(None, description="when set, every /v1 route needs `Authorization: Bearer <key>` "
-                                                  "(one key per site: the orchestrator passes it on)")
-    protect_metrics: bool = Field(False, description="/metrics needs the API key too")
+    api_key: str | None = Field(None, description="when set, every route but /healthz and /readyz needs "
+                                "`Authorization: Bearer <key>` (one key per site: the orchestrator passes it on)")
+    protect_metrics: bool = Field(True, description="/metrics needs the API key too (0: open, for a scraper that "
+                                  "sends no credentials)")
     max_body_bytes: int = Field(128 * 2**20, ge=1024, description="largest request body; refused (413) before "
                                                                    "it is read")
     max_cost: float = Field(MAX_COST, gt=0, description="megapixel-steps one request may ask for "
