@@ -483,13 +483,35 @@ def test_the_rayservice_manifest_serves_deploy_ray_serve_yaml() -> None:
     manifest = yaml.safe_load((root / "deploy" / "ray" / "rayservice.yaml").read_text())
     serve_config = yaml.safe_load((root / "deploy" / "ray" / "serve.yaml").read_text())
     assert manifest["kind"] == "RayService"
-    assert yaml.safe_load(manifest["spec"]["serveConfigV2"]) == serve_config
+    in_pod = yaml.safe_load(manifest["spec"]["serveConfigV2"])
+    assert serve_config["http_options"]["host"] == "127.0.0.1"  # `serve run`, `paca serve --ray`: loopback
+    assert in_pod["http_options"].pop("host") == "0.0.0.0"  # a pod's interfaces, behind the NetworkPolicy
+    serve_config["http_options"].pop("host")
+    assert in_pod == serve_config
     assert {a["name"]: a["route_prefix"] for a in serve_config["applications"]} == {
         "model": "/model", "matcher": "/matcher", "orchestrator": "/"}
     cluster = manifest["spec"]["rayClusterConfig"]
+    assert cluster["authOptions"] == {"mode": "token"}  # GCS, raylets and the dashboard's Jobs API need Ray's token
     gpu = next(g for g in cluster["workerGroupSpecs"] if g["groupName"] == "gpu")
     assert gpu["template"]["spec"]["containers"][0]["resources"]["limits"]["nvidia.com/gpu"] == "1"
     assert "PACA_EXTRAS" in (root / "Dockerfile").read_text() and "ray = [" in (root / "pyproject.toml").read_text()
+
+
+def test_the_network_policy_admits_only_ray_pods_the_operator_and_the_bridge() -> None:
+    """Ray's ports run code for whoever reaches them: the policy selects every Ray pod and opens the dashboard
+    to the operator's namespace alone and Serve's proxy to the bridge alone; no rule admits everyone."""
+    policy = yaml.safe_load((ROOT / "deploy" / "ray" / "networkpolicy.yaml").read_text())
+    assert policy["kind"] == "NetworkPolicy" and policy["spec"]["policyTypes"] == ["Ingress"]
+    ray_pods = {"ray.io/is-ray-node": "yes"}
+    assert policy["spec"]["podSelector"]["matchLabels"] == ray_pods
+    rules = policy["spec"]["ingress"]
+    assert all(rule.get("from") for rule in rules)  # a rule without `from` would admit every source
+    by_port = {tuple(p["port"] for p in rule.get("ports", [])): rule["from"] for rule in rules}
+    assert by_port[()] == [{"podSelector": {"matchLabels": ray_pods}}]
+    operator = {"kubernetes.io/metadata.name": "kuberay-system"}
+    assert by_port[(8265,)] == [{"namespaceSelector": {"matchLabels": operator}}]
+    assert by_port[(8000,)] == [{"podSelector": {"matchLabels": {"app": "paca-bridge"}}}]
+    assert set(by_port) == {(), (8265,), (8000,)}
 
 
 def test_ray_config_adjustments_replace_only_what_they_name() -> None:

@@ -8,6 +8,7 @@ requests go on, and leave no Ray process behind.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -49,7 +50,7 @@ def serve_url():
     port = free_port()
     keyed = {"api_key": KEY}
     settings = {"model": TINY | keyed, "matcher": keyed, "orchestrator": keyed}
-    config = run.adjust(run.load_config(), port=port, host="127.0.0.1", settings=settings, deployments={
+    config = run.adjust(run.load_config(), port=port, settings=settings, deployments={
         "model": {"num_replicas": 1, "ray_actor_options": {"num_cpus": 0.5, "num_gpus": 0}},
         # one request at a time per matcher replica, so concurrent requests must use both
         "matcher": {"num_replicas": 2, "max_ongoing_requests": 1, "ray_actor_options": {"num_cpus": 0.25}},
@@ -69,6 +70,26 @@ def serve_url():
     while (left := ray_processes()) and time.monotonic() < deadline:
         time.sleep(0.5)
     assert not left, f"Ray processes left after shutdown: {left}"
+
+
+def test_the_local_cluster_is_this_machines_alone(serve_url, tmp_path):
+    """Serve's proxy on loopback (serve.yaml's host), and a driver without the cluster's own token refused: Ray's
+    GCS listens on every interface, and reaching it is running code."""
+    import subprocess
+    import sys
+
+    import psutil
+
+    port = int(serve_url.rsplit(":", 1)[1])
+    listening = {c.laddr.ip for c in psutil.net_connections("inet") if c.status == "LISTEN" and c.laddr.port == port}
+    assert listening == {"127.0.0.1"}, listening
+    gcs = ray.get_runtime_context().gcs_address
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")} | {"HOME": str(tmp_path)}
+    for extra in ({}, {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": "not-the-token"}, {"RAY_AUTH_MODE": "disabled"}):
+        out = subprocess.run([sys.executable, "-c", f"import ray; ray.init(address={gcs!r}); print('joined')"],
+                             env=env | extra, capture_output=True, text=True, timeout=120)
+        assert out.returncode != 0 and "joined" not in out.stdout, (extra, out.stdout[-500:], out.stderr[-500:])
+        assert "auth" in out.stderr.lower() or "token" in out.stderr.lower(), (extra, out.stderr[-800:])
 
 
 def rearrange_body() -> dict:

@@ -1,9 +1,15 @@
 # PACA on a GPU cluster with KubeRay: `kubectl apply -f deploy/ray/rayservice.yaml` (KubeRay operator 1.x).
 # The image is the repository's Dockerfile with the Ray extra:
 #   docker build --build-arg PACA_EXTRAS=ray -t <registry>/paca:ray . && docker push <registry>/paca:ray
-# serveConfigV2 is deploy/ray/serve.yaml as it is (a test keeps the two equal). The API key comes from a
-# Secret: kubectl create secret generic paca --from-literal=api-key=$(openssl rand -hex 32)
+# serveConfigV2 is deploy/ray/serve.yaml but for the proxy's host (a test keeps the two equal otherwise): in a
+# pod it listens on the pod's interfaces, for the Service KubeRay makes, and deploy/ray/networkpolicy.yaml says
+# which pods may reach it. The API key comes from a Secret:
+#   kubectl create secret generic paca --from-literal=api-key=$(openssl rand -hex 32)
 # Robots' bridges point at the Service KubeRay makes for Serve: http://paca-serve-svc:8000.
+# Ray's own ports (GCS 6379, dashboard and Jobs API 8265, client 10001, raylets and workers) run code for
+# whoever reaches them: Ray's token authentication is on (authOptions, KubeRay 1.5.1 or later) and
+#   kubectl apply -f deploy/ray/networkpolicy.yaml
+# lets only the Ray pods, the KubeRay operator (the dashboard) and the bridge (Serve) in.
 apiVersion: ray.io/v1
 kind: RayService
 metadata:
@@ -14,9 +20,11 @@ spec:
     # `paca serve --ray` for a local one). The same file is the serveConfigV2 of deploy/ray/rayservice.yaml.
     # Settings: each application's `args.settings` (field names of the services' settings) over the
     # replicas' PACA_* environment (`runtime_env.env_vars`).
+    # Serve's proxy listens on loopback: open it with `paca serve --ray --host 0.0.0.0` (or here) only where the
+    # site's API key is set, and only to the bridge's network (README, "Past one box").
     proxy_location: EveryNode
     http_options:
-      host: 0.0.0.0
+      host: 0.0.0.0  # the pod's interfaces: the Service and deploy/ray/networkpolicy.yaml decide who reaches it
       port: 8000
     applications:
       - name: model
@@ -68,10 +76,14 @@ spec:
             max_ongoing_requests: 256
   rayClusterConfig:
     rayVersion: "2.60.0"
+    authOptions:
+      mode: token  # every GCS, raylet and dashboard call needs the cluster's token (a Secret KubeRay makes)
     enableInTreeAutoscaling: true  # GPU workers follow the model deployment's replicas
     headGroupSpec:
       rayStartParams:
         num-cpus: "0"  # the head runs Serve's controller and proxy, no replicas
+        # The operator deploys serveConfigV2 and reads Serve's status through the dashboard, so it listens on
+        # the pod's interfaces; the token and deploy/ray/networkpolicy.yaml keep everyone else off it.
         dashboard-host: "0.0.0.0"
       template:
         spec:

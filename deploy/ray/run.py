@@ -4,6 +4,8 @@ reached by address. What `serve run CONFIG` does, with the config's deployments 
 from __future__ import annotations
 
 import copy
+import os
+import secrets
 import time
 from pathlib import Path
 from typing import Any
@@ -49,7 +51,15 @@ def adjust(config: dict[str, Any], *, port: int | None = None, host: str | None 
 
 def start(config: dict[str, Any], *, address: str | None = None, num_cpus: float | None = None,
           num_gpus: float | None = None) -> None:
-    """Connect to (or start) a Ray cluster and submit `config`, as `serve run` does; see `wait_running`."""
+    """Connect to (or start) a Ray cluster and submit `config`, as `serve run` does; see `wait_running`.
+
+    A cluster started here is this machine's alone: it runs no dashboard, and it requires a fresh token of
+    its own (Ray's token authentication, on by default for a local cluster since Ray 2.59; `RAY_AUTH_TOKEN` in
+    the environment its processes inherit) unless `RAY_AUTH_MODE`/`RAY_AUTH_TOKEN` say otherwise. Ray's GCS
+    and raylets listen on every interface, and Ray names its node by the machine's address even when asked
+    for 127.0.0.1 (Ray 2.60 has no setting for either): the token is what keeps another machine, or another
+    user of this one, from running code on them.
+    """
     import ray
     from ray.serve._private.api import serve_start
     from ray.serve.config import gRPCOptions
@@ -57,6 +67,9 @@ def start(config: dict[str, Any], *, address: str | None = None, num_cpus: float
 
     schema = ServeDeploySchema.model_validate(config)
     if not ray.is_initialized():
+        # Ray turns token authentication on for a new local cluster unless told otherwise
+        if address is None and os.environ.get("RAY_AUTH_MODE", "token") == "token":
+            os.environ.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(32))  # not ~/.ray/auth_token, written 0644
         ray.init(address=address, num_cpus=num_cpus, num_gpus=num_gpus, namespace="serve",
                  include_dashboard=False, log_to_driver=False)
     client = serve_start(http_options=schema.http_options.model_dump(), proxy_location=schema.proxy_location,

@@ -2,9 +2,11 @@
 # `paca serve --ray` for a local one). The same file is the serveConfigV2 of deploy/ray/rayservice.yaml.
 # Settings: each application's `args.settings` (field names of the services' settings) over the
 # replicas' PACA_* environment (`runtime_env.env_vars`).
+# Serve's proxy listens on loopback: open it with `paca serve --ray --host 0.0.0.0` (or here) only where the
+# site's API key is set, and only to the bridge's network (README, "Past one box").
 proxy_location: EveryNode
 http_options:
-  host: 0.0.0.0
+  host: 127.0.0.1
   port: 8000
 applications:
   - name: model
