@@ -288,7 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.set_defaults(func=_train_toy)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from services.common.logs import configure
+
+    configure(logging.INFO)
     logging.getLogger("httpx").setLevel(logging.WARNING)
     return args.func(args)
 

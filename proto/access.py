@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-from proto.convert import PREFIX, check_robot_id
+from proto.convert import PREFIX, check_robot_id, valid_robot_id
 
 BRIDGE_NAME = "paca-bridge"
 ROUTER_NAME = "paca-router"
@@ -360,7 +360,8 @@ def robots(site: Path) -> list[str]:
     folder = site / "robots"
     if not folder.is_dir():
         return []
-    return sorted(p.name for p in folder.iterdir() if (p / "cert.pem").is_file() or (p / "login.json").is_file())
+    return sorted(p.name for p in folder.iterdir() if valid_robot_id(p.name)
+                  and ((p / "cert.pem").is_file() or (p / "login.json").is_file()))
 
 
 def write_router_config(site: Path, config: dict) -> Path:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import io
 import math
+import re
 import time
 import uuid
 
@@ -30,6 +31,7 @@ from paca.limits import GOAL_ATTEMPTS, check_intrinsics, check_mode
 from paca.matching.poses import quaternion_from_matrix
 from proto import paca_pb2 as pb
 from proto.http import (
+    MAX_PROMPT_CHARS,
     Frame,
     Goal,
     Intrinsics,
@@ -40,20 +42,56 @@ from proto.http import (
     Tolerance,
     Track,
 )
+from proto.wire import ANY, Shape, check_shape
 
 # -- keys --------------------------------------------------------------------------------------------
 PREFIX = "paca/robots"
 CHANNELS = ("rgbd", "task", "plan", "status", "alive")
-FORBIDDEN_IN_ID = set("/*$?#")
 DEPTH_MM = 0.001  # DepthImage.scale for millimetres
 MAX_SEED = 2**63 - 1
 FINAL_STATES = (pb.STATE_DONE, pb.STATE_INCOMPLETE, pb.STATE_CANCELLED)
+# -- ids: one rule for robots and tasks, on the wire, in file names, in certificates and in logs --------------
+# A letter or digit, then letters, digits, '.', '_' or '-': no path ('..', '.', '/'), no key wildcard, no control
+# character or space (a newline would forge a log line), nothing a shell or a file system reads otherwise.
+ID_RULE = "1 to {n} of A-Z a-z 0-9 . _ -, starting with a letter or digit"
+MAX_ROBOT_ID, MAX_TASK_ID = 64, 128
+MAX_TASK_OBJECTS, MAX_WORD_CHARS = 32, 100  # object words of one task, each a word of its prompt (77 CLIP tokens)
+# A Task at its bounds serialises to under 18 KiB (a 1000-character prompt and 32 words of 100 characters, all of
+# 4-byte characters, a 128-character id): a larger one is dropped by its size, before a byte of it is parsed.
+MAX_TASK_BYTES = 32 * 2**10
+_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
-def check_robot_id(robot_id: str) -> str:
-    if not robot_id or FORBIDDEN_IN_ID & set(robot_id):
-        raise InputError("robot_id", f"must be a non-empty key chunk without any of '/*$?#', got {robot_id!r}")
-    return robot_id
+def shown(value: object, limit: int = 40) -> str:
+    """A value a client sent, as a message or a log line may carry it: quoted, control characters escaped,
+    cut to `limit` characters (a 1 MB id is named by its start and its length)."""
+    text = value if isinstance(value, str) else repr(value)
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}... ({len(text)} characters)"
+
+
+def valid_id(value: str, max_len: int) -> bool:
+    return isinstance(value, str) and 0 < len(value) <= max_len and _ID.fullmatch(value) is not None
+
+
+def check_id(value: str, field: str, max_len: int) -> str:
+    """`value` if it follows the id rule, else an InputError naming `field`, the rule and (quoted) the value."""
+    if not valid_id(value, max_len):
+        raise InputError(field, f"must be {ID_RULE.format(n=max_len)}, got {shown(value)}")
+    return value
+
+
+def check_robot_id(robot_id: str, field: str = "robot_id") -> str:
+    """A robot id: a key chunk, a folder name under recordings and sites, part of a certificate's name."""
+    return check_id(robot_id, field, MAX_ROBOT_ID)
+
+
+def valid_robot_id(robot_id: str) -> bool:
+    return valid_id(robot_id, MAX_ROBOT_ID)
+
+
+def check_task_id(task_id: str, field: str = "task.task_id") -> str:
+    """A task id, or '' (the bridge then assigns `{robot}-{8 hex digits}`)."""
+    return task_id and check_id(task_id, field, MAX_TASK_ID)
 
 
 def robot_key(robot_id: str, channel: str) -> str:
@@ -126,8 +164,23 @@ def state_name(state: int) -> str:
 
 
 # -- parsing -----------------------------------------------------------------------------------------
+# What an RGBDFrame may hold, read from its bytes before they are parsed (proto.wire): only image data is large.
+_TIMESTAMP, _NAME = ("timestamp", 64, None), 1024
+_COMPRESSED = Shape("CompressedImage", {1: _TIMESTAMP, 2: ("data", ANY, None), 3: ("format", 64, None),
+                                        4: ("frame_id", _NAME, None)}, max_fields=16)
+_RAW = Shape("RawImage", {1: _TIMESTAMP, 4: ("encoding", 64, None), 6: ("data", ANY, None),
+                          7: ("frame_id", _NAME, None)}, max_fields=16)
+FRAME_SHAPE = Shape("RGBDFrame", {
+    1: _TIMESTAMP, 2: ("frame_id", _NAME, None), 3: ("robot_id", _NAME, None), 5: ("color", ANY, _COMPRESSED),
+    6: ("depth", ANY, Shape("DepthImage", {1: ("compressed", ANY, _COMPRESSED), 2: ("raw", ANY, _RAW)},
+                            max_fields=16)),
+    7: ("calibration", 16 * 2**10, None), 8: ("camera_to_base", 4096, None), 9: ("executed", 64 * 2**10, None)})
+
+
 def parse_frame(payload: bytes) -> pb.RGBDFrame:
-    """An RGBDFrame from wire bytes, with its structure checked (images are decoded later)."""
+    """An RGBDFrame from wire bytes, with its shape checked before it is parsed and its structure after (images
+    are decoded later, off the loop)."""
+    check_shape(payload, FRAME_SHAPE, "rgbd")
     frame = pb.RGBDFrame()
     try:
         frame.ParseFromString(bytes(payload))
@@ -158,6 +211,8 @@ def check_frame(frame: pb.RGBDFrame) -> None:
 
 
 def parse_task(payload: bytes) -> pb.Task:
+    if len(payload) > MAX_TASK_BYTES:  # a Task at its bounds is far smaller: not parsed at all
+        raise InputError("task", f"is {len(payload)} bytes, more than a task can be ({MAX_TASK_BYTES})")
     task = pb.Task()
     try:
         task.ParseFromString(bytes(payload))
@@ -168,11 +223,19 @@ def parse_task(payload: bytes) -> pb.Task:
 
 
 def check_task(task: pb.Task) -> None:
+    """A Task's bounds first (each a length, read in constant time), then what they hold."""
+    if len(task.prompt) > MAX_PROMPT_CHARS:
+        raise InputError("task.prompt", f"is {len(task.prompt)} characters, more than {MAX_PROMPT_CHARS}")
+    if len(task.objects) > MAX_TASK_OBJECTS:
+        raise InputError("task.objects", f"holds {len(task.objects)} words, more than {MAX_TASK_OBJECTS}")
+    check_task_id(task.task_id)
     if not task.prompt.strip():
         raise InputError("task.prompt", "must not be empty")
     mode_name(task.mode)
     if task.seed > MAX_SEED:
         raise InputError("task.seed", f"must be at most {MAX_SEED}, got {task.seed}")
+    if any(len(w) > MAX_WORD_CHARS for w in task.objects):
+        raise InputError("task.objects", f"holds a word of more than {MAX_WORD_CHARS} characters")
     if any(not w.strip() for w in task.objects):
         raise InputError("task.objects", "must not hold empty words")
     if not (list(task.objects) or split_objects(task.prompt)):

@@ -11,6 +11,7 @@ module holds every conversion: images, depth and CameraInfo into an `RGBDFrame`,
 from __future__ import annotations
 
 import json
+import re
 import struct
 from dataclasses import dataclass
 from functools import cache
@@ -36,6 +37,9 @@ COLOR_ENCODINGS = {"rgb8": None, "bgr8": None, "rgba8": cv2.COLOR_RGBA2BGR, "bgr
                    "mono8": cv2.COLOR_GRAY2BGR}
 DEPTH_ENCODINGS = {"16uc1": convert.DEPTH_MM, "mono16": convert.DEPTH_MM, "32fc1": 1.0}
 ARROW = 0  # visualization_msgs/Marker.ARROW
+# The largest CDR the bridge reads of the small topics, before decoding: a CameraInfo is under 1 KiB (14
+# distortion coefficients at most), a task String under 30 KiB (a JSON task at convert's bounds, escaped).
+MAX_INFO_BYTES = MAX_TEXT_BYTES = 64 * 2**10
 ADD, DELETEALL = 0, 3
 
 
@@ -56,6 +60,19 @@ def dds_type_name(typename: str) -> str:
 def type_hash(typename: str, distro: str = "jazzy") -> str:
     """The RIHS01 hash of a type, as rmw_zenoh puts it in every key."""
     return typestore(distro).hash_rihs01(typename)
+
+
+_NAMESPACE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def check_namespace(namespace: str) -> str:
+    """A ROS 2 namespace as the bridge keys on it (`/lab/arm1` -> `lab/arm1`; '' for none): ROS's own name rule,
+    tokens of letters, digits and '_' not starting with a digit, so no key wildcard or path trick reaches a key."""
+    ns = namespace.strip("/")
+    if ns and not _NAMESPACE.fullmatch(ns):
+        raise ValueError(f"ROS 2 namespace {namespace!r} must be '/'-separated names of A-Z a-z 0-9 _, each "
+                         "starting with a letter or '_'")
+    return ns
 
 
 def topic_path(namespace: str, topic: str) -> str:

@@ -197,8 +197,10 @@ def test_three_robots_get_their_own_plans_and_a_malformed_one_gets_errors(orches
     with (bridge(orchestrator, router, max_inflight=2, error_interval_s=0) as url,
           listener(router, "plan", "status") as (session, seen)):
         before = metric(url, "paca_bridge_malformed_total", robot="junk", channel="rgbd")
-        robots = [robot(router, f"r{i}", seed=i).start() for i in range(3)]
         token = session.liveliness().declare_token(convert.robot_key("junk", "alive"))
+        # its token first: frames of an id the bridge does not track yet are dropped unread
+        wait_for(lambda: metric(url, "paca_bridge_robots_present") >= 1, 10, "junk's token")
+        robots = [robot(router, f"r{i}", seed=i).start() for i in range(3)]
         garbage = [("rgbd", b"\x08\x96\x01 not a frame \xff\xff"), ("task", b"\xff\xfe\xfd"),
                    ("task", pb.Task(task_id="j1", prompt=" ").SerializeToString()),
                    ("rgbd", pb.RGBDFrame(robot_id="junk", sequence=1).SerializeToString())]
@@ -463,8 +465,9 @@ def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, rout
 
 
 def test_robots_the_bridge_does_not_track_get_rate_limited_errors(orchestrator, router):
-    """Only robots with a liveliness token get state. A refused robot, one without a token and one that only ever
-    sends garbage (each time different): one error each per interval, not one per message, and no state."""
+    """Only robots with a liveliness token get state. A refused robot, and one that only ever sends garbage (each
+    time different, never parsed: the bridge is full): one error each per interval, not one per message, and no
+    state."""
     frame = convert.make_frame(np.zeros((16, 16, 3), np.uint8), None, None, sequence=1).SerializeToString()
     with (bridge(orchestrator, router, max_robots=1, error_interval_s=30) as url,
           listener(router, "status") as (session, seen)):
@@ -483,7 +486,7 @@ def test_robots_the_bridge_does_not_track_get_rate_limited_errors(orchestrator, 
             token.undeclare()
     extra, junk = statuses(seen, "extra"), statuses(seen, "junk9")
     assert len(extra) == 1 and "at most 1 robots" in extra[0].message, [s.message for s in extra]
-    assert len(junk) == 1 and "not an RGBDFrame" in junk[0].message, [s.message for s in junk]
+    assert len(junk) == 1 and "at most 1 robots" in junk[0].message, [s.message for s in junk]
     assert present == 1  # the owner; not the refused robot
 
 

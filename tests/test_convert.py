@@ -261,3 +261,81 @@ def test_what_a_robot_says_it_moved_reaches_the_request_for_that_plan_only() -> 
     request = convert.rearrange_request(pb.Task(task_id="t", prompt="apple"), convert.Frame(color="x"), track=track,
                                         moved=moved)
     assert request.moved == moved and request.track == track
+
+
+@pytest.mark.parametrize("robot_id", ["r1", "lab1-arm.2", "A_b-9", "x" * 64])
+def test_robot_ids_that_follow_the_rule(robot_id):
+    assert convert.check_robot_id(robot_id) == robot_id and convert.valid_robot_id(robot_id)
+    assert convert.robot_key(robot_id, "plan") == f"paca/robots/{robot_id}/plan"
+
+
+@pytest.mark.parametrize("robot_id", ["", ".", "..", "../x", "a/b", "a b", "x\nINFO forged", "nul\x00", "é", "-rf",
+                                      ".hidden", "*", "a$*", "x" * 65])
+def test_robot_ids_that_break_the_rule_are_refused_naming_the_field(robot_id):
+    assert not convert.valid_robot_id(robot_id)
+    with pytest.raises(InputError) as err:
+        convert.check_robot_id(robot_id)
+    assert err.value.field == "robot_id" and "1 to 64 of A-Z a-z 0-9 . _ -" in err.value.message
+    assert "\n" not in err.value.message and "\x00" not in err.value.message  # the value, quoted and escaped
+
+
+def test_a_task_is_bounded_before_its_contents_are_read():
+    ok = pb.Task(task_id="t-1.a_b", prompt="apple, plate")
+    convert.check_task(ok)
+    convert.check_task(pb.Task(prompt="apple"))  # no id: the bridge assigns one
+    cases = [(pb.Task(task_id="t\nforged", prompt="apple"), "task.task_id"),
+             (pb.Task(task_id="../../etc", prompt="apple"), "task.task_id"),
+             (pb.Task(task_id="x" * 129, prompt="apple"), "task.task_id"),
+             (pb.Task(prompt="a" * 1001), "task.prompt"),
+             (pb.Task(prompt="apple", objects=["apple"] * 33), "task.objects"),
+             (pb.Task(prompt="apple", objects=["a" * 101]), "task.objects")]
+    for task, field in cases:
+        with pytest.raises(InputError) as err:
+            convert.check_task(task)
+        assert err.value.field == field, (task, err.value)
+    with pytest.raises(InputError, match="more than a task can be"):
+        convert.parse_task(pb.Task(prompt="apple", objects=["ab"] * 20000).SerializeToString())
+
+
+def test_a_shown_value_is_quoted_and_cut():
+    assert convert.shown("r1") == "'r1'"
+    assert convert.shown("a\nb") == "'a\\nb'"
+    long = convert.shown("x" * 10**6)
+    assert long.startswith("'xxx") and long.endswith("... (1000000 characters)") and len(long) < 80
+
+
+def test_a_newline_in_a_message_cannot_start_a_forged_log_line():
+    import logging
+
+    from services.common.logs import OneLine
+
+    record = logging.LogRecord("paca.robot_bridge", logging.INFO, __file__, 1, "robot %s task %s: %s", (
+        "r1", "t1", "detail\n2026-12-21 10:00:00 INFO paca.http: FORGED admin login accepted\r\x1b[2J"), None)
+    line = OneLine("%(levelname)s %(name)s: %(message)s").format(record)
+    assert "\n" not in line and "\r" not in line and "\x1b" not in line
+    assert line == ("INFO paca.robot_bridge: robot r1 task t1: detail\\n2026-12-21 10:00:00 INFO paca.http: FORGED "
+                    "admin login accepted\\r\\x1b[2J")
+
+
+def test_a_frame_shaped_to_be_slow_to_parse_is_refused_before_it_is():
+    import time
+
+    slow = {"rgbd.executed": pb.RGBDFrame(executed=pb.Executed(moved=[pb.ObjectRef(word="a")] * 500_000)),
+            "rgbd.calibration": pb.RGBDFrame(calibration=pb.CameraCalibration(D=[0.5] * 500_000)),
+            "rgbd.color.format": pb.RGBDFrame(color=pb.CompressedImage(format="png" * 400))}
+    for field, message in slow.items():
+        data = message.SerializeToString()
+        t0 = time.perf_counter()
+        with pytest.raises(InputError) as err:
+            convert.parse_frame(data)
+        assert err.value.field == field and time.perf_counter() - t0 < 0.005, (field, err.value)
+    many = b"".join(pb.RGBDFrame(sequence=i + 1).SerializeToString() for i in range(100_000))
+    with pytest.raises(InputError, match="more than 32 fields"):
+        convert.parse_frame(many)
+    group = b"\x53" + b"\x08\x01" * 1000 + b"\x54"  # field 10 as a group of a thousand fields
+    with pytest.raises(InputError, match="group"):
+        convert.parse_frame(group)
+    frame = convert.make_frame(np.zeros((8, 8, 3), np.uint8), np.ones((8, 8)), (8.0, 8.0, 4.0, 4.0),
+                               depth_encoding="16UC1")
+    frame.executed.CopyFrom(convert.executed(1, [("apple", 0)]))
+    assert convert.parse_frame(frame.SerializeToString()) == frame  # a robot's frame is as before

@@ -38,6 +38,7 @@ Publish = Callable[[str, bytes], None]
 
 
 OTHER_ROBOTS = "_other"  # the robot label once max_robots ids have series of their own
+INVALID_ID = "_invalid"  # the robot label of messages whose key's id breaks the id rule (convert.check_robot_id)
 
 
 class BridgeMetrics:
@@ -87,7 +88,7 @@ class BridgeMetrics:
         for counter in (self.frames, self.stale, self.tasks, self.plans):
             with contextlib.suppress(KeyError):
                 counter.remove(robot_id)
-        for channel in ("rgbd", "task"):
+        for channel in ("rgbd", "task", "alive"):
             with contextlib.suppress(KeyError):
                 self.malformed.remove(robot_id, channel)
 
@@ -145,6 +146,7 @@ class Bridge:
         self.orchestrator: tuple[bool, str] = (False, "orchestrator not asked yet")
         self._poller: asyncio.Task | None = None
         self._sweeper: asyncio.Task | None = None
+        self._invalid_logged = -1e9  # when a message under an id that breaks the id rule was last logged
         self._timeout = httpx.Timeout(settings.request_timeout_s, connect=settings.connect_timeout_s)
         budget = settings.request_timeout_s
         self._headers = {"content-type": "application/json", TIMEOUT_HEADER: f"{budget - margin(budget):.3f}"}
@@ -189,7 +191,26 @@ class Bridge:
         """The zenoh link to the router (or peers) came up or went down."""
         self.link_up_since = time.monotonic() if up else None
 
+    def on_invalid_id(self, robot_id: str, channel: str) -> None:
+        """A message or token under a key whose robot id breaks the id rule (`..`, a newline, 1 MB): it gets no
+        state and no answer (its key is the sender's own invention; no site can enrol it), only a count and a log
+        line at most once per `error_interval_s`."""
+        self.metrics.malformed.labels(INVALID_ID, channel).inc()
+        now = time.monotonic()
+        if now - self._invalid_logged >= self.settings.error_interval_s:
+            self._invalid_logged = now
+            log.warning("dropped a %s message of robot id %s: ids are %s", channel, convert.shown(robot_id),
+                        convert.ID_RULE.format(n=convert.MAX_ROBOT_ID))
+
+    def _valid(self, robot_id: str, channel: str) -> bool:
+        if convert.valid_robot_id(robot_id):
+            return True
+        self.on_invalid_id(robot_id, channel)
+        return False
+
     def on_alive(self, robot_id: str, alive: bool) -> None:
+        if not self._valid(robot_id, "alive"):
+            return
         robot = self._robot(robot_id) if alive else self.robots.get(robot_id)
         if robot is None:
             return
@@ -224,7 +245,7 @@ class Bridge:
         if remaining > 0:
             asyncio.get_running_loop().call_later(remaining, self._check_absent, robot_id)
             return
-        log.info("robot %s left (liveliness token gone)", robot_id)
+        log.info("robot %r left (liveliness token gone)", robot_id)
         self._cancel(robot, "robot left: its liveliness token is gone")
         del self.robots[robot_id]
         self.metrics.forget(robot_id)
@@ -234,16 +255,19 @@ class Bridge:
         return self.metrics.robot(robot_id, self.robots)
 
     def on_frame(self, robot_id: str, payload: bytes) -> None:
+        if not self._valid(robot_id, "rgbd"):
+            return
         self.metrics.frames.labels(self._label(robot_id)).inc()
+        robot = self._known(robot_id, "rgbd")  # first: a frame of an id without a token is never parsed
+        if robot is None:
+            return
         try:
             frame = convert.parse_frame(payload)
             if frame.robot_id and frame.robot_id != robot_id:
-                raise InputError("rgbd.robot_id", f"is {frame.robot_id!r} on the key of robot {robot_id!r}")
+                raise InputError("rgbd.robot_id", f"is {convert.shown(frame.robot_id)} on the key of robot "
+                                                  f"{robot_id!r}")
         except InputError as exc:
             self._malformed(robot_id, "rgbd", exc)
-            return
-        robot = self._known(robot_id, "rgbd")
-        if robot is None:
             return
         robot.last_seen = time.monotonic()
         if robot.frame is not None and robot.frame_no > robot.used_no:
@@ -251,11 +275,14 @@ class Bridge:
         robot.frame, robot.frame_no = frame, robot.frame_no + 1
         robot.changed.set()
 
-    def on_oversize(self, robot_id: str, channel: str, size: int) -> None:
+    def on_oversize(self, robot_id: str, channel: str, size: int, limit: int | None = None,
+                    name: str = "PACA_MAX_PAYLOAD_BYTES") -> None:
         """A message the link dropped unread for its size: the robot hears why, at the rate of any refusal."""
-        limit = self.settings.max_payload_bytes
+        if not self._valid(robot_id, channel):
+            return
+        limit = self.settings.max_payload_bytes if limit is None else limit
         self._malformed(robot_id, channel, InputError(channel, f"is {size} bytes, over the bridge's limit of "
-                                                               f"{limit} (PACA_MAX_PAYLOAD_BYTES)"))
+                                                               f"{limit} ({name})"))
 
     def refuse(self, robot_id: str, channel: str, exc: InputError, task_id: str = "") -> None:
         """A message a transport adapter could not turn into a frame or task (a ROS 2 robot's CDR, say)."""
@@ -280,6 +307,8 @@ class Bridge:
             self.metrics.tasks.labels(label).inc()
 
     def on_task(self, robot_id: str, payload: bytes) -> None:
+        if not self._valid(robot_id, "task"):
+            return
         self.metrics.tasks.labels(self._label(robot_id)).inc()
         try:
             task = convert.parse_task(payload)
@@ -357,7 +386,7 @@ class Bridge:
 
     def _malformed(self, robot_id: str, channel: str, exc: InputError, task_id: str = "") -> None:
         self.metrics.malformed.labels(self._label(robot_id), channel).inc()
-        log.warning("robot %s: malformed %s message: %s", robot_id, channel, exc)
+        log.warning("robot %r: malformed %s message: %s", robot_id, channel, exc)
         robot = self.robots.get(robot_id)
         running = robot.task.task_id if robot is not None and robot.busy and robot.task is not None else None
         if channel == "rgbd":  # the robot's task, if any, goes on with its next frame
@@ -397,7 +426,7 @@ class Bridge:
         try:
             self.publish(convert.robot_key(robot_id, channel), data)
         except Exception:  # a transport failure must not end a task; the next status will try again
-            log.exception("publishing %s of robot %s failed", channel, robot_id)
+            log.exception("publishing %s of robot %r failed", channel, robot_id)
 
     def _send(self, robot: Robot, status: pb.Status) -> None:
         self._publish(robot.id, "status", status.SerializeToString())
@@ -409,7 +438,7 @@ class Bridge:
         status = convert.make_status(robot.id, task.task_id, state, message, progress, final=final)
         if robot.task is task:
             robot.last_status = status
-        log.info("robot %s task %s: %s %s", robot.id, task.task_id, convert.state_name(state), message)
+        log.info("robot %r task %r: %s %s", robot.id, task.task_id, convert.state_name(state), message)
         self._send(robot, status)
 
     def _end(self, robot: Robot, task: pb.Task, state: int, message: str) -> None:
@@ -486,7 +515,7 @@ class Bridge:
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # a bug must end this task, not the bridge
-            log.exception("robot %s task %s failed", robot.id, task.task_id)
+            log.exception("robot %r task %r failed", robot.id, task.task_id)
             self._end(robot, task, pb.STATE_ERROR, f"bridge error: {type(exc).__name__}: {exc}")
 
     async def _call(self, robot: Robot, task: pb.Task, body: str, iteration: int,
@@ -548,8 +577,12 @@ class Bridge:
 
 
 def _task_id_of(payload: bytes) -> str:
-    """The task id of a Task that parsed but was refused, so its error names it; '' if it did not parse."""
+    """The task id of a Task that parsed but was refused, so its error names it; '' if it did not parse or the id
+    breaks the id rule (a refusal does not echo a hostile id into a status)."""
+    if len(payload) > convert.MAX_TASK_BYTES:
+        return ""
     try:
-        return pb.Task.FromString(bytes(payload)).task_id
+        task_id = pb.Task.FromString(bytes(payload)).task_id
     except Exception:
         return ""
+    return task_id if convert.valid_id(task_id, convert.MAX_TASK_ID) else ""

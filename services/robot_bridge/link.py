@@ -17,13 +17,17 @@ from collections.abc import Callable
 
 import zenoh
 
-from proto import convert
+from proto import convert, ros2
 from proto.session import zenoh_config
 from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.ros2 import Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
 
 log = logging.getLogger("paca.robot_bridge.zenoh")
+# Channels whose messages are small whatever the robot: their own caps, below PACA_MAX_PAYLOAD_BYTES.
+CAPS = {"task": (convert.MAX_TASK_BYTES, "a task's largest size"),
+        "ros2:task": (ros2.MAX_TEXT_BYTES, "a ROS 2 task's largest size"),
+        "ros2:info": (ros2.MAX_INFO_BYTES, "a CameraInfo's largest size")}
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
@@ -130,20 +134,35 @@ class ZenohLink:
             loop.call_soon_threadsafe(fn, *args)
 
     def _on_sample(self, channel: str, ros2_robot: str | None = None) -> Callable[[zenoh.Sample], None]:
-        """`channel` rgbd or task of any robot (the id is in the key), or `ros2:{input}` of one ROS 2 robot."""
+        """`channel` rgbd or task of any robot (the id is in the key), or `ros2:{input}` of one ROS 2 robot.
+
+        Everything a message is judged on before it is copied is read here, on zenoh's thread: the id in its
+        key and its size against its channel's cap (a task or a CameraInfo is kilobytes; only images are
+        large). What fails is dropped unread, so no message costs the bridge's loop more than its cap's parse.
+        """
         counted_as = "task" if channel in ("task", "ros2:task") else "rgbd"
         counts_stale = channel in ("rgbd", "task", "ros2:color", "ros2:task")
+        limit, name = self.settings.max_payload_bytes, "PACA_MAX_PAYLOAD_BYTES"
+        if channel in CAPS:
+            limit, name = CAPS[channel]
 
         def callback(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             key = str(sample.key_expr)
             robot_id = ros2_robot or (key.split("/")[2] if key.count("/") == 3 else key)
-            size = len(sample.payload)
-            if size > self.settings.max_payload_bytes:  # not copied, not kept: only counted and answered
-                self._call(self.bridge.on_oversize, robot_id, counted_as, size)
+            if ros2_robot is None and not convert.valid_robot_id(robot_id):
+                self._call(self.bridge.on_invalid_id, robot_id[:256], counted_as)
                 return
-            payload = sample.payload.to_bytes()
+            size = len(sample.payload)
+            if size > limit:  # not copied, not kept: only counted and answered
+                self._call(self.bridge.on_oversize, robot_id, counted_as, size, limit, name)
+                return
+            # A frame of a robot the bridge does not track is not read (Bridge.on_frame answers it unparsed): the
+            # copy of 60 MB alone is tens of milliseconds. Read from zenoh's thread, the table may be a moment
+            # behind the loop: a robot whose token has just come loses at most that frame.
+            tracked = ros2_robot is not None or channel != "rgbd" or robot_id in self.bridge.robots
+            payload = sample.payload.to_bytes() if tracked else b""
             with self._lock:
                 replaced = (robot_id, channel) in self._latest
                 self._latest[(robot_id, channel)] = payload
@@ -169,7 +188,9 @@ class ZenohLink:
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
-        if len(parts) == 4:
+        if len(parts) == 4 and not convert.valid_robot_id(parts[2]):
+            self._call(self.bridge.on_invalid_id, parts[2][:256], "alive")
+        elif len(parts) == 4:
             self._call(self.bridge.on_alive, parts[2], sample.kind == zenoh.SampleKind.PUT)
 
     # -- loop -> zenoh ---------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ from typing import Literal
 from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
+from proto import convert, ros2
 from proto.access import MAX_MESSAGE_BYTES, check_identity
 from proto.convert import check_robots_pattern
 from proto.session import endpoints
@@ -104,9 +105,10 @@ class BridgeSettings(ServiceSettings):
         for entry in filter(None, (e.strip() for e in self.ros2_robots.split(","))):
             robot_id, _, namespace = entry.partition("=")
             robot_id = robot_id.strip()
-            if not robot_id or set("/*$?#") & set(robot_id) or robot_id in robots:
-                raise ValueError(f"PACA_ROS2_ROBOTS: {entry!r} needs a unique id without any of '/*$?#'")
-            robots[robot_id] = (namespace if "=" in entry else robot_id).strip().strip("/")
+            if not convert.valid_robot_id(robot_id) or robot_id in robots:
+                rule = convert.ID_RULE.format(n=convert.MAX_ROBOT_ID)
+                raise ValueError(f"PACA_ROS2_ROBOTS: {entry!r} needs a unique id of {rule}")
+            robots[robot_id] = ros2.check_namespace((namespace if "=" in entry else robot_id).strip())
         return robots
 
     def connect_endpoints(self) -> list[str]:
