@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import struct
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap.reader import make_reader
@@ -16,8 +19,10 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from apps.replay import differences, read_recording, run_replay
 from apps.sim import SimRobot
+from paca.errors import InputError
 from proto import convert
 from proto import paca_pb2 as pb
+from services.robot_bridge.record import Recorder, task_file
 from tests.conftest import free_port
 from tests.test_bridge import PROMPT, SIZE, bridge, listener, orchestrator, router, wait_for  # noqa: F401
 
@@ -138,3 +143,79 @@ def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orche
         assert "task" in Log.FromString(payload).message
     else:
         assert channel["schemaName"].startswith(("foxglove.", "paca.v1.")) and payload
+
+
+def record_tasks(recorder: Recorder, robot_id: str, n: int, frames: int = 2, prefix: str = "t") -> list[Path]:
+    """`n` tasks of `frames` used frames each, through the recorder's own worker, as the bridge reports them."""
+    rng = np.random.default_rng(0)
+    made = []
+    for i in range(n):
+        task = convert.make_task(PROMPT, task_id=f"{prefix}{i}")
+        recorder.task_started(robot_id, task)
+        for _ in range(frames):  # noise: a recording does not compress below its frames
+            frame = convert.make_frame(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8), np.full((64, 64), 0.6),
+                                       (60.0, 60.0, 32.0, 32.0), robot_id=robot_id)
+            recorder.frame_used(robot_id, task, frame)
+        recorder.task_ended(robot_id, task)
+        recorder.flush()
+        made.append(recorder.files[-1])
+    return made
+
+
+def test_recordings_stay_inside_their_folder(tmp_path, caplog):
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (rec / "linked").symlink_to(tmp_path / "elsewhere")  # a robot folder that is a link out of the recordings
+    recorder = Recorder(rec)
+    try:
+        for robot_id in ("..", ".", "linked", "a/../../b"):
+            recorder.task_started(robot_id, convert.make_task(PROMPT, task_id="t1"))
+        recorder.flush()
+    finally:
+        recorder.close()
+    assert recorder.files == []
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == ["elsewhere", "rec",
+                                                                                         "rec/linked"]
+    assert sum("robot_id" in r.getMessage() or "robot_id" in (r.exc_text or "") for r in caplog.records) >= 4
+    with pytest.raises(InputError, match="robot_id"):
+        task_file(rec, "..", "t1")
+
+
+def test_the_oldest_recordings_go_first_within_the_disk_budget(tmp_path, caplog):
+    caplog.set_level(logging.INFO, logger="paca")
+    one = Recorder(tmp_path / "probe")
+    try:
+        size = record_tasks(one, "r1", 1)[0].stat().st_size  # one task's file
+    finally:
+        one.close()
+    budget = int(3.5 * size)
+    rec = tmp_path / "rec"
+    recorder = Recorder(rec, max_bytes=budget)
+    try:
+        made = record_tasks(recorder, "r1", 6)
+        kept = sorted(rec.glob("*/*.mcap"))
+        assert sum(p.stat().st_size for p in kept) <= budget
+        assert kept == sorted(made[-3:]), kept  # the newest three: the oldest went first
+        assert sum("deleted" in r.getMessage() for r in caplog.records) == 3
+    finally:
+        recorder.close()
+    # A budget an earlier run's files already fill: they are counted, and go first.
+    again = Recorder(rec, max_bytes=budget)
+    try:
+        newer = record_tasks(again, "r2", 2, prefix="u")
+        assert sorted(rec.glob("*/*.mcap")) == sorted([made[-1], *newer])
+    finally:
+        again.close()
+    # One task larger than the whole budget: its recording stops, with a log line, as a readable file.
+    small = Recorder(tmp_path / "small", max_bytes=20 * size)
+    try:
+        long = record_tasks(small, "r3", 1, frames=120)[0]  # under the queue of 256 events
+    finally:
+        small.close()
+    assert any("recording of robot 'r3' task 't0' stopped at" in r.getMessage() for r in caplog.records)
+    assert 20 * size < long.stat().st_size < 20 * size + 2**20  # stopped within one of the writer's chunks
+    with open(long, "rb") as f:
+        summary = make_reader(f, decoder_factories=[DecoderFactory()]).get_summary()
+    assert 0 < summary.statistics.channel_message_counts[next(
+        c for c, ch in summary.channels.items() if ch.topic == "/r3/rgbd")] < 120

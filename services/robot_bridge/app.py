@@ -33,7 +33,7 @@ def create_app(settings: BridgeSettings | None = None) -> FastAPI:
             if settings.record_dir is not None or settings.foxglove_port is not None:
                 live = None if settings.foxglove_port is None else LiveView(settings.foxglove_host,
                                                                             settings.foxglove_port)
-                bridge.recorder = Recorder(settings.record_dir, live)
+                bridge.recorder = Recorder(settings.record_dir, live, settings.record_max_bytes)
             link = ZenohLink(settings, bridge)
             app.state.bridge, app.state.link = bridge, link
             await bridge.start()

@@ -59,6 +59,9 @@ class BridgeSettings(ServiceSettings):
                                     "token) is answered at most once per interval per robot and kind")
     record_dir: Path | None = Field(None, description="write one MCAP file per task here ({dir}/{robot}/{task}.mcap:"
                                     " frames, goal, attention, poses, statuses; opens in Foxglove)")
+    record_max_bytes: int | None = Field(10 * 2**30, ge=2**20, description="disk budget of the recordings (every "
+                                         "file under PACA_RECORD_DIR): the oldest go first; when the ones being "
+                                         "written fill it, recording stops with a log line")
     foxglove_port: int | None = Field(None, ge=0, le=65535, description="serve the same channels live on a Foxglove "
                                       "WebSocket server on this port (0: any free port)")
     foxglove_host: str = Field("127.0.0.1", description="the live view's address (0.0.0.0 for other machines)")
