@@ -61,12 +61,14 @@ def _open(raw: bytes, field: str) -> Image.Image:
     return ImageOps.exif_transpose(img)  # JPEGs from cameras: the orientation they are shown in
 
 
-def exif_orientation(raw: bytes) -> int:
-    """The EXIF orientation tag of an encoded image (1, upright, when it has none)."""
+def exif_orientation(raw: bytes, field: str = "image") -> int:
+    """The EXIF orientation tag of an encoded image (1, upright, when it has none), read after the header's checks:
+    a 100-byte PNG declaring 60000x60000 pixels is bad input like any other, not an error of the caller."""
+    img = _header(raw, field)
     try:
-        return int(Image.open(io.BytesIO(raw)).getexif().get(0x0112, 1))
+        return int(img.getexif().get(0x0112, 1))
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
-        return 1  # not readable: decoding says why
+        return 1  # an unreadable EXIF block: decoding the pixels says whether the image is
 
 
 def decode_rgb(data: str, field: str = "image") -> np.ndarray:

@@ -253,6 +253,8 @@ def _check_raw(raw: pb.RawImage) -> None:
         raise InputError(f"{field}.encoding", f"must be '16UC1', 'mono16' or '32FC1', got {raw.encoding!r}")
     if raw.width == 0 or raw.height == 0:
         raise InputError(field, f"is {raw.width}x{raw.height}: width and height must be positive")
+    if raw.width * raw.height > codec.MAX_PIXELS:
+        raise InputError(field, f"is {raw.width}x{raw.height}, more than {codec.MAX_PIXELS} pixels")
     if raw.step < raw.width * dtype.itemsize:
         raise InputError(f"{field}.step", f"is {raw.step} bytes, less than width x {dtype.itemsize}")
     if len(raw.data) < raw.step * raw.height:
@@ -311,7 +313,7 @@ def frame_to_http(frame: pb.RGBDFrame) -> Frame:
     OpenCV) before any pixel is lifted through K.
     """
     check_frame(frame)
-    if (turn := codec.exif_orientation(frame.color.data)) != 1:
+    if (turn := codec.exif_orientation(frame.color.data, "rgbd.color")) != 1:
         raise InputError("rgbd.color", f"carries EXIF orientation {turn}: send the image as the sensor took it "
                                        "(depth and K are not turned with it)")
     color = base64.b64encode(frame.color.data).decode("ascii")

@@ -21,6 +21,7 @@ import numpy as np
 from google.protobuf.json_format import MessageToDict
 from rosbags.typesys import Stores, get_typestore
 
+from paca import codec
 from paca.errors import InputError
 from proto import convert
 from proto import paca_pb2 as pb
@@ -138,6 +139,8 @@ def _rows(msg, dtype: np.dtype, channels: int, field: str) -> np.ndarray:
     width_bytes = w * channels * dtype.itemsize
     if h == 0 or w == 0:
         raise InputError(field, f"is {w}x{h}: width and height must be positive")
+    if h * w > codec.MAX_PIXELS:
+        raise InputError(field, f"is {w}x{h}, more than {codec.MAX_PIXELS} pixels")
     if msg.step < width_bytes:
         raise InputError(f"{field}.step", f"is {msg.step} bytes, less than width x {channels * dtype.itemsize}")
     data = np.asarray(msg.data, dtype=np.uint8)

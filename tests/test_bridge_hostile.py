@@ -166,3 +166,29 @@ def test_huge_hostile_messages_hold_up_no_other_robot(orchestrator, router):  # 
     nobody = [s.message for s in statuses(seen, "nobody")]
     assert all("no liveliness token" in m or "a task's largest size" in m for m in nobody), nobody
     assert any("a CameraInfo's largest size" in json_text for json_text in arm9), arm9
+
+
+def test_a_decompression_bomb_skips_the_frame_and_the_task_goes_on(orchestrator, router):  # noqa: F811
+    """A 100-byte PNG declaring 60000x60000 pixels ended the robot's task ("bridge error"); it is a bad frame."""
+    from paca.scenes.world import world_scene
+    from tests.test_codec import bomb
+
+    scene = world_scene(PROMPT, "3dof", 6, 64)
+    good = convert.frame_from_scene(scene, "bomber", 2).SerializeToString()
+    bad = convert.frame_from_scene(scene, "bomber", 1)
+    bad.color.data = bomb()
+    with bridge(orchestrator, router, max_iterations=0) as url, listener(router, "status", "plan") as (session, seen):
+        token = session.liveliness().declare_token(convert.robot_key("bomber", "alive"))
+        wait_for(lambda: metric(url, "paca_bridge_robots_present") >= 1, 10, "the token")
+        session.put(convert.robot_key("bomber", "task"), convert.make_task(PROMPT, task_id="b1").SerializeToString())
+        session.put(convert.robot_key("bomber", "rgbd"), bad.SerializeToString())
+        wait_for(lambda: any("rgbd.color" in s.message for s in statuses(seen, "bomber")), 30, "the frame's refusal")
+        session.put(convert.robot_key("bomber", "rgbd"), good)
+        wait_for(lambda: any(s.final for s in statuses(seen, "bomber")), 120, "the task's end")
+        token.undeclare()
+    mine = statuses(seen, "bomber")
+    refusal = next(s for s in mine if "rgbd.color" in s.message)
+    assert refusal.state == pb.STATE_ERROR and not refusal.final and refusal.task_id == "b1", refusal
+    assert "waiting for the next frame" in refusal.message and "bridge error" not in " ".join(s.message for s in mine)
+    assert mine[-1].state == pb.STATE_INCOMPLETE and mine[-1].task_id == "b1", [s.message for s in mine]
+    assert [m.frame_sequence for k, m in seen if k == convert.robot_key("bomber", "plan")] == [2]

@@ -46,3 +46,30 @@ def test_masks_maps_and_depth_round_trip():
     assert np.allclose(codec.decode_depth_mm(codec.encode_depth_mm(depth), "d"), depth, atol=5e-4)
     with pytest.raises(InputError, match="16-bit"):
         codec.decode_depth_mm(codec.encode_mask(mask), "real.depth")
+
+
+def bomb(side: int = 60000, depth16: bool = False) -> bytes:
+    """A PNG of about 100 bytes whose header declares side x side pixels: a decompression bomb."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", side, side, 16 if depth16 else 8, 0 if depth16 else 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\x00" * 64)) + \
+        chunk(b"IEND", b"")
+
+
+def test_a_decompression_bomb_is_bad_input_on_every_decoder():
+    raw = bomb()
+    assert len(raw) < 120
+    data = base64.b64encode(raw).decode()
+    for decode in (codec.decode_rgb, lambda d, f: codec.decode_gray(d, f), codec.image_size,
+                   lambda d, f: codec.exif_orientation(base64.b64decode(d), f)):
+        with pytest.raises(InputError) as err:
+            decode(data, "frame.color")
+        assert err.value.field == "frame.color", err.value
+        assert "exceeds limit" in err.value.message or "more than" in err.value.message, err.value
+    with pytest.raises(InputError, match="more than 16777216 pixels"):  # under PIL's own limit, over ours
+        codec.exif_orientation(bomb(8000), "frame.color")

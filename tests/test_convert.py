@@ -339,3 +339,18 @@ def test_a_frame_shaped_to_be_slow_to_parse_is_refused_before_it_is():
                                depth_encoding="16UC1")
     frame.executed.CopyFrom(convert.executed(1, [("apple", 0)]))
     assert convert.parse_frame(frame.SerializeToString()) == frame  # a robot's frame is as before
+
+
+def test_a_decompression_bomb_in_a_frame_is_the_robots_error_naming_the_field():
+    from tests.test_codec import bomb
+
+    color = pb.RGBDFrame(color=pb.CompressedImage(format="png", data=bomb()))
+    depth = convert.make_frame(np.zeros((8, 8, 3), np.uint8), None, None)
+    depth.depth.CopyFrom(pb.DepthImage(compressed=pb.CompressedImage(format="png", data=bomb(depth16=True))))
+    raw = convert.make_frame(np.zeros((8, 8, 3), np.uint8), None, None)
+    raw.depth.CopyFrom(pb.DepthImage(raw=pb.RawImage(width=60000, height=60000, encoding="16UC1", step=1,
+                                                     data=b"\x00" * 64)))
+    for frame, field in ((color, "rgbd.color"), (depth, "rgbd.depth.compressed"), (raw, "rgbd.depth.raw")):
+        with pytest.raises(InputError) as err:
+            convert.frame_to_http(frame)
+        assert err.value.field.startswith(field), (field, err.value)

@@ -170,3 +170,28 @@ def test_a_request_over_the_cost_budget_is_422_naming_its_fields(keyed):
     assert r.status_code == 422 and "PACA_MAX_COST" in r.json()["detail"][0]["msg"]
     ok = httpx.post(keyed["generator"] + "/v1/generate", json=dict(prompt=PROMPT, steps=4), headers=AUTH, timeout=60)
     assert ok.status_code == 200, ok.text
+
+
+def test_a_decompression_bomb_is_a_422_naming_its_field(keyed):
+    """A PNG of 100 bytes that declares 60000x60000 pixels, in every image field a client sends."""
+    import base64
+
+    from tests.test_codec import bomb
+
+    png, depth = (base64.b64encode(bomb(depth16=d)).decode() for d in (False, True))
+    reps = {"objects": {"apple": {"region": png, "core": png}}}
+    cases = [("orchestrator", "/v1/rearrange", dict(prompt=PROMPT, steps=4, frame=frame() | {"color": png}),
+              ["body", "frame", "color"]),
+             ("orchestrator", "/v1/rearrange", dict(prompt=PROMPT, steps=4, frame=frame() | {"depth": depth}),
+              ["body", "frame", "depth"]),
+             ("generator", "/v1/generate", dict(prompt=PROMPT, steps=4, mode="6dof", image=png), ["body", "image"]),
+             ("attention", "/v1/invert", dict(prompt=PROMPT, steps=4, image=png), ["body", "image"]),
+             ("matcher", "/v1/match", dict(mode="3dof", real=reps, goal=reps),
+              ["body", "real", "objects", "apple", "region"])]
+    for service, route, body, loc in cases:
+        r = httpx.post(keyed[service] + route, json=body, headers=AUTH, timeout=60)
+        assert r.status_code == 422, (service, loc, r.status_code, r.text[:300])
+        err = r.json()["detail"][0]
+        assert err["loc"] == loc, (service, err)
+        assert "exceeds limit" in err["msg"] or "more than" in err["msg"], err
+    assert httpx.get(keyed["orchestrator"] + "/healthz", timeout=10).status_code == 200

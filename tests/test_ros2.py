@@ -105,6 +105,8 @@ def test_a_compressed_colour_is_passed_on_as_it_came(kind):
                    data=np.zeros(20, np.uint8)), "color.data"),
     (T[ros2.IMAGE](header=header(0), height=4, width=4, encoding="rgb8", is_bigendian=0, step=8,
                    data=np.zeros(48, np.uint8)), "color.step"),
+    (T[ros2.IMAGE](header=header(0), height=60000, width=60000, encoding="rgb8", is_bigendian=0, step=180000,
+                   data=np.zeros(48, np.uint8)), "color"),  # its pixels are counted before its bytes
 ])
 def test_an_image_that_is_not_what_it_says_is_refused_by_field(msg, field):
     with pytest.raises(InputError) as err:

@@ -85,7 +85,7 @@ def _validate_frame(req: RearrangeRequest, mode: str) -> tuple[int, int]:
     rgb = codec.decode_rgb(req.frame.color, "frame.color")
     h, w = rgb.shape[:2]
     if (req.frame.depth is not None or req.frame.intrinsics is not None) and (
-            turn := codec.exif_orientation(codec.b64decode(req.frame.color, "frame.color"))) != 1:
+            turn := codec.exif_orientation(codec.b64decode(req.frame.color, "frame.color"), "frame.color")) != 1:
         raise InputError("frame.color", f"carries EXIF orientation {turn}, which would turn the colour image but not "
                                         "its depth or intrinsics: send it as the sensor took it")
     check_frame_side(h, "frame.color.height")
