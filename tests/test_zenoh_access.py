@@ -339,3 +339,40 @@ def test_sessions_leave_no_shared_memory_behind(site: Path) -> None:
         sub.undeclare()
         receiver.close()
         router.close()
+
+
+def test_private_keys_are_the_owners_alone_from_their_first_byte(tmp_path: Path, monkeypatch) -> None:
+    """Each secret is written into a file created 0600 (O_EXCL) and renamed over its path, so no other user can
+    read it at any moment, whatever the umask and whatever mode a file it replaces had."""
+    import os
+
+    created, renamed = [], []
+    real_open, real_replace = os.open, os.replace
+
+    def spy_open(path, flags, mode=0o777, *args, **kwargs):
+        if str(path).endswith(".tmp"):
+            created.append((Path(path).name, flags, mode))
+        return real_open(path, flags, mode, *args, **kwargs)
+
+    def spy_replace(src, dst):
+        renamed.append((Path(dst).name, os.stat(src).st_mode & 0o777, os.stat(src).st_size))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "open", spy_open)
+    monkeypatch.setattr(os, "replace", spy_replace)
+    old_umask = os.umask(0)  # a write-then-chmod would leave each key 0666 for a moment
+    try:
+        folder = tmp_path / "site"
+        assert main(["certs", "--site", str(folder), "init", "--robot", "r1"]) == 0
+        (folder / "robots" / "r1" / "key.pem").chmod(0o644)  # a key that somebody opened up
+        assert main(["certs", "--site", str(folder), "robot", "r1"]) == 0
+        pw = tmp_path / "pw"
+        assert main(["certs", "--site", str(pw), "init", "--auth", "password", "--robot", "r1"]) == 0
+    finally:
+        os.umask(old_umask)
+    assert {name for name, _, _ in renamed} == {"ca.key", "key.pem", "login.json", "credentials.txt"}
+    assert all(mode == 0o600 and size > 0 for _, mode, size in renamed), renamed
+    assert all(flags & os.O_EXCL and flags & os.O_CREAT and mode == 0o600 for _, flags, mode in created), created
+    keys = [folder / "ca.key", *folder.rglob("key.pem"), *pw.rglob("login.json"), pw / "router" / "credentials.txt"]
+    assert {p.stat().st_mode & 0o777 for p in keys} == {0o600}
+    assert not list(tmp_path.rglob("*.tmp"))
