@@ -2,11 +2,15 @@
 
     paca certs init --host robots.lab.example --robot r1 --robot r2   # CA, router, bridge, two robots
     paca certs robot r3                                               # enrol one more
-    paca certs remove r2                                              # its rules go; its links say nothing
+    paca certs robot arm1 --ros2 --namespace /arm1                    # a ROS 2 robot: its topics, not paca/...
+    paca certs remove r2                                              # its rules go, its certificate is refused
     paca certs list
     paca certs --site S init --auth password --robot r1               # logins over tcp where TLS is not wanted
 
 Each command rewrites the site's `router.json5`; restart the router to read it (`docker compose restart zenoh`).
+A robot enrolled again gets a certificate of a new common name (`paca-robot-r2#2`): the rules name only the
+current one, so a withdrawn certificate stays refused. A ROS 2 robot's keys are the topics the bridge reads and
+writes, from the same PACA_ROS2_* settings the bridge reads (or --keys, --domain), kept in site.json.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import json
 import shutil
 from pathlib import Path
 
-from proto import access
+from proto import access, ros2
 from proto.session import endpoints
 
 SITE = Path("deploy/zenoh/site")
@@ -41,6 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     robot = sub.add_parser("robot", help="enrol robots: a folder each under robots/, to copy onto the robot")
     robot.add_argument("ids", nargs="+")
     robot.add_argument("--days", type=int, default=access.DEFAULT_DAYS)
+    robot.add_argument("--ros2", action="store_true", help="ROS 2 robots (zenoh-bridge-ros2dds or rmw_zenoh): "
+                       "rules for exactly the topics the bridge reads and writes under their namespace")
+    robot.add_argument("--namespace", default=None, help="the ROS 2 namespace (default: the id; '' for none); "
+                       "one robot at a time")
+    robot.add_argument("--keys", choices=("ros2dds", "rmw_zenoh"), default=None,
+                       help="how its topics appear on zenoh (default PACA_ROS2_KEYS, else ros2dds)")
+    robot.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID, rmw_zenoh keys (default "
+                       "PACA_ROS2_DOMAIN, else 0)")
     remove = sub.add_parser("remove", help="withdraw robots: their folders and their rules go")
     remove.add_argument("ids", nargs="+")
     sub.add_parser("list", help="the robots enrolled")
@@ -51,6 +63,36 @@ def _layout(site: Path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"{site} is not a site folder (no site.json): run `paca certs init` first")
     return json.loads(path.read_text())
+
+
+def _save(site: Path, layout: dict) -> None:
+    (site / "site.json").write_text(json.dumps(layout, indent=2))
+
+
+def _generation(layout: dict, robot_id: str) -> int:
+    """The next enrolment of `robot_id` in this site: 1 the first time, then 2, ... never one a withdrawn
+    certificate holds (a site.json from before the count: every id starts at 2)."""
+    enrolments = layout.get("enrolments")
+    previous = enrolments.get(robot_id, 0) if enrolments is not None else 1
+    return previous + 1
+
+
+def _ros2_profile(layout: dict, robot_id: str, args: argparse.Namespace) -> dict:
+    """Where a ROS 2 robot's topics are and what the router lets through for it, from the bridge's settings."""
+    from services.robot_bridge.ros2 import topic_keys
+    from services.robot_bridge.settings import BridgeSettings
+
+    env = BridgeSettings(ros2_robots="")
+    overrides = {k: v for k, v in (("ros2_keys", args.keys), ("ros2_domain", args.domain)) if v is not None}
+    settings = env.model_copy(update=overrides)
+    namespace = ros2.check_namespace(robot_id if args.namespace is None else args.namespace)
+    for other, profile in (layout.get("ros2") or {}).items():
+        if other != robot_id and (profile["keys"], profile["domain"]) != (settings.ros2_keys, settings.ros2_domain):
+            raise ValueError(f"ROS 2 robot {other} is enrolled with {profile['keys']} keys in domain "
+                             f"{profile['domain']}: the bridge speaks one style for all (PACA_ROS2_KEYS, "
+                             "PACA_ROS2_DOMAIN); enrol with the same")
+    return {"namespace": namespace, "keys": settings.ros2_keys, "domain": settings.ros2_domain,
+            **topic_keys(settings, namespace)}
 
 
 def _rewrite(site: Path) -> Path:
@@ -86,8 +128,9 @@ def run_certs(args: argparse.Namespace) -> int:
                 _enrol(site, auth, site / "router", access.ROUTER_NAME, hosts, args.days)
             _enrol(site, auth, site / "bridge", access.BRIDGE_NAME, days=args.days)
             site.mkdir(parents=True, exist_ok=True)
-            layout = {"auth": auth, "listen": listen, "root": args.root, "hosts": hosts}
-            (site / "site.json").write_text(json.dumps(layout, indent=2))
+            layout = {"auth": auth, "listen": listen, "root": args.root, "hosts": hosts,
+                      "enrolments": dict.fromkeys(args.robot, 1)}
+            _save(site, layout)
             for robot_id in args.robot:
                 _enrol(site, auth, site / "robots" / robot_id, access.robot_name(robot_id), days=args.days)
             path = _rewrite(site)
@@ -95,22 +138,45 @@ def run_certs(args: argparse.Namespace) -> int:
             print(f"site {site}: {made}, bridge, robots {access.robots(site) or 'none yet'}")
             print(f"router configuration: {path} (the router reads the site at {args.root})")
         elif args.certs_command == "robot":
-            auth = _layout(site).get("auth", "tls")
-            names = [access.robot_name(r) for r in args.ids]
-            for robot_id, name in zip(args.ids, names, strict=True):
+            layout = _layout(site)
+            auth = layout.get("auth", "tls")
+            for robot_id in args.ids:
+                access.check_robot_id(robot_id)  # every id checked before anything is written
+            if args.ros2 and args.namespace is not None and len(args.ids) > 1:
+                raise ValueError("--namespace names one robot's topics: enrol ROS 2 robots one at a time with it")
+            profiles = {r: _ros2_profile(layout, r, args) for r in args.ids} if args.ros2 else {}
+            for robot_id in args.ids:
+                generation = _generation(layout, robot_id) if auth == "tls" else 1
+                name = access.robot_name(robot_id, generation)
                 _enrol(site, auth, site / "robots" / robot_id, name, days=args.days)
+                layout.setdefault("enrolments", {})[robot_id] = generation
+                ros = layout.setdefault("ros2", {})
+                if robot_id in profiles:
+                    ros[robot_id] = profiles[robot_id]
+                else:
+                    ros.pop(robot_id, None)
+                _save(site, layout)
                 said = "common name" if auth == "tls" else "user"
-                print(f"robot {robot_id}: {site / 'robots' / robot_id} (copy it onto the robot; {said} {name})")
+                kind = f" (ROS 2, namespace /{profiles[robot_id]['namespace']}, {profiles[robot_id]['keys']} keys)" \
+                    if robot_id in profiles else ""
+                print(f"robot {robot_id}{kind}: {site / 'robots' / robot_id} (copy it onto the robot; {said} {name})")
+            if layout.get("ros2"):
+                robots = ",".join(f"{r}={p['namespace']}" for r, p in sorted(layout["ros2"].items()))
+                first = next(iter(layout["ros2"].values()))
+                print(f"on the bridge: PACA_ROS2_ROBOTS={robots} PACA_ROS2_KEYS={first['keys']}"
+                      + (f" PACA_ROS2_DOMAIN={first['domain']}" if first["keys"] == "rmw_zenoh" else ""))
             print(f"router configuration: {_rewrite(site)}; restart the router to read it")
         elif args.certs_command == "remove":
-            _layout(site)
-            for robot_id in args.ids:
-                folder = site / "robots" / access.check_robot_id(robot_id)
+            layout = _layout(site)
+            folders = {r: site / "robots" / access.check_robot_id(r) for r in args.ids}  # all checked first
+            for robot_id, folder in folders.items():
                 if not folder.is_dir():
                     print(f"robot {robot_id} is not enrolled in {site}")
                     return 2
+                print(f"robot {robot_id}: withdrawn; {_revoked(folder)}")
                 shutil.rmtree(folder)
-                print(f"robot {robot_id}: withdrawn")
+                (layout.get("ros2") or {}).pop(robot_id, None)
+            _save(site, layout)
             print(f"router configuration: {_rewrite(site)}; restart the router to read it")
         else:
             _layout(site)
@@ -124,3 +190,14 @@ def run_certs(args: argparse.Namespace) -> int:
         print(f"paca certs: {exc}")
         return 2
     return 0
+
+
+def _revoked(folder: Path) -> str:
+    """What withdrawing this folder's identity revokes, for the operator's record."""
+    ident = access.identity(folder)
+    if isinstance(ident, access.Login):
+        return f"login {ident.user} leaves the router's dictionary"
+    cert = ident.certificate()
+    return (f"certificate {ident.common_name()} (serial {cert.serial_number:x}, valid until "
+            f"{ident.not_after():%Y-%m-%d}) is refused by the router once it restarts: no rule names it, and "
+            "enrolling the id again issues another name")

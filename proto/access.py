@@ -8,6 +8,17 @@ receives only its own plan and status; only the bridge (`paca-bridge`) may put p
 Zenoh's rules name keys, not patterns of a name, so the router's configuration lists every enrolled
 robot: enrolling one (`paca certs robot ID`) rewrites it, and the router is restarted to read it.
 
+Zenoh checks no revocation list, and a withdrawn certificate stays valid (signed, unexpired): what
+refuses it is that no rule names it. So each enrolment of an id gets a common name of its own
+(`paca-robot-r1`, then `paca-robot-r1#2`, ...; `#` is in no id), the site counts enrolments in
+`site.json`, and the rules name each robot's current certificate, read from its folder: once `r1` is
+withdrawn and enrolled again, the old certificate names a subject no rule has.
+
+A ROS 2 robot (`paca certs robot ID --ros2`) is given its topics' keys instead of `paca/robots/ID/...`:
+exactly the ones the bridge reads (colour, depth, CameraInfo, task) and writes (picks, places, markers,
+plan, status), in the key style its side speaks (zenoh-bridge-ros2dds or rmw_zenoh), kept in
+`site.json` so that every rewrite names the same.
+
 Where TLS is not wanted (`paca certs init --auth password`), each participant holds a user name and a
 random password instead (`login.json`; the user names are the same common names), the router checks them
 against its dictionary (`router/credentials.txt`) over plain tcp, and the same rules are keyed on the
@@ -53,9 +64,11 @@ CREDENTIALS = "credentials.txt"  # a password site's dictionary, in the router's
 MAX_MESSAGE_BYTES = 64 * 2**20  # a 4096 px RGBD frame as PNGs is about 50 MB
 
 
-def robot_name(robot_id: str) -> str:
-    """The common name of robot `robot_id`'s certificate, the subject its access rules are keyed on."""
-    return ROBOT_PREFIX + check_robot_id(robot_id)
+def robot_name(robot_id: str, generation: int = 1) -> str:
+    """The common name of robot `robot_id`'s certificate of its `generation`-th enrolment (`paca-robot-r1`, then
+    `paca-robot-r1#2`, ...), the subject its access rules are keyed on."""
+    base = ROBOT_PREFIX + check_robot_id(robot_id)
+    return base if generation == 1 else f"{base}#{generation}"
 
 
 @dataclass(frozen=True)
@@ -294,15 +307,19 @@ def _rule(rule_id: str, flow: str, messages: list[str], keys: list[str]) -> dict
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": keys}
 
 
-def access_control(robot_ids: Iterable[str], auth: str = "tls") -> dict:
+def access_control(names: Mapping[str, str], auth: str = "tls",
+                   ros2: Mapping[str, Mapping[str, list[str]]] | None = None) -> dict:
     """The router's `access_control` section: deny by default, then each participant's own keys.
 
-    Ingress rules say what a participant may send or declare; egress rules what the router hands it.
-    Denied messages are dropped by the router, so a robot cannot even learn that a key is in use.
-    Subjects are certificate common names, or on a password site the same names as user names.
+    `names` maps each robot id to its subject (its certificate's common name, or its login's user); a robot
+    in `ros2` (id -> {"in": keys the bridge reads, "out": keys it writes}) gets those keys instead of its
+    `paca/robots/{id}/...`, and the bridge gets them too. Ingress rules say what a participant may send or
+    declare; egress rules what the router hands it. Denied messages are dropped by the router, so a robot
+    cannot even learn that a key is in use. Subjects are certificate common names, or on a password site
+    user names.
     """
-    names = {"tls": "cert_common_names", "password": "usernames"}[auth]
-    ids = sorted(dict.fromkeys(check_robot_id(r) for r in robot_ids))
+    kind = {"tls": "cert_common_names", "password": "usernames"}[auth]
+    ros2 = dict(ros2 or {})
     everyone = f"{PREFIX}/*"
     rules = [
         _rule("bridge-in", "ingress", ["put"], [f"{everyone}/{c}" for c in BRIDGE_PUTS]),
@@ -313,22 +330,38 @@ def access_control(robot_ids: Iterable[str], auth: str = "tls") -> dict:
         _rule("bridge-out-declare", "egress", ["declare_subscriber"], [f"{everyone}/{c}" for c in BRIDGE_PUTS]),
         _rule("bridge-out-alive", "egress", ["liveliness_token", "reply"], [f"{everyone}/alive"]),
     ]
-    subjects = [{"id": "bridge", names: [BRIDGE_NAME]}]
-    policies = [{"id": "bridge", "subjects": ["bridge"],
-                 "rules": [r["id"] for r in rules]}]
-    for robot_id in ids:
-        own = f"{PREFIX}/{robot_id}"
+    bridge_rules = [r["id"] for r in rules]
+    subjects = [{"id": "bridge", kind: [BRIDGE_NAME]}]
+    policies = []
+    for robot_id in sorted(names):
+        check_robot_id(robot_id)
+        if robot_id in ros2:  # its topics: in, what it publishes and the bridge reads; out, the reverse
+            ins, outs = list(ros2[robot_id]["in"]), list(ros2[robot_id]["out"])
+            bridge_side = [
+                _rule(f"bridge-{robot_id}-in", "ingress", ["put"], outs),
+                _rule(f"bridge-{robot_id}-in-declare", "ingress", ["declare_subscriber"], ins),
+                _rule(f"bridge-{robot_id}-out", "egress", ["put"], ins),
+                _rule(f"bridge-{robot_id}-out-declare", "egress", ["declare_subscriber"], outs),
+            ]
+            rules += bridge_side
+            bridge_rules += [r["id"] for r in bridge_side]
+        else:
+            own = f"{PREFIX}/{robot_id}"
+            ins, outs = [f"{own}/{c}" for c in ROBOT_PUTS], [f"{own}/{c}" for c in BRIDGE_PUTS]
         robot_rules = [
-            _rule(f"{robot_id}-in", "ingress", ["put"], [f"{own}/{c}" for c in ROBOT_PUTS]),
-            _rule(f"{robot_id}-in-declare", "ingress", ["declare_subscriber"], [f"{own}/{c}" for c in BRIDGE_PUTS]),
-            _rule(f"{robot_id}-in-alive", "ingress", ["liveliness_token"], [f"{own}/alive"]),
-            _rule(f"{robot_id}-out", "egress", ["put"], [f"{own}/{c}" for c in BRIDGE_PUTS]),
-            _rule(f"{robot_id}-out-declare", "egress", ["declare_subscriber"], [f"{own}/{c}" for c in ROBOT_PUTS]),
+            _rule(f"{robot_id}-in", "ingress", ["put"], ins),
+            _rule(f"{robot_id}-in-declare", "ingress", ["declare_subscriber"], outs),
+            _rule(f"{robot_id}-out", "egress", ["put"], outs),
+            _rule(f"{robot_id}-out-declare", "egress", ["declare_subscriber"], ins),
         ]
+        if robot_id not in ros2:  # a ROS 2 robot holds no PACA liveliness token
+            robot_rules.insert(2, _rule(f"{robot_id}-in-alive", "ingress", ["liveliness_token"],
+                                        [f"{PREFIX}/{robot_id}/alive"]))
         rules += robot_rules
-        subjects.append({"id": f"robot-{robot_id}", names: [robot_name(robot_id)]})
+        subjects.append({"id": f"robot-{robot_id}", kind: [names[robot_id]]})
         policies.append({"id": f"robot-{robot_id}", "subjects": [f"robot-{robot_id}"],
                          "rules": [r["id"] for r in robot_rules]})
+    policies.insert(0, {"id": "bridge", "subjects": ["bridge"], "rules": bridge_rules})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
@@ -362,7 +395,7 @@ def router_config(site: Path, listen: Iterable[str] = (LISTEN,), root: str | Pat
         auth, section = "tls", {"link": tls_link(TlsIdentity(where), listen=True) | rx}
     section["shared_memory"] = {"enabled": False}  # as every PACA session (proto.session.zenoh_config)
     return {"mode": "router", "listen": {"endpoints": listen}, "scouting": {"multicast": {"enabled": False}},
-            "transport": section, "access_control": access_control(robots(site), auth)}
+            "transport": section, "access_control": access_control(robot_names(site), auth, ros2_keys(site))}
 
 
 def robots(site: Path) -> list[str]:
@@ -372,6 +405,22 @@ def robots(site: Path) -> list[str]:
         return []
     return sorted(p.name for p in folder.iterdir() if valid_robot_id(p.name)
                   and ((p / "cert.pem").is_file() or (p / "login.json").is_file()))
+
+
+def robot_names(site: Path) -> dict[str, str]:
+    """Each enrolled robot's subject, from its own folder: its certificate's common name, or its login's user."""
+    out = {}
+    for robot_id in robots(site):
+        ident = identity(site / "robots" / robot_id)
+        out[robot_id] = ident.user if isinstance(ident, Login) else ident.common_name()
+    return out
+
+
+def ros2_keys(site: Path) -> dict[str, dict[str, list[str]]]:
+    """The ROS 2 robots of `site` (`site.json`'s `ros2`): id -> {"in": [...], "out": [...]} keys."""
+    path = site / "site.json"
+    layout = json.loads(path.read_text()) if path.is_file() else {}
+    return {r: {"in": v["in"], "out": v["out"]} for r, v in (layout.get("ros2") or {}).items()}
 
 
 def write_router_config(site: Path, config: dict) -> Path:

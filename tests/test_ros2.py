@@ -26,7 +26,8 @@ from proto.http import RearrangeResponse
 from proto.session import zenoh_config
 from services.robot_bridge.ros2 import OUTPUTS, Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
-from tests.test_bridge import PROMPT, SIZE, STEPS, bridge, orchestrator, router, wait_for  # noqa: F401
+from tests.conftest import free_port
+from tests.test_bridge import PROMPT, SIZE, STEPS, Router, bridge, orchestrator, router, wait_for  # noqa: F401
 
 pytestmark = pytest.mark.timeout(240)
 COLOR, DEPTH, INFO = ("/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw",
@@ -152,8 +153,9 @@ def test_ros2_robots_setting_names_ids_and_namespaces():
 class Ros2Robot:
     """What zenoh-bridge-ros2dds puts on zenoh for a RealSense robot: CDR on topic keys, nothing else."""
 
-    def __init__(self, endpoint: str, namespace: str, style: ros2.KeyStyle, scene, task: str, rate_hz: float = 4):
-        self.session = zenoh.open(zenoh_config("client", [endpoint]))
+    def __init__(self, endpoint: str, namespace: str, style: ros2.KeyStyle, scene, task: str, rate_hz: float = 4,
+                 identity=None):
+        self.session = zenoh.open(zenoh_config("client", [endpoint], identity=identity))
         self.ns, self.style, self.scene, self.task, self.rate = namespace, style, scene, task, rate_hz
         self.received: dict[str, list[tuple[bytes, bytes | None]]] = {}
         self.color_override = None  # a function of the stamp giving the colour's CDR instead of the scene's
@@ -278,3 +280,36 @@ def test_a_ros2_robots_bad_messages_get_errors_naming_the_field(orchestrator, ro
     assert errors and all(s["robot_id"] == "rosbot" for s in errors)
     task_error = next(s for s in errors if "ros2.task.mode" in s["message"])
     assert task_error["final"] is True
+
+
+@pytest.mark.parametrize("style", ["ros2dds", "rmw_zenoh"])
+def test_a_ros2_robot_enrolled_by_paca_certs_is_served_over_the_sites_mutual_tls(orchestrator, tmp_path, capsys,  # noqa: F811
+                                                                                 style):
+    """A secured site serves a ROS 2 robot by configuration alone: `paca certs robot --ros2` gives it the rules of
+    exactly its topics, the router checks them over mutual TLS, and its task runs to its end."""
+    from apps.cli import main
+    from services.common.zenoh_router import open_router
+
+    site = tmp_path / "site"
+    assert main(["certs", "--site", str(site), "init", "--robot", "r1"]) == 0
+    capsys.readouterr()
+    assert main(["certs", "--site", str(site), "robot", "arm1", "--ros2", "--keys", style, "--domain", "7"]) == 0
+    out = capsys.readouterr().out
+    assert f"PACA_ROS2_ROBOTS=arm1=arm1 PACA_ROS2_KEYS={style}" in out, out
+    port = free_port()
+    router_session = open_router([f"tls/127.0.0.1:{port}"], site)
+    site_router = Router()
+    site_router.endpoint = f"tls/localhost:{port}"
+    scene = world_scene(PROMPT, "3dof", 6, SIZE)
+    task = json.dumps({"prompt": PROMPT, "seed": 6, "task_id": f"site-{style}"})
+    try:
+        with (bridge(orchestrator, site_router, zenoh_identity=site / "bridge", ros2_robots="arm1", ros2_keys=style,
+                     ros2_domain=7, max_iterations=1),
+              Ros2Robot(site_router.endpoint, "arm1", ros2.KeyStyle(style, domain=7), scene, task,
+                        identity=site / "robots" / "arm1") as bot):
+            wait_for(lambda: any(s["final"] for s in bot.statuses()), 200, "the ROS robot's final status")
+    finally:
+        router_session.close()
+    states = [s["state"] for s in bot.statuses()]
+    assert states[-1] == "INCOMPLETE" and "ERROR" not in states, [s["message"] for s in bot.statuses()]
+    assert len(bot.decoded("picks", ros2.POSE_ARRAY)) == 2 and len(bot.decoded("plan", ros2.STRING)) == 2

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from apps.cli import main
-from proto import access
+from proto import access, ros2
 from proto.session import zenoh_config
 from services.common.zenoh_router import open_router
 from tests.conftest import free_port
@@ -341,6 +341,64 @@ def test_sessions_leave_no_shared_memory_behind(site: Path) -> None:
         router.close()
 
 
+def test_a_robot_enrolled_again_does_not_revive_its_withdrawn_certificate(tmp_path: Path, capsys) -> None:
+    """Zenoh checks no revocation list: each enrolment of an id has a common name of its own, and the rules name
+    only the current one. After `remove r2` and `robot r2`, the old certificate opens a link (the CA signed it)
+    but every message it sends is dropped, while the new one is heard."""
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--robot", "r1", "--robot", "r2"]) == 0
+    old = tmp_path / "old-r2"
+    shutil.copytree(folder / "robots" / "r2", old)
+    capsys.readouterr()
+    assert main(["certs", "--site", str(folder), "remove", "r2"]) == 0
+    said = capsys.readouterr().out
+    serial = access.TlsIdentity(old).certificate().serial_number
+    assert "robot r2: withdrawn; certificate paca-robot-r2 " in said and f"serial {serial:x}" in said, said
+    assert main(["certs", "--site", str(folder), "robot", "r2"]) == 0
+    assert "common name paca-robot-r2#2" in capsys.readouterr().out
+    assert main(["certs", "--site", str(folder), "robot", "r2"]) == 0  # issued again: the #2 folder is now stale
+    assert access.TlsIdentity(folder / "robots" / "r2").common_name() == "paca-robot-r2#3"
+    subjects = {s["id"]: s["cert_common_names"] for s in access.router_config(folder)["access_control"]["subjects"]}
+    assert subjects["robot-r2"] == ["paca-robot-r2#3"] and subjects["robot-r1"] == ["paca-robot-r1"]
+    port = free_port()
+    router = open_router([f"tls/127.0.0.1:{port}"], folder)
+    endpoint = f"tls/127.0.0.1:{port}"
+    bridge, withdrawn, current = (client(endpoint, f) for f in (folder / "bridge", old, folder / "robots" / "r2"))
+    try:
+        inbox, alive, at_old = Inbox(), Inbox(), Inbox()
+        subs = [bridge.declare_subscriber("paca/robots/*/rgbd", inbox),
+                bridge.declare_subscriber("paca/robots/*/task", inbox),
+                bridge.liveliness().declare_subscriber("paca/robots/*/alive", alive),
+                withdrawn.declare_subscriber("paca/robots/r2/status", at_old)]
+        stale_token = withdrawn.liveliness().declare_token("paca/robots/r2/alive")
+        settle()
+        withdrawn.put("paca/robots/r2/rgbd", b"old")
+        withdrawn.put("paca/robots/r2/task", b"old task")
+        current.put("paca/robots/r2/rgbd", b"new")
+        bridge.put("paca/robots/r2/status", b"for the new r2")
+        inbox.wait_for(("paca/robots/r2/rgbd", b"new"))
+        settle()
+        assert inbox.snapshot() == [("paca/robots/r2/rgbd", b"new")]
+        assert alive.snapshot() == [] and at_old.snapshot() == []  # no token, and it hears nothing
+        stale_token.undeclare()
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        for s in (bridge, withdrawn, current, router):
+            s.close()
+
+
+def test_ids_that_would_reach_outside_the_site_are_refused_and_nothing_is_touched(site: Path, capsys) -> None:
+    before = sorted(p.relative_to(site).as_posix() for p in site.rglob("*"))
+    for command in (["remove", ".."], ["remove", "."], ["remove", "r1", ".."], ["robot", ".."], ["robot", "a b"],
+                    ["robot", "r3", "x\ny"], ["robot", "--", "-rf"]):
+        assert main(["certs", "--site", str(site), *command]) == 2, command
+        out = capsys.readouterr().out
+        assert "robot_id: must be 1 to 64 of A-Z a-z 0-9 . _ -" in out, (command, out)
+    assert sorted(p.relative_to(site).as_posix() for p in site.rglob("*")) == before  # ca.key included
+    assert access.robots(site) == ["r1", "r2"]
+
+
 def test_private_keys_are_the_owners_alone_from_their_first_byte(tmp_path: Path, monkeypatch) -> None:
     """Each secret is written into a file created 0600 (O_EXCL) and renamed over its path, so no other user can
     read it at any moment, whatever the umask and whatever mode a file it replaces had."""
@@ -376,3 +434,72 @@ def test_private_keys_are_the_owners_alone_from_their_first_byte(tmp_path: Path,
     keys = [folder / "ca.key", *folder.rglob("key.pem"), *pw.rglob("login.json"), pw / "router" / "credentials.txt"]
     assert {p.stat().st_mode & 0o777 for p in keys} == {0o600}
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+@pytest.mark.parametrize("style", ["ros2dds", "rmw_zenoh"])
+def test_a_ros2_robot_says_and_hears_exactly_the_topics_the_bridge_reads_and_writes(tmp_path: Path, style: str,
+                                                                                   capsys) -> None:
+    """`paca certs robot arm1 --ros2`: arm1 may put its colour, depth, CameraInfo and task topics under its
+    namespace and hear the bridge's picks, places, markers, plan and status there; nothing of another
+    namespace, no PACA key, and no other robot may speak for it."""
+    from services.robot_bridge.ros2 import OUTPUTS
+    from services.robot_bridge.settings import BridgeSettings
+
+    folder = tmp_path / "site"
+    assert main(["certs", "--site", str(folder), "init", "--robot", "r1"]) == 0
+    assert main(["certs", "--site", str(folder), "robot", "arm1", "--ros2", "--namespace", "/lab/arm1", "--keys",
+                 style]) == 0
+    assert main(["certs", "--site", str(folder), "robot", "arm2", "--ros2", "--keys",
+                 "rmw_zenoh" if style == "ros2dds" else "ros2dds"]) == 2  # one key style per bridge
+    assert "one style for all" in capsys.readouterr().out
+    keys = ros2.KeyStyle(style)
+    settings = BridgeSettings(ros2_robots="arm1=/lab/arm1", ros2_keys=style)
+    color = keys.key("lab/arm1", settings.ros2_color_topic, ros2.IMAGE)  # with the type hash a robot puts
+    task = keys.key("lab/arm1", settings.ros2_task_topic, ros2.STRING)
+    picks = keys.key("lab/arm1", "/paca/picks", OUTPUTS["picks"])
+    other = keys.key("lab/arm2", settings.ros2_color_topic, ros2.IMAGE)
+    port = free_port()
+    router = open_router([f"tls/127.0.0.1:{port}"], folder)
+    endpoint = f"tls/127.0.0.1:{port}"
+    bridge, arm1, r1 = (client(endpoint, folder / p) for p in ("bridge", "robots/arm1", "robots/r1"))
+    try:
+        at_bridge, at_arm1 = Inbox(), Inbox()
+        subs = [bridge.declare_subscriber(keys.key("lab/arm1", settings.ros2_color_topic, ros2.IMAGE,
+                                                   subscribe=True), at_bridge),
+                bridge.declare_subscriber(keys.key("lab/arm1", settings.ros2_task_topic, ros2.STRING,
+                                                   subscribe=True), at_bridge),
+                bridge.declare_subscriber(other, at_bridge),
+                bridge.declare_subscriber("paca/robots/*/rgbd", at_bridge),
+                arm1.declare_subscriber(keys.key("lab/arm1", "/paca/picks", OUTPUTS["picks"], subscribe=True),
+                                        at_arm1),
+                arm1.declare_subscriber(keys.key("lab/arm1", "/paca/*", ros2.STRING) if style == "ros2dds"
+                                        else "**", at_arm1)]
+        settle()
+        r1.put(color, b"r1 speaking for arm1")
+        arm1.put(other, b"arm1 speaking for arm2")
+        arm1.put("paca/robots/arm1/rgbd", b"a PACA key")
+        bridge.put(keys.key("lab/arm2", "/paca/picks", OUTPUTS["picks"]), b"arm2's picks")
+        arm1.put(color, b"colour")
+        arm1.put(task, b"task")
+        bridge.put(picks, b"picks")
+        at_bridge.wait_for((color, b"colour"))
+        at_bridge.wait_for((task, b"task"))
+        at_arm1.wait_for((picks, b"picks"))
+        settle()
+        assert sorted(at_bridge.snapshot()) == sorted([(color, b"colour"), (task, b"task")])
+        assert {p for _, p in at_arm1.snapshot()} <= {b"picks", b"colour", b"task", b"arm1 speaking for arm2",
+                                                       b"a PACA key"}  # its own puts, delivered locally
+        assert b"arm2's picks" not in {p for _, p in at_arm1.snapshot()}
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        for s in (bridge, arm1, r1, router):
+            s.close()
+    rules = {r["id"]: r for r in access.router_config(folder)["access_control"]["rules"]}
+    assert rules["arm1-in"]["key_exprs"] == [keys.key("lab/arm1", t, ty, subscribe=True) for t, ty in (
+        (settings.ros2_color_topic, ros2.IMAGE), (settings.ros2_depth_topic, ros2.IMAGE),
+        (settings.ros2_info_topic, ros2.CAMERA_INFO), (settings.ros2_task_topic, ros2.STRING))]
+    assert rules["arm1-out"]["key_exprs"] == [keys.key("lab/arm1", f"/paca/{n}", ty, subscribe=True)
+                                              for n, ty in OUTPUTS.items()]
+    assert "arm1-in-alive" not in rules and not any("paca/robots/arm1" in k for r in rules.values()
+                                                    if r["id"].startswith("arm1") for k in r["key_exprs"])

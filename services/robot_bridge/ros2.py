@@ -43,6 +43,26 @@ class Ros2Robot:
     publish_sequence: dict[str, int] = field(default_factory=dict)
 
 
+def input_topics(settings: BridgeSettings) -> dict[str, tuple[str, str]]:
+    """The topics the bridge reads of every ROS 2 robot: input name -> (topic, type); empty topics are off."""
+    color = settings.ros2_color_topic
+    color_type = ros2.COMPRESSED if color.rstrip("/").endswith("/compressed") else ros2.IMAGE
+    return {"color": (color, color_type), "depth": (settings.ros2_depth_topic, ros2.IMAGE),
+            "info": (settings.ros2_info_topic, ros2.CAMERA_INFO), "task": (settings.ros2_task_topic, ros2.STRING)}
+
+
+def topic_keys(settings: BridgeSettings, namespace: str) -> dict[str, list[str]]:
+    """One ROS 2 robot's keys the bridge reads (`in`) and writes (`out`), in the settings' key style, rmw_zenoh's
+    type hash a wildcard (the robot's side hashes its own definitions): what a site router must let through
+    for it (`paca certs robot ID --ros2`), and nothing more."""
+    style = ros2.KeyStyle(settings.ros2_keys, settings.ros2_domain, settings.ros2_distro)
+    ins = [style.key(namespace, topic, typename, subscribe=True)
+           for topic, typename in input_topics(settings).values() if topic]
+    outs = [style.key(namespace, f"{settings.ros2_output_prefix}/{name}", typename, subscribe=True)
+            for name, typename in OUTPUTS.items()]
+    return {"in": ins, "out": outs}
+
+
 class Ros2Robots:
     def __init__(self, settings: BridgeSettings, bridge: Bridge) -> None:
         self.settings = settings
@@ -50,11 +70,8 @@ class Ros2Robots:
         self.style = ros2.KeyStyle(settings.ros2_keys, settings.ros2_domain, settings.ros2_distro)
         self.distro = settings.ros2_distro
         self.robots = {rid: Ros2Robot(rid, ns) for rid, ns in settings.ros2_robot_namespaces().items()}
-        color = settings.ros2_color_topic
-        self.color_type = ros2.COMPRESSED if color.rstrip("/").endswith("/compressed") else ros2.IMAGE
-        self.topics = {"color": (color, self.color_type), "depth": (settings.ros2_depth_topic, ros2.IMAGE),
-                       "info": (settings.ros2_info_topic, ros2.CAMERA_INFO), "task": (settings.ros2_task_topic,
-                                                                                    ros2.STRING)}
+        self.topics = input_topics(settings)
+        self.color_type = self.topics["color"][1]
         self.gid = os.urandom(16)  # rmw_zenoh's publisher id for the bridge
 
     def subscriptions(self) -> list[tuple[str, str, str]]:
