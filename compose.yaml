@@ -162,15 +162,21 @@ services:
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
       PACA_GOAL_ATTEMPTS:
-      # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder, the
-      # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port.
+      # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder; the
+      # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port, and then its certificate and key
+      # (mounted): its token is the site's PACA_API_KEY unless PACA_FOXGLOVE_TOKEN is set.
       PACA_ROBOTS:
       PACA_ROS2_ROBOTS:
       PACA_ROS2_KEYS:
       PACA_ROS2_DOMAIN:
       PACA_RECORD_DIR:
+      PACA_RECORD_MAX_BYTES:
       PACA_FOXGLOVE_PORT:
       PACA_FOXGLOVE_HOST:
+      PACA_FOXGLOVE_TOKEN:
+      PACA_FOXGLOVE_ORIGINS:
+      PACA_FOXGLOVE_CERTIFICATE:
+      PACA_FOXGLOVE_PRIVATE_KEY:
     volumes:
       - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/bridge:/zenoh/bridge:ro
     expose:

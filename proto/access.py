@@ -250,6 +250,19 @@ def _pem_cert(cert) -> bytes:
     return cert.public_bytes(serialization.Encoding.PEM)
 
 
+def self_signed(common_name: str, hosts: Iterable[str], days: int = 30) -> tuple[bytes, bytes]:
+    """A throwaway certificate and its PKCS#8 key (PEM) for `hosts`, signed by itself: for a link whose two ends
+    are one process, which trusts exactly this certificate (the live view's inner server)."""
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    key = _key()
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
+    cert = _certificate(common_name, key, name, key, days, ca=False, extra=[
+        x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), x509.SubjectAlternativeName(_sans(hosts))])
+    return _pem_cert(cert), _pem_key(key)
+
+
 def make_ca(site: Path, name: str = "PACA site CA", days: int = 3650) -> None:
     """The site's authority: `ca.pem` and `ca.key` in `site` (refuses to replace an existing one)."""
     site.mkdir(parents=True, exist_ok=True)

@@ -28,6 +28,7 @@ from tests.test_bridge import PROMPT, SIZE, bridge, listener, orchestrator, rout
 
 pytestmark = pytest.mark.timeout(300)
 WORDS = [w.strip() for w in PROMPT.split(",")]
+TOKEN = "live-view-token"
 
 
 def run_task(orchestrator, router, robot_id: str, **settings):  # noqa: F811
@@ -109,14 +110,14 @@ def test_a_recording_without_the_robot_asked_for_is_refused(tmp_path, capsys):
     assert code == 2 and "paca replay:" in capsys.readouterr().out
 
 
-def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orchestrator, router):  # noqa: F811
+def test_the_live_view_serves_its_token_and_drops_a_robot_that_left(orchestrator, router):  # noqa: F811
     from websockets.sync.client import connect
 
     port = free_port()
-    with bridge(orchestrator, router, max_iterations=3, foxglove_port=port):
+    with bridge(orchestrator, router, max_iterations=3, foxglove_port=port, foxglove_token=TOKEN):
         sim = SimRobot("live1", connect=router.endpoint, prompt=PROMPT, seed=6, rate_hz=4.0, size=SIZE).start()
         try:
-            with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None,
+            with connect(f"ws://127.0.0.1:{port}/?token={TOKEN}", subprotocols=["foxglove.sdk.v1"], max_size=None,
                          open_timeout=10) as ws:
                 channels, got = {}, None
                 deadline = time.monotonic() + 150
@@ -133,6 +134,13 @@ def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orche
                     elif message[0] == 0x01 and got is None:
                         sub, _ = struct.unpack_from("<IQ", message, 1)
                         got = (channels[sub], message[13:])
+                sim.stop()  # its token goes: after the grace, so do its channels
+                gone: set[int] = set()
+                deadline = time.monotonic() + 30
+                while gone != set(channels) and time.monotonic() < deadline:
+                    message = ws.recv(timeout=deadline - time.monotonic())
+                    if isinstance(message, str) and (op := json.loads(message))["op"] == "unadvertise":
+                        gone |= set(op["channelIds"]) & set(channels)
         finally:
             sim.stop()
     assert got is not None, f"no message on {sorted(c['topic'] for c in channels.values())}"
@@ -143,6 +151,72 @@ def test_the_live_view_serves_the_bridges_channels_on_a_foxglove_websocket(orche
         assert "task" in Log.FromString(payload).message
     else:
         assert channel["schemaName"].startswith(("foxglove.", "paca.v1.")) and payload
+    assert gone == set(channels), sorted(topics[c]["topic"] for c in set(channels) - gone)  # every one unadvertised
+
+
+def test_the_live_view_needs_its_token_an_allowed_origin_and_with_certificates_tls(tmp_path):
+    """Its gate, on a real socket: 401 without the token, 403 from an Origin it does not know, and behind it
+    an inner server that neither a plain client nor one without this process's certificate can reach; with
+    a certificate and key given, wss:// only."""
+    import ssl
+
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    from proto import foxglove
+    from proto.access import self_signed
+    from services.robot_bridge.live import LiveView
+
+    def status(url: str, **kwargs) -> int:
+        try:
+            with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5, **kwargs) as ws:
+                return 101 if json.loads(ws.recv(timeout=5))["op"] == "serverInfo" else 0
+        except InvalidStatus as exc:
+            return exc.response.status_code
+
+    live = LiveView("127.0.0.1", 0, token=TOKEN, origins=("https://app.foxglove.dev",))
+    try:
+        live.log(foxglove.task_records("r1", convert.make_task(PROMPT, task_id="t1"), time.time_ns())[0])
+        url = f"ws://127.0.0.1:{live.port}"
+        assert status(url) == 401 and status(url + "/?token=wrong") == 401
+        assert status(url, additional_headers={"Authorization": "Bearer wrong"}) == 401
+        assert status(url + f"/?token={TOKEN}") == 101
+        assert status(url, additional_headers={"Authorization": f"Bearer {TOKEN}"}) == 101
+        assert status(url + f"/?token={TOKEN}", origin="http://evil.example") == 403  # a page in a browser
+        assert status(url + f"/?token={TOKEN}", origin="https://app.foxglove.dev") == 101
+        inner = live.inner_url
+        for kwargs in ({}, {"ssl": ssl.create_default_context()}):  # in the clear, or without its certificate
+            with pytest.raises(Exception):  # noqa: B017 (the handshake fails, however the library says so)
+                status(inner.replace("wss://", "ws://") if not kwargs else inner, **kwargs)
+        assert live.forget("/r1/") == 1 and live.channels == {}
+    finally:
+        live.close()
+
+    cert, key = self_signed("live.lab.example", ["127.0.0.1"])
+    (tmp_path / "cert.pem").write_bytes(cert)
+    (tmp_path / "key.pem").write_bytes(key)
+    secure = LiveView("127.0.0.1", 0, token=TOKEN, certificate=tmp_path / "cert.pem", private_key=tmp_path / "key.pem")
+    try:
+        trusted = ssl.create_default_context(cadata=cert.decode())
+        assert status(f"wss://127.0.0.1:{secure.port}/?token={TOKEN}", ssl=trusted) == 101
+        with pytest.raises(Exception):  # noqa: B017 (plain WebSocket against a TLS port)
+            status(f"ws://127.0.0.1:{secure.port}/?token={TOKEN}")
+    finally:
+        secure.close()
+
+
+def test_live_view_tls_settings_are_checked_at_start(tmp_path):
+    from pydantic import ValidationError
+
+    from services.robot_bridge.settings import BridgeSettings
+
+    (tmp_path / "cert.pem").write_text("x")
+    with pytest.raises(ValidationError, match="go together"):
+        BridgeSettings(foxglove_certificate=tmp_path / "cert.pem")
+    with pytest.raises(ValidationError, match="does not exist"):
+        BridgeSettings(foxglove_certificate=tmp_path / "cert.pem", foxglove_private_key=tmp_path / "none.pem")
+    assert BridgeSettings(foxglove_origins="https://a.example/, app://x").foxglove_origin_list() == (
+        "https://a.example", "app://x")
 
 
 def record_tasks(recorder: Recorder, robot_id: str, n: int, frames: int = 2, prefix: str = "t") -> list[Path]:

@@ -17,7 +17,8 @@ from fastapi import FastAPI
 from services.common.app import Metrics, install
 from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.link import ZenohLink
-from services.robot_bridge.record import LiveView, Recorder
+from services.robot_bridge.live import LiveView
+from services.robot_bridge.record import Recorder
 from services.robot_bridge.settings import BridgeSettings
 
 
@@ -31,8 +32,9 @@ def create_app(settings: BridgeSettings | None = None) -> FastAPI:
         async with httpx.AsyncClient(limits=limits) as http:
             bridge = Bridge(settings, http, metrics)
             if settings.record_dir is not None or settings.foxglove_port is not None:
-                live = None if settings.foxglove_port is None else LiveView(settings.foxglove_host,
-                                                                            settings.foxglove_port)
+                live = None if settings.foxglove_port is None else LiveView(
+                    settings.foxglove_host, settings.foxglove_port, settings.foxglove_token or settings.api_key,
+                    settings.foxglove_origin_list(), settings.foxglove_certificate, settings.foxglove_private_key)
                 bridge.recorder = Recorder(settings.record_dir, live, settings.record_max_bytes)
             link = ZenohLink(settings, bridge)
             app.state.bridge, app.state.link = bridge, link

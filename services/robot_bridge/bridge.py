@@ -249,6 +249,8 @@ class Bridge:
         self._cancel(robot, "robot left: its liveliness token is gone")
         del self.robots[robot_id]
         self.metrics.forget(robot_id)
+        if self.recorder is not None:
+            self.recorder.robot_left(robot_id)
         self.metrics.robots.set(sum(1 for r in self.robots.values() if r.present))
 
     def _label(self, robot_id: str) -> str:

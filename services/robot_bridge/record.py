@@ -21,13 +21,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from mcap_protobuf.schema import build_file_descriptor_set
 from mcap_protobuf.writer import Writer
 
 from paca.errors import InputError
 from proto import convert, foxglove
 from proto import paca_pb2 as pb
 from proto.http import RearrangeResponse
+from services.robot_bridge.live import LiveView
 
 log = logging.getLogger("paca.robot_bridge.record")
 QUEUE = 256  # events waiting for the worker; more are dropped
@@ -48,32 +48,6 @@ def task_file(directory: Path, robot_id: str, task_id: str) -> Path:
         n += 1
         path = folder / f"{stem}-{n}.mcap"
     return path
-
-
-class LiveView:
-    """A Foxglove WebSocket server (foxglove-sdk) with a channel per topic, made when its first message comes."""
-
-    def __init__(self, host: str, port: int) -> None:
-        import foxglove as fg  # the SDK starts a runtime on import: only when the live view is asked for
-
-        self._fg = fg
-        self.context = fg.Context()
-        self.server = fg.start_server(name="PACA robot bridge", host=host, port=port, context=self.context)
-        self.port = self.server.port
-        self.channels: dict[str, object] = {}
-
-    def log(self, record: foxglove.Record) -> None:
-        channel = self.channels.get(record.topic)
-        if channel is None:
-            descriptor = record.message.DESCRIPTOR
-            schema = self._fg.Schema(name=descriptor.full_name, encoding="protobuf",
-                                     data=build_file_descriptor_set(type(record.message)).SerializeToString())
-            channel = self.channels[record.topic] = self._fg.Channel(record.topic, message_encoding="protobuf",
-                                                                     schema=schema, context=self.context)
-        channel.log(record.message.SerializeToString(), log_time=record.time_ns)
-
-    def close(self) -> None:
-        self.server.stop()
 
 
 class Recorder:
@@ -109,6 +83,11 @@ class Recorder:
 
     def task_ended(self, robot_id: str, task: pb.Task) -> None:
         self._put(self._close, robot_id, task.task_id)
+
+    def robot_left(self, robot_id: str) -> None:
+        """The robot is gone: its live channels go too (the viewer's list would otherwise grow with every id)."""
+        if self.live is not None:
+            self._put(self.live.forget, foxglove.topic(robot_id, ""))
 
     def close(self, timeout: float = 30.0) -> None:
         """Write what is queued, close every file and the server."""
@@ -191,6 +170,8 @@ class Recorder:
                 self.live.log(record)
 
     def _close(self, robot_id: str, task_id: str) -> None:
+        if self.live is not None:  # a task's words: the next task's are others
+            self.live.forget(foxglove.topic(robot_id, "attention/"))
         entry = self._writers.pop((robot_id, task_id), None)
         if entry is not None:
             self._finish(*entry)

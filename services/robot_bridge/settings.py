@@ -64,7 +64,14 @@ class BridgeSettings(ServiceSettings):
                                          "written fill it, recording stops with a log line")
     foxglove_port: int | None = Field(None, ge=0, le=65535, description="serve the same channels live on a Foxglove "
                                       "WebSocket server on this port (0: any free port)")
-    foxglove_host: str = Field("127.0.0.1", description="the live view's address (0.0.0.0 for other machines)")
+    foxglove_host: str = Field("127.0.0.1", description="the live view's address; another (0.0.0.0) opens every "
+                               "robot's frames, goals and prompts to whoever holds its token: with TLS only")
+    foxglove_token: str | None = Field(None, description="what a viewer must give (?token= or Authorization: "
+                                       "Bearer); default the site's PACA_API_KEY, else one made at start and logged")
+    foxglove_origins: str = Field("https://app.foxglove.dev", description="comma-separated Origins a browser "
+                                  "viewer may come from; a viewer without one needs the token all the same")
+    foxglove_certificate: Path | None = Field(None, description="PEM certificate (chain) of the live view: wss://")
+    foxglove_private_key: Path | None = Field(None, description="its PEM private key")
     # ROS 2 robots (docs/robots.md, "ROS 2 robots"): served by configuration alone, no PACA code on the robot.
     ros2_robots: str = Field("", description="comma-separated ROS 2 robots, each `id` (its topics under namespace "
                              "`id`) or `id=namespace` (`id=` for topics without a namespace)")
@@ -92,6 +99,20 @@ class BridgeSettings(ServiceSettings):
         if self.zenoh_identity is not None:
             check_identity(self.zenoh_identity, self.connect_endpoints() + self.listen_endpoints())
         return self
+
+    @model_validator(mode="after")
+    def _live_view_tls(self) -> BridgeSettings:
+        """Both halves of the live view's TLS, readable, or neither: refused at start, not at the first viewer."""
+        given = [p for p in (self.foxglove_certificate, self.foxglove_private_key) if p is not None]
+        if len(given) == 1:
+            raise ValueError("PACA_FOXGLOVE_CERTIFICATE and PACA_FOXGLOVE_PRIVATE_KEY go together")
+        for path in given:
+            if not path.is_file():
+                raise ValueError(f"live view TLS file {path} does not exist")
+        return self
+
+    def foxglove_origin_list(self) -> tuple[str, ...]:
+        return tuple(o.strip().rstrip("/") for o in self.foxglove_origins.split(",") if o.strip())
 
     @model_validator(mode="after")
     def _robots_valid(self) -> BridgeSettings:
