@@ -192,3 +192,26 @@ def test_a_decompression_bomb_skips_the_frame_and_the_task_goes_on(orchestrator,
     assert "waiting for the next frame" in refusal.message and "bridge error" not in " ".join(s.message for s in mine)
     assert mine[-1].state == pb.STATE_INCOMPLETE and mine[-1].task_id == "b1", [s.message for s in mine]
     assert [m.frame_sequence for k, m in seen if k == convert.robot_key("bomber", "plan")] == [2]
+
+
+def test_a_frame_left_unread_is_never_parsed_nor_answered():
+    """The link does not copy a frame of a robot the bridge does not track; if the robot's token came while the
+    frame travelled, the bridge counts it stale and says nothing (no `malformed` error for bytes never read)."""
+    import asyncio
+
+    from services.common.app import Metrics
+    from services.robot_bridge.bridge import UNREAD, Bridge
+    from services.robot_bridge.settings import BridgeSettings
+
+    sent: list[tuple[str, bytes]] = []
+
+    async def scenario() -> tuple[float, bool]:
+        b = Bridge(BridgeSettings(error_interval_s=0), http=None, metrics=Metrics("robot_bridge"),
+                   publish=lambda key, data: sent.append((key, data)))
+        b.on_alive("late", True)
+        b.on_frame("late", UNREAD)
+        stale = b.metrics.stale.labels("late")._value.get()
+        return stale, b.robots["late"].frame is None
+
+    assert asyncio.run(scenario()) == (1.0, True)
+    assert sent == []

@@ -39,6 +39,7 @@ Publish = Callable[[str, bytes], None]
 
 OTHER_ROBOTS = "_other"  # the robot label once max_robots ids have series of their own
 INVALID_ID = "_invalid"  # the robot label of messages whose key's id breaks the id rule (convert.check_robot_id)
+UNREAD = bytearray()  # a frame a transport did not copy (its robot was not tracked): never parsed, never answered
 
 
 class BridgeMetrics:
@@ -256,12 +257,15 @@ class Bridge:
     def _label(self, robot_id: str) -> str:
         return self.metrics.robot(robot_id, self.robots)
 
-    def on_frame(self, robot_id: str, payload: bytes) -> None:
+    def on_frame(self, robot_id: str, payload: bytes | bytearray) -> None:
         if not self._valid(robot_id, "rgbd"):
             return
         self.metrics.frames.labels(self._label(robot_id)).inc()
         robot = self._known(robot_id, "rgbd")  # first: a frame of an id without a token is never parsed
         if robot is None:
+            return
+        if payload is UNREAD:  # its token came while it travelled: the next frame is read
+            self.metrics.stale.labels(self._label(robot_id)).inc()
             return
         try:
             frame = convert.parse_frame(payload)

@@ -19,7 +19,7 @@ import zenoh
 
 from proto import convert, ros2
 from proto.session import zenoh_config
-from services.robot_bridge.bridge import Bridge
+from services.robot_bridge.bridge import UNREAD, Bridge
 from services.robot_bridge.ros2 import Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
 
@@ -162,7 +162,7 @@ class ZenohLink:
             # copy of 60 MB alone is tens of milliseconds. Read from zenoh's thread, the table may be a moment
             # behind the loop: a robot whose token has just come loses at most that frame.
             tracked = ros2_robot is not None or channel != "rgbd" or robot_id in self.bridge.robots
-            payload = sample.payload.to_bytes() if tracked else b""
+            payload = sample.payload.to_bytes() if tracked else UNREAD
             with self._lock:
                 replaced = (robot_id, channel) in self._latest
                 self._latest[(robot_id, channel)] = payload
