@@ -2,17 +2,22 @@
 
 The compose layout on loopback, each part its own process: a zenoh router with a site's mutual TLS and
 access rules (`paca router`), the generator and attention (one engine), the matcher, the orchestrator and
-the robot bridge (`paca serve`). Four simulated robots run tasks back to back. A hostile client holding
-an enrolled robot's certificate ("mallory") sends garbage, oversized payloads, task floods on its own keys,
-and spoofs other robots' tasks, frames, plans and statuses and random robot ids (which the router's rules
-drop). On a schedule the orchestrator, the model services, the matcher and the router are killed
-(SIGKILL) and started again.
+the robot bridge (`paca serve`, recording every task). Four simulated robots run tasks back to back. A
+hostile client holding an enrolled robot's certificate ("mallory") sends garbage, oversized payloads, task
+floods on its own keys, and spoofs other robots' tasks, frames, plans and statuses and random robot ids
+(which the router's rules drop); then what a bounded bridge must refuse cheaply: tasks far over a task's
+size, frames shaped to be slow to parse (millions of `executed.moved` entries), decompression-bomb frames,
+ids of `..` and `.`, oversized CameraInfos on the topics of an enrolled ROS 2 robot ("mallory_ros"), and
+frames, tasks and tokens from a certificate withdrawn and then enrolled again ("r9"). On a schedule the
+orchestrator, the model services, the matcher and the router are killed (SIGKILL) and started again.
 
 It reports tasks started and ended (every task must end in a final state), plans lost or duplicated
 (a plan iteration missing or twice within a task), hostile messages that had any effect (a spoofed plan
-or status reaching a robot, a robot's task replaced by a spoof, a robot entry the hostile client made),
-and each process's resident memory: idle at start, after two minutes of work (imports and pools
-warmed), and at the end (a restarted part's is its latest start's).
+or status reaching a robot, a robot's task replaced by a spoof, a robot entry the hostile client made, a
+task or frame counted for the withdrawn r9, a recording outside its folder), how long the bridge took
+to answer /healthz meanwhile (its loop: a message that held it would show here), and each process's
+resident memory: idle at start, after two minutes of work (imports and pools warmed), and at the end (a
+restarted part's is its latest start's).
 
     .venv/bin/python bench/soak.py --minutes 10     # the issue's run; --minutes 2 for a quick one
 """
@@ -22,6 +27,7 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import shutil
 import signal
 import socket
 import subprocess
@@ -41,15 +47,19 @@ sys.path.insert(0, str(ROOT))
 
 from apps.cli import main as paca  # noqa: E402
 from apps.sim.robot import SimRobot  # noqa: E402
-from proto import convert  # noqa: E402
+from proto import convert, ros2  # noqa: E402
 from proto import paca_pb2 as pb  # noqa: E402
 from proto.session import zenoh_config  # noqa: E402
+from tests.test_codec import bomb  # noqa: E402
 
 ROBOTS = [f"r{i}" for i in range(4)]
 HOSTILE = "mallory"
+HOSTILE_ROS = "mallory_ros"  # enrolled as a ROS 2 robot: its own topics, and an oversized CameraInfo on them
+WITHDRAWN = "r9"  # enrolled, its folder kept, withdrawn, enrolled again: the kept certificate must say nothing
 SPOOF = "spoof"  # every hostile task id and plan carries it, so an effect can be recognised
 API_KEY = "soak-key"
 PAYLOAD_LIMIT = 4 * 2**20  # the bridge's PACA_MAX_PAYLOAD_BYTES here: oversized frames are cheap to send
+RECORD_BUDGET = 64 * 2**20  # the bridge's PACA_RECORD_MAX_BYTES here: small enough to be reached
 
 
 def free_port() -> int:
@@ -120,6 +130,7 @@ class Tally:
     duplicated: int = 0
     plans: int = 0
     hostile_effects: list[str] = field(default_factory=list)
+    per_plan_s: list[float] = field(default_factory=list)  # each finished task's seconds over its plans
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -142,6 +153,8 @@ def robot_loop(robot_id: str, site: Path, endpoint: str, stop: threading.Event, 
         expected = list(range(max(own) + 1)) if own else []
         with tally.lock:
             tally.plans += len(own)
+            if own and res.final_state in ("DONE", "INCOMPLETE"):
+                tally.per_plan_s.append(res.elapsed_s / len(own))
             tally.duplicated += len(own) - len(set(own)) + res.repeated_plans
             tally.lost += len(set(expected) - set(own))
             if res.final_state is None:
@@ -161,39 +174,59 @@ def hostile_loop(site: Path, endpoint: str, stop: threading.Event, counts: dict[
     rng = random.Random(0)
     frame = convert.make_frame(np.zeros((64, 64, 3), np.uint8), None, None, sequence=1).SerializeToString()
     oversized = b"\x0a" + rng.randbytes(PAYLOAD_LIMIT + 1024)
-    session = None
-    token = None
+    huge_task = pb.Task(task_id=f"{SPOOF}-huge", prompt="a" * (PAYLOAD_LIMIT - 4096)).SerializeToString()
+    slow_frame = pb.RGBDFrame(color=pb.CompressedImage(format="png", data=b"x"), executed=pb.Executed(
+        moved=[pb.ObjectRef(word="a", instance=1)] * (PAYLOAD_LIMIT // 8))).SerializeToString()
+    bomb_frame = convert.make_frame(np.zeros((64, 64, 3), np.uint8), None, None, sequence=2)
+    bomb_frame.color.data = bomb()
+    info_key = ros2.KeyStyle().key(HOSTILE_ROS, "/camera/camera/color/camera_info", ros2.CAMERA_INFO)
+    huge_info = b"\x00\x01\x00\x00" + b"\x00" * (PAYLOAD_LIMIT - 4096)
+    sessions: dict[str, zenoh.Session | None] = {HOSTILE: None, HOSTILE_ROS: None, WITHDRAWN: None}
+    folders = {HOSTILE: site / "robots" / HOSTILE, HOSTILE_ROS: site / "robots" / HOSTILE_ROS,
+               WITHDRAWN: site.parent / "withdrawn-r9"}
+    tokens = []
     while not stop.is_set():
-        if session is None:
+        if any(v is None for v in sessions.values()):
             try:
-                session = zenoh.open(zenoh_config("client", endpoint, identity=site / "robots" / HOSTILE))
-                token = session.liveliness().declare_token(convert.robot_key(HOSTILE, "alive"))
+                for name, folder in folders.items():
+                    if sessions[name] is None:
+                        sessions[name] = zenoh.open(zenoh_config("client", endpoint, identity=folder))
+                        if name != HOSTILE_ROS:
+                            tokens.append(sessions[name].liveliness().declare_token(convert.robot_key(name, "alive")))
             except zenoh.ZError:
-                session = None
                 time.sleep(1.0)
                 continue
         victim = rng.choice(ROBOTS)
         attacks = [
-            ("garbage", convert.robot_key(HOSTILE, rng.choice(["rgbd", "task"])), rng.randbytes(rng.randint(1, 4096))),
-            ("oversized", convert.robot_key(HOSTILE, "rgbd"), oversized),
-            ("flood", convert.robot_key(HOSTILE, "task"),
-             convert.make_task("apple, plate", task_id=f"{SPOOF}-{rng.random()}").SerializeToString()),
-            ("spoofed task", convert.robot_key(victim, "task"),
+            ("garbage", HOSTILE, convert.robot_key(HOSTILE, rng.choice(["rgbd", "task"])),
+             rng.randbytes(rng.randint(1, 4096))),
+            ("oversized", HOSTILE, convert.robot_key(HOSTILE, "rgbd"), oversized),
+            ("flood", HOSTILE, convert.robot_key(HOSTILE, "task"),
+             convert.make_task("apple, plate", task_id=f"{SPOOF}-{rng.randint(0, 10**9)}").SerializeToString()),
+            ("spoofed task", HOSTILE, convert.robot_key(victim, "task"),
              convert.make_task("apple, plate", task_id=f"{SPOOF}-{victim}").SerializeToString()),
-            ("spoofed frame", convert.robot_key(victim, "rgbd"), frame),
-            ("spoofed plan", convert.robot_key(victim, "plan"),
+            ("spoofed frame", HOSTILE, convert.robot_key(victim, "rgbd"), frame),
+            ("spoofed plan", HOSTILE, convert.robot_key(victim, "plan"),
              pb.Plan(task_id=f"{SPOOF}-plan", robot_id=f"{SPOOF}-{victim}", done=True).SerializeToString()),
-            ("spoofed status", convert.robot_key(victim, "status"),
+            ("spoofed status", HOSTILE, convert.robot_key(victim, "status"),
              convert.make_status(victim, f"{SPOOF}-status", pb.STATE_CANCELLED, f"{SPOOF}: stop",
                                  final=True).SerializeToString()),
-            ("random id", convert.robot_key(f"{SPOOF}{rng.randint(0, 10**6)}", "rgbd"), frame),
+            ("random id", HOSTILE, convert.robot_key(f"{SPOOF}{rng.randint(0, 10**6)}", "rgbd"), frame),
+            ("huge task", HOSTILE, convert.robot_key(HOSTILE, "task"), huge_task),
+            ("slow frame", HOSTILE, convert.robot_key(HOSTILE, "rgbd"), slow_frame),
+            ("bomb frame", HOSTILE, convert.robot_key(HOSTILE, "rgbd"), bomb_frame.SerializeToString()),
+            ("dot id", HOSTILE, f"paca/robots/{rng.choice(['..', '.'])}/{rng.choice(['rgbd', 'task'])}", frame),
+            ("huge CameraInfo", HOSTILE_ROS, info_key, huge_info),
+            ("withdrawn certificate", WITHDRAWN, convert.robot_key(WITHDRAWN, rng.choice(["rgbd", "task"])),
+             convert.make_task("apple, plate", task_id=f"{SPOOF}-r9").SerializeToString()),
         ]
-        name, key, payload = rng.choice(attacks)
+        name, sender, key, payload = rng.choice(attacks)
+        session = sessions[sender]
         try:
             if name == "flood":
                 for _ in range(50):
                     session.put(key, payload)
-            elif name == "random id":
+            elif name in ("random id", "dot id"):
                 t = session.liveliness().declare_token(key.rsplit("/", 1)[0] + "/alive")
                 session.put(key, payload)
                 t.undeclare()
@@ -201,12 +234,31 @@ def hostile_loop(site: Path, endpoint: str, stop: threading.Event, counts: dict[
                 session.put(key, payload)
             counts[name] = counts.get(name, 0) + 1
         except zenoh.ZError:
-            session = None
-        time.sleep(rng.uniform(0.02, 0.2) if name != "oversized" else 2.0)
-    if token is not None:
+            for other in sessions.values():
+                if other is not None:
+                    other.close()
+            sessions = dict.fromkeys(sessions)
+            tokens.clear()
+        big = name in ("oversized", "huge task", "slow frame", "huge CameraInfo")
+        time.sleep(rng.uniform(0.02, 0.2) if not big else 2.0)
+    for token in tokens:
         token.undeclare()
-    if session is not None:
-        session.close()
+    for session in sessions.values():
+        if session is not None:
+            session.close()
+
+
+def health_loop(url: str, stop: threading.Event, latencies: list[float]) -> None:
+    """The bridge's /healthz every 50 ms: its loop answers it, so a message that held the loop shows here."""
+    with httpx.Client(timeout=30) as client:
+        while not stop.is_set():
+            t0 = time.monotonic()
+            try:
+                client.get(url + "/healthz")
+            except httpx.HTTPError:
+                continue
+            latencies.append(time.monotonic() - t0)
+            time.sleep(0.05)
 
 
 def main() -> int:
@@ -216,13 +268,20 @@ def main() -> int:
     ap.add_argument("--down", type=float, default=5.0, help="seconds a killed part stays down")
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--task-timeout", type=float, default=240.0)
+    ap.add_argument("--no-hostile", action="store_true", help="the robots and the kills alone: the baseline of "
+                    "/healthz and seconds per plan")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="paca-soak-"))
     site, logs = work / "site", work / "logs"
     logs.mkdir()
-    enrol = [arg for r in [*ROBOTS, HOSTILE] for arg in ("--robot", r)]
+    enrol = [arg for r in [*ROBOTS, HOSTILE, WITHDRAWN] for arg in ("--robot", r)]
     assert paca(["certs", "--site", str(site), "init", *enrol]) == 0
+    assert paca(["certs", "--site", str(site), "robot", HOSTILE_ROS, "--ros2", "--keys", "ros2dds"]) == 0
+    shutil.copytree(site / "robots" / WITHDRAWN, work / "withdrawn-r9")  # what a withdrawn robot still holds
+    assert paca(["certs", "--site", str(site), "remove", WITHDRAWN]) == 0
+    assert paca(["certs", "--site", str(site), "robot", WITHDRAWN]) == 0  # enrolled again, a new certificate
+    recordings = work / "rec"
     ports = {k: free_port() for k in ("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE", "ZENOH")}
     endpoint = f"tls/127.0.0.1:{ports['ZENOH']}"
     url = {k: f"http://127.0.0.1:{ports[k]}" for k in ports if k != "ZENOH"}
@@ -235,7 +294,9 @@ def main() -> int:
         "PACA_ORCHESTRATOR_API_KEY": API_KEY, "PACA_ZENOH_CONNECT": endpoint,
         "PACA_ZENOH_IDENTITY": str(site / "bridge"),
         "PACA_STEPS": str(args.steps), "PACA_MAX_ITERATIONS": "3", "PACA_GOAL_ATTEMPTS": "1",
-        "PACA_MAX_PAYLOAD_BYTES": str(PAYLOAD_LIMIT), "PACA_RETRY_MAX_S": "2"}
+        "PACA_MAX_PAYLOAD_BYTES": str(PAYLOAD_LIMIT), "PACA_RETRY_MAX_S": "2",
+        "PACA_ROS2_ROBOTS": HOSTILE_ROS, "PACA_RECORD_DIR": str(recordings),
+        "PACA_RECORD_MAX_BYTES": str(RECORD_BUDGET)}
     parts = {
         "router": Part("router", ["router"], env, None),
         "models": Part("models", ["serve", "generator", "attention", "--log-level", "warning"], env,
@@ -252,10 +313,13 @@ def main() -> int:
         part.first_rss = rss_mb(part.proc.pid)
     print(f"soak: {args.minutes:g} min, logs in {logs}", flush=True)
 
-    stop, tally, hostile_counts = threading.Event(), Tally(), {}
+    stop, tally, hostile_counts, health = threading.Event(), Tally(), {}, []
     threads = [threading.Thread(target=robot_loop, args=(r, site, endpoint, stop, tally, args.task_timeout, 100 * i),
                                 daemon=True) for i, r in enumerate(ROBOTS)]
-    threads.append(threading.Thread(target=hostile_loop, args=(site, endpoint, stop, hostile_counts), daemon=True))
+    if not args.no_hostile:
+        threads.append(threading.Thread(target=hostile_loop, args=(site, endpoint, stop, hostile_counts),
+                                        daemon=True))
+    threads.append(threading.Thread(target=health_loop, args=(url["BRIDGE"], stop, health), daemon=True))
     for t in threads:
         t.start()
     victims = ["orchestrator", "models", "matcher", "router"]
@@ -281,8 +345,19 @@ def main() -> int:
     for t in threads:
         t.join(timeout=args.task_timeout + 30)
     present = _metric(url["BRIDGE"], "paca_bridge_robots_present")
-    if present > len(ROBOTS) + 1:
-        tally.hostile_effects.append(f"the bridge tracked {present:g} robots (4 robots and mallory at most)")
+    if present > len(ROBOTS) + 2:
+        tally.hostile_effects.append(f"the bridge tracked {present:g} robots (4 robots, mallory, mallory_ros at most)")
+    withdrawn = sum(_metric(url["BRIDGE"], f'{name}{{robot="{WITHDRAWN}"}}', missing=0.0)
+                    for name in ("paca_bridge_frames_total", "paca_bridge_tasks_total"))
+    if withdrawn:
+        tally.hostile_effects.append(f"the withdrawn certificate's r9 had {withdrawn:g} frames or tasks counted")
+    invalid = sum(_metric(url["BRIDGE"], f'paca_bridge_malformed_total{{robot="_invalid",channel="{c}"}}',
+                          missing=0.0) for c in ("rgbd", "task", "alive"))
+    files = sorted(recordings.rglob("*.mcap"))
+    outside = [f for f in work.rglob("*.mcap") if f.parent.parent != recordings]
+    if outside:
+        tally.hostile_effects.append(f"recordings outside {recordings}: {outside[:3]}")
+    kept_mb = sum(f.stat().st_size for f in files) / 2**20
     for part in parts.values():
         part.stop()
 
@@ -297,6 +372,13 @@ def main() -> int:
     print(f"| hostile messages sent | {sum(hostile_counts.values())} "
           f"({', '.join(f'{k} {v}' for k, v in sorted(hostile_counts.items()))}) |")
     print(f"| hostile messages with an effect | {len(tally.hostile_effects)} {tally.hostile_effects[:3]} |")
+    print(f"| ids the bridge refused unanswered (the router's rules drop `..` first) | {invalid:g} |")
+    ms = np.array(health) * 1e3
+    print(f"| bridge /healthz, {len(ms)} calls | median {np.median(ms):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms, "
+          f"max {ms.max():.1f} ms |")
+    print(f"| seconds per plan (finished tasks) | median {np.median(tally.per_plan_s):.1f} s, "
+          f"p90 {np.percentile(tally.per_plan_s, 90):.1f} s |")
+    print(f"| recordings kept / budget | {len(files)} files, {kept_mb:.1f} MB / {RECORD_BUDGET / 2**20:.0f} MB |")
     print("\n| process | restarts | RSS idle at start (MB) | after 2 min of work | at end | end / after 2 min |"
           "\n|---|---|---|---|---|---|")
     for part in parts.values():
@@ -306,15 +388,16 @@ def main() -> int:
     return 0 if ok else 1
 
 
-def _metric(url: str, name: str) -> float:
+def _metric(url: str, name: str, missing: float = float("nan")) -> float:
+    """A sample of the bridge's /metrics by its name and labels as Prometheus writes them (`name{a="b"}`)."""
     try:
         text = httpx.get(url + "/metrics", headers={"Authorization": f"Bearer {API_KEY}"}, timeout=5).text
     except httpx.HTTPError:
         return float("nan")
     for line in text.splitlines():
         if line.startswith(name + " "):
-            return float(line.split()[1])
-    return float("nan")
+            return float(line.split()[-1])
+    return missing
 
 
 if __name__ == "__main__":
