@@ -100,12 +100,14 @@ def document_refusals(app: FastAPI, codes: tuple[int, ...]) -> None:
     """
     build = app.openapi
     ref = {"$ref": "#/components/schemas/ErrorOut"}
+    documented: list[dict] = []  # the schema object these were added to (ErrorOut may be there already: /metrics)
 
     def openapi() -> dict[str, Any]:
         schema = build()  # FastAPI's, cached until the routes change
         components = schema.setdefault("components", {}).setdefault("schemas", {})
-        if "ErrorOut" not in components:
-            components["ErrorOut"] = ErrorOut.model_json_schema()
+        if not any(d is schema for d in documented):
+            documented[:] = [schema]
+            components.setdefault("ErrorOut", ErrorOut.model_json_schema())
             for path, item in schema.get("paths", {}).items():
                 if path.startswith("/v1/"):
                     for op in item.values():
