@@ -27,6 +27,9 @@ def test_invented_robot_ids_do_not_grow_metrics_without_bound() -> None:
     for i in range(3):
         bridge.on_task(f"r{i}", b"\x00not a task")
         bridge.robots.setdefault(f"r{i}", Robot(f"r{i}"))  # as liveliness would make it tracked
-    bridge.on_frame("late", b"\x00")
-    names = {line.split('robot="')[1].split('"')[0] for line in _series(metrics, "paca_bridge_malformed_total")}
-    assert {"r0", "r1", "r2"} <= names and OTHER_ROBOTS in names and "late" not in names
+    bridge.on_frame("late", b"\x00")  # counted, refused for room, never parsed
+    robots = {series: {line.split('robot="')[1].split('"')[0] for line in _series(metrics, series)}
+              for series in ("paca_bridge_malformed_total", "paca_bridge_frames_total")}
+    assert {"r0", "r1", "r2"} <= robots["paca_bridge_malformed_total"] and OTHER_ROBOTS in robots[
+        "paca_bridge_frames_total"]
+    assert all("late" not in names for names in robots.values()), robots
