@@ -46,8 +46,8 @@ x-healthcheck: &healthcheck
 x-env: &env
   PACA_HOST: 0.0.0.0
   PACA_LOG_LEVEL: ${PACA_LOG_LEVEL:-info}
-  # Every service's /v1 routes require `Authorization: Bearer <key>`; the orchestrator passes it on, the bridge
-  # sends it. No default: a stack reachable from the network is not left open.
+  # Every service's routes but /healthz and /readyz require `Authorization: Bearer <key>`; the orchestrator passes
+  # it on, the bridge sends it. No default: a stack reachable from the network is not left open.
   PACA_API_KEY: ${PACA_API_KEY:?set PACA_API_KEY in .env (cp .env.example .env), e.g. openssl rand -hex 32}
 
 x-model-env: &model-env
@@ -162,15 +162,21 @@ services:
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
       PACA_GOAL_ATTEMPTS:
-      # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder, the
-      # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port.
+      # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder; the
+      # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port, and then its certificate and key
+      # (mounted): its token is the site's PACA_API_KEY unless PACA_FOXGLOVE_TOKEN is set.
       PACA_ROBOTS:
       PACA_ROS2_ROBOTS:
       PACA_ROS2_KEYS:
       PACA_ROS2_DOMAIN:
       PACA_RECORD_DIR:
+      PACA_RECORD_MAX_BYTES:
       PACA_FOXGLOVE_PORT:
       PACA_FOXGLOVE_HOST:
+      PACA_FOXGLOVE_TOKEN:
+      PACA_FOXGLOVE_ORIGINS:
+      PACA_FOXGLOVE_CERTIFICATE:
+      PACA_FOXGLOVE_PRIVATE_KEY:
     volumes:
       - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/bridge:/zenoh/bridge:ro
     expose:

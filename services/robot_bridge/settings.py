@@ -6,6 +6,7 @@ from typing import Literal
 from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
+from proto import convert, ros2
 from proto.access import MAX_MESSAGE_BYTES, check_identity
 from proto.convert import check_robots_pattern
 from proto.session import endpoints
@@ -58,9 +59,19 @@ class BridgeSettings(ServiceSettings):
                                     "token) is answered at most once per interval per robot and kind")
     record_dir: Path | None = Field(None, description="write one MCAP file per task here ({dir}/{robot}/{task}.mcap:"
                                     " frames, goal, attention, poses, statuses; opens in Foxglove)")
+    record_max_bytes: int | None = Field(10 * 2**30, ge=2**20, description="disk budget of the recordings (every "
+                                         "file under PACA_RECORD_DIR): the oldest go first; when the ones being "
+                                         "written fill it, recording stops with a log line")
     foxglove_port: int | None = Field(None, ge=0, le=65535, description="serve the same channels live on a Foxglove "
                                       "WebSocket server on this port (0: any free port)")
-    foxglove_host: str = Field("127.0.0.1", description="the live view's address (0.0.0.0 for other machines)")
+    foxglove_host: str = Field("127.0.0.1", description="the live view's address; another (0.0.0.0) opens every "
+                               "robot's frames, goals and prompts to whoever holds its token: with TLS only")
+    foxglove_token: str | None = Field(None, description="what a viewer must give (?token= or Authorization: "
+                                       "Bearer); default the site's PACA_API_KEY, else one made at start and logged")
+    foxglove_origins: str = Field("https://app.foxglove.dev", description="comma-separated Origins a browser "
+                                  "viewer may come from; a viewer without one needs the token all the same")
+    foxglove_certificate: Path | None = Field(None, description="PEM certificate (chain) of the live view: wss://")
+    foxglove_private_key: Path | None = Field(None, description="its PEM private key")
     # ROS 2 robots (docs/robots.md, "ROS 2 robots"): served by configuration alone, no PACA code on the robot.
     ros2_robots: str = Field("", description="comma-separated ROS 2 robots, each `id` (its topics under namespace "
                              "`id`) or `id=namespace` (`id=` for topics without a namespace)")
@@ -90,6 +101,20 @@ class BridgeSettings(ServiceSettings):
         return self
 
     @model_validator(mode="after")
+    def _live_view_tls(self) -> BridgeSettings:
+        """Both halves of the live view's TLS, readable, or neither: refused at start, not at the first viewer."""
+        given = [p for p in (self.foxglove_certificate, self.foxglove_private_key) if p is not None]
+        if len(given) == 1:
+            raise ValueError("PACA_FOXGLOVE_CERTIFICATE and PACA_FOXGLOVE_PRIVATE_KEY go together")
+        for path in given:
+            if not path.is_file():
+                raise ValueError(f"live view TLS file {path} does not exist")
+        return self
+
+    def foxglove_origin_list(self) -> tuple[str, ...]:
+        return tuple(o.strip().rstrip("/") for o in self.foxglove_origins.split(",") if o.strip())
+
+    @model_validator(mode="after")
     def _robots_valid(self) -> BridgeSettings:
         try:
             check_robots_pattern(self.robots)
@@ -104,9 +129,10 @@ class BridgeSettings(ServiceSettings):
         for entry in filter(None, (e.strip() for e in self.ros2_robots.split(","))):
             robot_id, _, namespace = entry.partition("=")
             robot_id = robot_id.strip()
-            if not robot_id or set("/*$?#") & set(robot_id) or robot_id in robots:
-                raise ValueError(f"PACA_ROS2_ROBOTS: {entry!r} needs a unique id without any of '/*$?#'")
-            robots[robot_id] = (namespace if "=" in entry else robot_id).strip().strip("/")
+            if not convert.valid_robot_id(robot_id) or robot_id in robots:
+                rule = convert.ID_RULE.format(n=convert.MAX_ROBOT_ID)
+                raise ValueError(f"PACA_ROS2_ROBOTS: {entry!r} needs a unique id of {rule}")
+            robots[robot_id] = ros2.check_namespace((namespace if "=" in entry else robot_id).strip())
         return robots
 
     def connect_endpoints(self) -> list[str]:
