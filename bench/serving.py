@@ -168,12 +168,19 @@ def bridge_rate(orchestrator: str, args, port: int, n: int, mode: str) -> tuple[
     def slot(i: int) -> None:
         k = 0
         while not stop.is_set():
-            robot = SimRobot(f"bench{i}", connect=endpoint, mode=mode, seed=200 + 17 * i + k, size=args.size or 64,
-                             rate_hz=2.0, task_id=f"bench{i}-task{k}").start()
+            seed = 200 + 17 * i + k
+            body = None
+            if args.physics:  # one pybullet world per robot, each its own engine client, in this process
+                from apps.sim.cli import physics_body
+
+                body = physics_body(None, mode, seed, "suction", None)
+            robot = SimRobot(f"bench{i}", connect=endpoint, mode=mode, seed=seed, size=args.size or 64,
+                             rate_hz=2.0, task_id=f"bench{i}-task{k}", body=body).start()
             current[i] = robot
             while not stop.is_set() and not robot.result.finished:
                 time.sleep(0.1)
             robot.stop()
+            robot.body.close()
             done_plans[i] += len(robot.result.plans)
             current[i] = None
             k += 1
@@ -265,6 +272,8 @@ def main() -> None:
     ap.add_argument("--max-batch", type=int, default=None, help="the batched engine's; default PACA_MAX_BATCH's")
     ap.add_argument("--robots", default="1,2,4,8", help="'' to skip the bridge")
     ap.add_argument("--window", type=float, default=90.0, help="least seconds per robot count")
+    ap.add_argument("--physics", action="store_true", help="the bridge's robots are xArm 6 arms in pybullet "
+                    "(848x480 wrist cameras) instead of the toy world's teleporting table")
     ap.add_argument("--sweep-repeats", type=int, default=10)
     ap.add_argument("--base-port", type=int, default=18400)
     ap.add_argument("--engines", default="serial,batched", help="which engines to measure")
