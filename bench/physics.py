@@ -130,7 +130,7 @@ def _sound(body) -> list[str]:
 
 
 def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: tuple[str, ...],
-                robots: tuple[str, ...], events: bool) -> dict:
+                robots: tuple[str, ...], events: bool, only: set[int] | None = None) -> dict:
     from apps.sim.physics.camera import WristCamera
     from apps.sim.physics.robot import PhysicsBody
     from apps.sim.robot import SimRobot
@@ -160,6 +160,8 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                        "unsound_detail": [], "tasks": tasks}
                 t0 = time.perf_counter()
                 for i in range(tasks):
+                    if only is not None and i not in only:
+                        continue
                     scene = world_scene(None, mode, UNSEEN + 10_000 + i)
                     body = None if kind == "teleport" else PhysicsBody(scene, mode, kind, seed=i,
                                                                       camera=WristCamera(*FRAME))
@@ -169,6 +171,13 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                     robot = SimRobot(f"phys{i}", scene=scene, connect=router, mode=mode, seed=i, rate_hz=4.0,
                                      body=body, on_event=say, task_id=f"{kind}-{mode}-{i}")
                     result = robot.run(900)
+                    if events:
+                        for p in result.plans:
+                            moving = [(o.word, o.instance, o.step, o.staged, o.disturbed) for o in p.objects
+                                      if not o.within_tolerance]
+                            still = [(o.word, o.instance) for o in p.objects if o.within_tolerance]
+                            print(f"    plan {p.iteration}: moves {moving}, in place {still}, unmatched "
+                                  f"{[(u.word, u.instance, u.reason) for u in p.unmatched]}", flush=True)
                     n = len(scene.objects)
                     at3 = min(LOOKS, len(result.plans) - 1)
                     ok3 = sum(result.objects_in_place(at3)) if result.plans else 0
@@ -248,6 +257,7 @@ def main() -> None:
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: frames, robots")
     ap.add_argument("--events", action="store_true", help="print what each robot did, plan by plan")
+    ap.add_argument("--only", default="", help="comma-separated task indices to run (default: all of --tasks)")
     ap.add_argument("--base-port", type=int, default=18600)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
@@ -263,8 +273,9 @@ def main() -> None:
         engine.shutdown()
     if "robots" not in skip:
         os.environ["PACA_MODEL"] = args.model
+        only = {int(i) for i in args.only.split(",") if i} or None
         robot_rows = robots_part(args.tasks, args.steps, args.iterations, args.base_port + 20, modes, robots,
-                                 args.events)
+                                 args.events, only)
     if args.markdown:
         markdown(frames, robot_rows, args.iterations)
 

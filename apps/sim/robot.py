@@ -46,11 +46,11 @@ class SimResult:
     frames: int = 0  # frames sent
     elapsed_s: float = 0.0
     judged: Scene | None = None  # the table as the latest plan saw it, before that plan was executed
-    judgements: list[Scene] = field(default_factory=list)  # the table as each plan saw it
+    judgements: list[Scene | None] = field(default_factory=list)  # the table each plan saw (None: another task's)
 
     def objects_in_place(self, plan: int = -1) -> list[bool]:
         """Per object of the table a plan (default the latest) judged: is it within tolerance of its goal?"""
-        if not self.plans or not self.judgements:
+        if not self.plans or self.judgements[plan] is None:
             return []
         entries = [(o.word, np.array([o.pick.position.x, o.pick.position.y, o.pick.position.z]), o.within_tolerance)
                    for o in self.plans[plan].objects]
@@ -122,6 +122,8 @@ class SimRobot:
         self._thread: threading.Thread | None = None
         self._sequence = 0
         self._t0 = 0.0
+        self._seen: set[tuple[str, int]] = set()  # (task, iteration) of the plans received
+        self._pending = 0  # plan callbacks under way
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def start(self, open_timeout_s: float = 30.0) -> SimRobot:
@@ -146,6 +148,12 @@ class SimRobot:
 
     def wait(self, timeout_s: float) -> SimResult:
         self._ended.wait(timeout_s)
+        deadline = time.monotonic() + 10.0  # a plan that came before the final status is in the result
+        while time.monotonic() < deadline:
+            with self._lock:
+                if not self._pending:
+                    break
+            time.sleep(0.02)
         with self._lock:
             self.result.elapsed_s = time.monotonic() - self._t0
             return self.result
@@ -189,30 +197,43 @@ class SimRobot:
         except Exception as exc:
             self.on_event(f"{self.robot_id}: unreadable plan ({exc})")
             return
+        ours = plan.task_id == self.task.task_id
         with self._lock:
-            again = plan.task_id == self.task.task_id and any(
-                p.task_id == plan.task_id and p.iteration == plan.iteration for p in self.result.plans)
+            again = ours and (plan.task_id, plan.iteration) in self._seen
             if again:
                 self.result.repeated_plans += 1
-            else:
-                self.result.plans.append(plan)
+            self._seen.add((plan.task_id, plan.iteration))
+            self._pending += 1  # wait() answers only once the plan is in the result
         if again:  # sent again after a link break that it did survive: executed once only
+            with self._lock:
+                self._pending -= 1
             self.on_event(f"{self.robot_id}: plan {plan.iteration} again, ignored")
             return
         moves = sum(1 for o in plan.objects if not o.within_tolerance)
         self.on_event(f"{self.robot_id}: plan {plan.iteration} for frame {plan.frame_sequence}: "
                       f"{len(plan.objects)} objects ({moves} to move), {len(plan.unmatched)} unmatched"
                       f"{', done' if plan.done else ''}")
-        if plan.task_id == self.task.task_id:
-            with self._arm:  # a frame sent after this line shows the plan executed
-                self.result.judged = self.body.judged()  # plans are executed in order: the table it saw
-                self.result.judgements.append(self.result.judged)
-                self._plans.put(plan)
-            if plan.done:
+        try:
+            if ours:
+                with self._arm:  # a frame sent after this line shows the plan executed
+                    judged = self.body.judged()  # plans are executed in order: the table it saw
+                    with self._lock:  # each plan beside the table it judged
+                        self.result.plans.append(plan)
+                        self.result.judgements.append(judged)
+                        self.result.judged = judged
+                    self._plans.put(plan)
+            else:
                 with self._lock:
-                    self.result.done = True
-                    self.result.final_state = "DONE"
-                self._ended.set()
+                    self.result.plans.append(plan)
+                    self.result.judgements.append(None)
+        finally:
+            with self._lock:
+                self._pending -= 1
+        if ours and plan.done:
+            with self._lock:
+                self.result.done = True
+                self.result.final_state = "DONE"
+            self._ended.set()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
