@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from e2e import Server
-from toy import UNSEEN
+from toy import UNSEEN, serve_all
 
 from paca import codec
 from paca.limits import MODES
@@ -135,24 +133,8 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
     from apps.sim.physics.robot import PhysicsBody
     from apps.sim.robot import SimRobot
 
-    ports = {k: base_port + i for i, k in enumerate(("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE"))}
-    router = f"tcp/127.0.0.1:{base_port + 7}"
-    env = os.environ | {f"PACA_{k}_PORT": str(v) for k, v in ports.items()} | {
-        "PACA_ROUTER_LISTEN": router, "PACA_STEPS": str(steps), "PACA_MAX_ITERATIONS": str(iterations),
-        "PACA_MODEL": os.environ.get("PACA_MODEL", "toy")}
-    proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "all", "--log-level", "warning"], env=env)
     out: dict = {}
-    try:
-        deadline = time.monotonic() + 300
-        while True:
-            try:
-                if httpx.get(f"http://127.0.0.1:{ports['BRIDGE']}/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("paca serve all did not become ready")
-            time.sleep(0.5)
+    with serve_all(base_port, steps, iterations) as router:
         for mode in modes:
             for kind in robots:
                 row = {"objects": 0, "in_place_3": 0, "in_place": 0, "done_3": 0, "done": 0, "plans": [],
@@ -208,12 +190,6 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                 print(f"robots {kind} {mode}: {row['in_place_3']}/{row['objects']} in place at {LOOKS} looks, "
                       f"{row['in_place']}/{row['objects']} at the limit, done {row['done_3']} / {row['done']} of "
                       f"{tasks}; {row}", flush=True)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
     return out
 
 

@@ -26,7 +26,8 @@ import statistics
 import subprocess
 import sys
 import time
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import httpx
@@ -113,18 +114,15 @@ def goal_side(url: str, n: int, steps: int, modes: tuple[str, ...] = MODES) -> d
     return out
 
 
-def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
-               modes: tuple[str, ...] = MODES, policy: str = "named", only: set[int] | None = None,
-               events: bool = False) -> dict[str, dict]:
-    from apps.sim.robot import SimRobot
-
+@contextmanager
+def serve_all(base_port: int, steps: int, iterations: int) -> Iterator[str]:
+    """`paca serve all` on ports from `base_port` (model PACA_MODEL, default toy), ready; yields its router."""
     ports = {k: base_port + i for i, k in enumerate(("GENERATOR", "ATTENTION", "MATCHER", "ORCHESTRATOR", "BRIDGE"))}
     router = f"tcp/127.0.0.1:{base_port + 7}"
     env = os.environ | {f"PACA_{k}_PORT": str(v) for k, v in ports.items()} | {
         "PACA_ROUTER_LISTEN": router, "PACA_STEPS": str(steps), "PACA_MAX_ITERATIONS": str(iterations),
         "PACA_MODEL": os.environ.get("PACA_MODEL", "toy")}
     proc = subprocess.Popen([sys.executable, "-m", "apps.cli", "serve", "all", "--log-level", "warning"], env=env)
-    out: dict[str, dict] = {}
     try:
         deadline = time.monotonic() + 300
         while True:
@@ -136,6 +134,22 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError("paca serve all did not become ready")
             time.sleep(0.5)
+        yield router
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
+               modes: tuple[str, ...] = MODES, policy: str = "named", only: set[int] | None = None,
+               events: bool = False) -> dict[str, dict]:
+    from apps.sim.robot import SimRobot
+
+    out: dict[str, dict] = {}
+    with serve_all(base_port, steps, iterations) as router:
         for mode in modes:
             placed = total = done = 0
             done_plans: list[int] = []
@@ -161,12 +175,6 @@ def end_to_end(tasks: int, steps: int, iterations: int, base_port: int,
             print(f"e2e {mode} ({policy} robot): {placed}/{total} objects within tolerance "
                   f"({placed / max(total, 1):.0%}), {done} tasks done, "
                   f"{out[mode]['plans_per_done_task']:.2f} plans per done task", flush=True)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
     return out
 
 

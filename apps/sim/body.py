@@ -7,7 +7,7 @@ again; `PhysicsBody` (`apps/sim/physics/robot.py`) is an xArm 6 in pybullet that
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -38,6 +38,18 @@ class Counts:
     knocked: int = 0  # other objects moved more than 1 cm during a move
     unreachable: int = 0  # no joint angles put the tool at the pick or the place
     events: list[str] = field(default_factory=list)
+
+
+def moves(plan: pb.Plan, say: Callable[[str], None]) -> Iterator[pb.ObjectPlan]:
+    """The entries a body carries out, in the plan's order: those not in place, in metres (a pixel plan
+    needs the robot's own pixel-to-table mapping, which no simulated body has)."""
+    for entry in plan.objects:
+        if entry.within_tolerance:
+            continue
+        if entry.units != "m":
+            say(f"{entry.word} {entry.instance}: plan in {entry.units!r}, not executed")
+            continue
+        yield entry
 
 
 class Body(Protocol):

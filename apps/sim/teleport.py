@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from apps.sim.body import Counts, Observation
+from apps.sim.body import Counts, Observation, moves
 from paca.scenes import Scene, apply_camera_transform, object_under, pick_and_place
 from proto import convert
 from proto import paca_pb2 as pb
@@ -39,12 +39,7 @@ class TeleportBody:
         """Move each object the plan says is not in place; pixel-unit plans are not executable."""
         moved: set[tuple[str, int]] = set()
         said: list[tuple[str, int]] = []  # the plan's entries it executed, as the plan names them
-        for obj in plan.objects:
-            if obj.within_tolerance:
-                continue
-            if obj.units != "m":
-                say(f"{obj.word} {obj.instance}: plan in {obj.units!r}, not executed")
-                continue
+        for obj in moves(plan, say):
             pick = np.array([obj.pick.position.x, obj.pick.position.y, obj.pick.position.z])
             self.counts.picks += 1
             try:

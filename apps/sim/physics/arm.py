@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from apps.sim.physics.world import PhysicsWorld
 
@@ -346,6 +346,4 @@ def attach(client: int, body: int, link: int, child: int, link_from_child: np.nd
 
 
 def _slerp(rots: Rotation, t: float) -> np.ndarray:
-    from scipy.spatial.transform import Slerp
-
     return Slerp([0.0, 1.0], rots)(t).as_matrix()

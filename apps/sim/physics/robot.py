@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from apps.sim.body import Counts, Observation
+from apps.sim.body import Counts, Observation, moves
 from apps.sim.physics.arm import FLANGE, PAD_HALF_M, Arm
 from apps.sim.physics.camera import WristCamera
 from apps.sim.physics.world import PhysicsWorld
@@ -131,15 +131,7 @@ class PhysicsBody:
         if plan.HasField("table"):
             p = plan.table.position
             table_z = float((cam.table_from_camera @ np.array([p.x, p.y, p.z, 1.0]))[2])
-        said: list[tuple[str, int]] = []
-        for entry in plan.objects:
-            if entry.within_tolerance:
-                continue
-            if entry.units != "m":
-                say(f"{entry.word} {entry.instance}: plan in {entry.units!r}, not executed")
-                continue
-            if self._move(entry, cam, table_z, say):
-                said.append((entry.word, entry.instance))
+        said = [(e.word, e.instance) for e in moves(plan, say) if self._move(e, cam, table_z, say)]
         self.arm.move(self.observe_q)
         self.world.settle()
         self._look = None
