@@ -76,11 +76,17 @@ def frames_part(invert_url: str, generate_url: str, n: int, goals: int, steps: i
     results: dict = {}
     for mode in modes:
         ious: dict[tuple[str, str], list[float]] = {}
+        pixel_diff: dict[str, list[float]] = {}  # engine vs ray caster, mean |colour difference| per channel
+        mask_iou: dict[str, list[float]] = {}  # engine vs ray caster, each object's true mask
         goal_iou: dict[tuple[str, str], list[float]] = {}
         drawn: dict[tuple[str, str], list[float]] = {}
         for i in range(n):
             scene, frames = _frames(mode, UNSEEN + i)
             prompt = world_prompt(scene.words, mode)
+            for size in ("64", "848x480"):
+                (toy_rgb, toy_masks), (eng_rgb, eng_masks) = frames[("toy", size)], frames[("engine", size)]
+                pixel_diff.setdefault(size, []).append(float(np.abs(toy_rgb.astype(int) - eng_rgb.astype(int)).mean()))
+                mask_iou.setdefault(size, []).extend(iou(toy_masks[w], eng_masks[w]) for w in scene.words)
             for key, (rgb, truth) in frames.items():
                 h, w = rgb.shape[:2]
                 seen = slice((w - h) // 2, (w - h) // 2 + h) if w > h else slice(0, w)  # crop: the centre square
@@ -104,6 +110,8 @@ def frames_part(invert_url: str, generate_url: str, n: int, goals: int, steps: i
                         goal_iou.setdefault(key, []).append(iou(region[:, seen], seg[word][:, seen]))
                         drawn.setdefault(key, []).append(float(seg[word][:, seen].sum() >= 4))
         results[mode] = {
+            "pixel_diff": {k: statistics.fmean(v) for k, v in pixel_diff.items()},
+            "mask_iou": {k: statistics.fmean(v) for k, v in mask_iou.items()},
             "invert_iou": {f"{r} {s}": statistics.fmean(v) for (r, s), v in ious.items()},
             "objects": {f"{r} {s}": len(v) for (r, s), v in ious.items()},
             "goal_iou": {f"{r} {s}": statistics.fmean(v) for (r, s), v in goal_iou.items()},
@@ -199,12 +207,14 @@ def _pct(a: int, b: int) -> str:
 
 def markdown(frames: dict | None, robots: dict | None, iterations: int) -> None:
     if frames:
-        print("\n| view | frame | invert IoU, toy renderer | invert IoU, engine | goal IoU, toy | goal IoU, engine |")
-        print("|---|---|---|---|---|---|")
+        print("\n| view | frame | colour difference (levels) | mask IoU | invert IoU, toy renderer | invert IoU, "
+              "engine | goal IoU, toy | goal IoU, engine |")
+        print("|---|---|---|---|---|---|---|---|")
         for mode, r in frames.items():
             for size in ("64", "848x480"):
                 inv, g = r["invert_iou"], r["goal_iou"]
-                print(f"| {mode} | {size} | {inv[f'toy {size}']:.3f} | {inv[f'engine {size}']:.3f}"
+                print(f"| {mode} | {size} | {r['pixel_diff'][size]:.2f} | {r['mask_iou'][size]:.3f} | "
+                      f"{inv[f'toy {size}']:.3f} | {inv[f'engine {size}']:.3f}"
                       f" | {g.get(f'toy {size}', float('nan')):.3f} | {g.get(f'engine {size}', float('nan')):.3f} |")
     if robots:
         print(f"\n| view | robot | in place at {LOOKS} looks | in place at {iterations} | DONE within {LOOKS} looks | "
