@@ -1,6 +1,7 @@
 # The CPU variant: docker compose -f compose.yaml -f compose.cpu.yaml up --build
 # Naming the files leaves compose.override.yaml (the GPU reservations) out. The project's toy model on the CPU:
-# the whole stack (zenoh, bridge, orchestrator, the three services) on 64 px toy-world tables, in seconds.
+# the whole stack (zenoh, bridge, orchestrator, matcher and the model process) on 64 px toy-world tables; the
+# toy weights are in the image, so nothing is downloaded and the model is ready in seconds.
 # The image is built with torch's CPU wheel (no CUDA libraries) and tagged paca:cpu.
 
 x-cpu-build: &cpu-build
@@ -17,13 +18,11 @@ x-cpu-model: &cpu-model
     PACA_MODEL: /opt/paca/toy
     PACA_DEVICE: cpu
   healthcheck:
-    # The toy weights are in the image and load in seconds; no download.
+    # The toy weights are in the image (19 MB) and load in seconds; no download.
     start_period: 2m
 
 services:
-  generator:
-    <<: *cpu-model
-  attention:
+  model:
     <<: *cpu-model
   matcher:
     <<: *cpu-build

@@ -1,7 +1,8 @@
 # The GPU part of the stack, read automatically by a plain `docker compose up` (with compose.yaml) and left out
 # when files are named with -f (docker compose -f compose.yaml -f compose.cpu.yaml up: the CPU variant).
-# Needs the NVIDIA container toolkit on the host. Both services share GPU 0 on a one-GPU machine; on a bigger
-# one, replace `count: 1` with `device_ids: ["0"]` and `["1"]` to give each its own.
+# Needs the NVIDIA container toolkit on the host. One GPU for the one model process (generator and attention
+# share its weights and its step scheduler); on a machine with several, `device_ids: ["1"]` in place of
+# `count: 1` picks another card, and docs/deploy.md says when to go to Ray Serve for more than one.
 
 x-gpu: &gpu
   environment:
@@ -15,7 +16,5 @@ x-gpu: &gpu
             capabilities: [gpu]
 
 services:
-  generator:
-    <<: *gpu
-  attention:
+  model:
     <<: *gpu

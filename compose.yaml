@@ -1,16 +1,21 @@
-# PACA with docker compose: a zenoh router and the five services, all built from the one Dockerfile.
+# PACA with docker compose: a zenoh router, the robot bridge, the orchestrator, the matcher and one `model`
+# process (generator and attention on one model and one step scheduler), all built from the one Dockerfile.
+# A step by step guide: docs/deploy.md. Every setting: docs/settings.md.
 #
 #   GPU (NVIDIA driver and NVIDIA container toolkit on the host):
 #     docker compose up --build
-#   This reads compose.yaml and, automatically, compose.override.yaml: that file reserves one NVIDIA GPU for
-#   generator and attention and sets PACA_DEVICE=cuda. The weights default to Stable Diffusion 1.5
-#   (PACA_MODEL=stable-diffusion-v1-5/stable-diffusion-v1-5, or export PACA_MODEL=<hub id> first); they are
-#   downloaded once into the `models` volume (HF_HOME=/models), so the first start takes a while.
+#   This reads compose.yaml and, automatically, compose.override.yaml: that file reserves one NVIDIA GPU for the
+#   model service and sets PACA_DEVICE=cuda. The default model of this variant is Stable Diffusion 1.5
+#   (PACA_MODEL=stable-diffusion-v1-5/stable-diffusion-v1-5, with the line ControlNet
+#   lllyasviel/control_v11p_sd15_mlsd and Marigold prs-eth/marigold-depth-v1-1; export PACA_MODEL=<hub id or
+#   folder> first for others). The first start downloads them once into the `models` volume (HF_HOME=/models;
+#   about 11 GB of fp32 files) and warms them up: allow up to 30 minutes (the healthcheck's start_period).
 #
 #   CPU (any machine; the project's toy model, 64 px toy-world tables):
 #     docker compose -f compose.yaml -f compose.cpu.yaml up --build
 #   Naming the files with -f leaves compose.override.yaml out, so no GPU is reserved; compose.cpu.yaml sets
-#   PACA_MODEL=/opt/paca/toy (in the image) and PACA_DEVICE=cpu and builds the image with the CPU wheel of torch (paca:cpu).
+#   PACA_MODEL=/opt/paca/toy (in the image: no download) and PACA_DEVICE=cpu and builds the image with the CPU
+#   wheel of torch (paca:cpu). The model is ready within a minute or two of the container's start.
 #
 # The GPU reservations live in compose.override.yaml rather than here because a compose override can only add
 # to a `deploy` section: removing it needs the `!reset` tag, which only Docker Compose v2.24+ reads, and the
@@ -21,11 +26,11 @@
 # without one.
 # Robots: zenoh on tls/<host>:7447 (keys paca/robots/{id}/...), mutual TLS only, each robot allowed its own keys.
 # The site's certificates and the router's rules come first: `paca certs init --host <this host> --robot r1`
-# writes deploy/zenoh/site/ (README, "Robots"); set PACA_ZENOH_SITE=./deploy/zenoh/site in .env. Compose
+# writes deploy/zenoh/site/ (docs/deploy.md); set PACA_ZENOH_SITE=./deploy/zenoh/site in .env. Compose
 # refuses to start without it. Where TLS is not wanted, `paca certs init --auth password` makes logins instead
 # (tcp/<host>:7447, the same rules keyed on user names); then set PACA_ZENOH_CONNECT=tcp/zenoh:7447 in .env.
 # Every service: /healthz, /readyz, /metrics.
-# Settings come from PACA_* variables (services/*/settings.py); tests/test_compose.py checks that each one named
+# Settings come from PACA_* variables (docs/settings.md); tests/test_compose.py checks that each one named
 # here is a field of that service's settings class. A variable listed without a value is passed through from
 # the shell that runs compose when set there (export PACA_QUEUE_SIZE=8), and left to the settings default if not.
 
@@ -82,33 +87,25 @@ services:
     ports:
       - "7447:7447"
 
-  generator:
+  model:
     <<: *service
-    command: ["paca", "serve", "generator"]
+    # Generator and attention in one process: one copy of the weights in memory and one step scheduler, so a
+    # plan's goal generation and inversion (and every robot's work) share UNet calls. :8001 is the generator
+    # (POST /v1/generate), :8002 the attention service (POST /v1/invert).
+    command: ["paca", "serve", "generator", "attention"]
     environment:
       <<: *model-env
     expose:
       - "8001"
-    volumes:
-      - models:/models
-    healthcheck:
-      <<: *healthcheck
-      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8001/readyz', timeout=4)"]
-      # Downloading and warming up the weights the first time takes minutes.
-      start_period: 30m
-
-  attention:
-    <<: *service
-    command: ["paca", "serve", "attention"]
-    environment:
-      <<: *model-env
-    expose:
       - "8002"
     volumes:
       - models:/models
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8002/readyz', timeout=4)"]
+      # Healthy when both halves are ready (their /readyz answer 503 until the model is loaded and warm).
+      test: ["CMD", "python", "-c", "import urllib.request as u; [u.urlopen(f'http://127.0.0.1:{p}/readyz', timeout=4) for p in (8001, 8002)]"]
+      # The first start downloads the weights into the `models` volume (SD 1.5, its line ControlNet and
+      # Marigold: about 11 GB) and warms them up: up to 30 minutes. Later starts read the volume: a minute or two.
       start_period: 30m
 
   matcher:
@@ -129,8 +126,8 @@ services:
     command: ["paca", "serve", "orchestrator"]
     environment:
       <<: *env
-      PACA_GENERATOR_URL: http://generator:8001
-      PACA_ATTENTION_URL: http://attention:8002
+      PACA_GENERATOR_URL: http://model:8001
+      PACA_ATTENTION_URL: http://model:8002
       PACA_MATCHER_URL: http://matcher:8003
       PACA_INFERENCE_TIMEOUT_S:
       PACA_PLAN_TIMEOUT_S:
@@ -141,9 +138,7 @@ services:
       <<: *healthcheck
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/readyz', timeout=4)"]
     depends_on:
-      generator:
-        condition: service_healthy
-      attention:
+      model:
         condition: service_healthy
       matcher:
         condition: service_healthy

@@ -26,6 +26,12 @@ def wait_ready(port: int, proc: subprocess.Popen, timeout: float = 120) -> None:
         time.sleep(0.2)
 
 
+def _metric(text: str, name: str) -> float:
+    from prometheus_client.parser import text_string_to_metric_families
+
+    return sum(s.value for family in text_string_to_metric_families(text) for s in family.samples if s.name == name)
+
+
 def test_serve_generator_and_attention_in_one_process():
     gport, aport = free_port(), free_port()
     env = os.environ | {"PACA_DEVICE": "cpu", "PACA_GENERATOR_PORT": str(gport), "PACA_ATTENTION_PORT": str(aport)}
@@ -43,6 +49,11 @@ def test_serve_generator_and_attention_in_one_process():
             assert g.status_code == a.status_code == 200, (g.text, a.text)
             assert set(g.json()["objects"]) == set(a.json()["objects"]) == {"apple", "orange", "plate"}
             assert codec.decode_rgb(g.json()["image"]).shape == (64, 64, 3)
+        # One engine behind both (compose's `model` service): each half's /metrics counts every UNet call of
+        # the shared step scheduler, its own and the other's; two engines would count 4 and 8 calls a mode.
+        calls = [_metric(httpx.get(f"http://127.0.0.1:{port}/metrics").text, "paca_unet_batch_rows_count")
+                 for port in (gport, aport)]
+        assert calls[0] == calls[1] >= 2 * (4 + 8), calls
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0
     finally:

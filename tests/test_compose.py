@@ -2,8 +2,9 @@
 
 - docker compose accepts every variant (`docker-compose config -q`, and `docker compose config -q` where the
   v2 plugin is installed; `make setup` installs Debian's docker-compose, see scripts/system-packages.sh);
-- every service runs a real `paca serve` name, listens on the port its settings class resolves from the
-  compose environment, and its healthcheck asks that port for /readyz;
+- every service runs real `paca serve` names, listens on the ports their settings classes resolve from the
+  compose environment, and its healthcheck asks those ports for /readyz;
+- generator and attention are one `model` process (one model, one engine), the only one holding a GPU;
 - every PACA_* variable compose sets is a field (or validation alias) of that service's settings class, and
   the settings class accepts the values;
 - the dependency graph, the GPU reservations (default) and their absence (CPU variant), the zenoh version.
@@ -31,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE, GPU, CPU = "compose.yaml", "compose.override.yaml", "compose.cpu.yaml"
 # `docker compose up` reads compose.yaml + compose.override.yaml; naming files with -f leaves the override out.
 VARIANTS = {"default": [BASE, GPU], "cpu": [BASE, CPU], "base-only": [BASE]}
-# compose service -> the module holding its settings class (the one BaseSettings subclass defined there)
+# `paca serve` name -> the module holding its settings class (the one BaseSettings subclass defined there)
 SETTINGS_MODULES = {
     "generator": "services.generator.settings",
     "attention": "services.attention.settings",
@@ -39,7 +40,16 @@ SETTINGS_MODULES = {
     "orchestrator": "services.orchestrator.settings",
     "robot-bridge": "services.robot_bridge.settings",
 }
-MODEL_SERVICES = ("generator", "attention")
+# compose service -> the `paca serve` names it runs in its one process
+SERVES = {
+    "model": ("generator", "attention"),
+    "matcher": ("matcher",),
+    "orchestrator": ("orchestrator",),
+    "robot-bridge": ("robot-bridge",),
+}
+MODEL_SERVICE = "model"
+MODEL_NAMES = SERVES[MODEL_SERVICE]
+HOLDS = [(service, name) for service, names in SERVES.items() for name in names]  # (compose service, serve name)
 SD15 = "stable-diffusion-v1-5/stable-diffusion-v1-5"
 # A site's zenoh folder as `paca certs init` writes it (the `site` fixture makes it before any test reads it).
 SITE_DIR = Path(tempfile.gettempdir()) / f"paca-compose-site-{os.getpid()}"
@@ -289,14 +299,19 @@ def container_ports(svc: dict) -> set[int]:
     return ports
 
 
-def healthcheck_port(name: str, svc: dict) -> int:
+def healthcheck_ports(name: str, svc: dict) -> set[int]:
+    """The ports whose /readyz the healthcheck asks: `http://127.0.0.1:PORT/readyz`, or a loop over a tuple of
+    ports formatted into `http://127.0.0.1:{p}/readyz`."""
     test = svc.get("healthcheck", {}).get("test")
     assert isinstance(test, list) and test[:1] == ["CMD"], f"{name}: healthcheck test should be a CMD list: {test}"
     command = " ".join(test[1:])
     assert "urllib" in command, f"{name}: the slim image has no curl; use python -c with urllib: {command}"
-    m = re.search(r"https?://(?:127\.0\.0\.1|localhost):(\d+)/readyz\b", command)
-    assert m, f"{name}: the healthcheck should GET /readyz on the service's port: {command}"
-    return int(m.group(1))
+    ports = {int(p) for p in re.findall(r"https?://(?:127\.0\.0\.1|localhost):(\d+)/readyz\b", command)}
+    loop = re.search(r"https?://(?:127\.0\.0\.1|localhost):\{(\w+)\}/readyz\b.*\bfor \1 in \(([\d, ]+)\)", command)
+    if loop:
+        ports |= {int(p) for p in loop.group(2).replace(",", " ").split()}
+    assert ports, f"{name}: the healthcheck should GET /readyz on the service's ports: {command}"
+    return ports
 
 
 def _gpu_devices(svc: dict) -> list:
@@ -308,48 +323,56 @@ def test_every_command_is_a_paca_serve_name() -> None:
     from apps.cli import SERVICES
 
     services = paca_services(merged("default"))
-    assert set(services) == set(SETTINGS_MODULES), sorted(services)
+    assert set(services) == set(SERVES), sorted(services)
     unknown = {}
     for name, svc in services.items():
         command = svc.get("command")
-        assert command == ["paca", "serve", name], f"{name}: command should be paca serve {name}, got {command}"
-        if name not in SERVICES:
-            unknown[name] = command
+        want = ["paca", "serve", *SERVES[name]]
+        assert command == want, f"{name}: command should be {' '.join(want)}, got {command}"
+        unknown |= {n: command for n in SERVES[name] if n not in SERVICES}
     assert not unknown, (f"compose runs `paca serve` names that apps/cli.py does not know: {sorted(unknown)}; "
                          f"apps.cli.SERVICES is {SERVICES}")
-    missing = set(SERVICES) - set(services) - {"all"}
+    missing = set(SERVICES) - {n for names in SERVES.values() for n in names} - {"all"}
     assert not missing, f"`paca serve` names without a compose service: {sorted(missing)}"
 
 
-@pytest.mark.parametrize("service", list(SETTINGS_MODULES))
+@pytest.mark.parametrize(("service", "name"), HOLDS)
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_service_matches_its_settings(variant: str, service: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_service_matches_its_settings(variant: str, service: str, name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     svc = merged(variant)[service]
     env = svc["environment"]
-    cls = settings_class(service)
-    known = env_names(cls)
+    # One environment for the process: every variable is a setting of one of the services it runs.
+    known = {k for other in SERVES[service] for k in env_names(settings_class(other))}
+    cls = settings_class(name)
     case_sensitive = cls.model_config.get("case_sensitive", False)
     unknown = [k for k in env if k.upper().startswith("PACA_") and (k if case_sensitive else k.upper()) not in known]
-    assert not unknown, (f"{service}: compose sets {unknown}, which {cls.__name__} does not read; "
-                         f"it reads {sorted(known)}")
+    assert not unknown, (f"{service}: compose sets {unknown}, which no settings class of {SERVES[service]} reads; "
+                         f"they read {sorted(known)}")
+    assert "PACA_PORT" not in env, f"{service}: PACA_PORT would give {SERVES[service]} one port; use PACA_<NAME>_PORT"
 
-    settings = load_settings(service, env, monkeypatch, svc.get("volumes"))
+    settings = load_settings(name, env, monkeypatch, svc.get("volumes"))
     assert settings.host == "0.0.0.0", f"{service}: in a container it must listen on 0.0.0.0 (PACA_HOST)"
     port = settings.port
-    assert port in container_ports(svc), f"{service}: listens on {port}, compose exposes {container_ports(svc)}"
-    assert healthcheck_port(service, svc) == port, f"{service}: the healthcheck asks another port than {port}"
+    assert port in container_ports(svc), f"{service}: {name} listens on {port}, compose exposes {container_ports(svc)}"
+    assert port in healthcheck_ports(service, svc), f"{service}: the healthcheck does not ask {name}'s port {port}"
+    ports = {load_settings(n, env, monkeypatch, svc.get("volumes")).port for n in SERVES[service]}
+    assert len(ports) == len(SERVES[service]), f"{service}: {SERVES[service]} would share a port: {ports}"
 
-    if service in MODEL_SERVICES:
+    if service == MODEL_SERVICE:
         assert {"models:/models", "models:/models:rw"} & set(svc.get("volumes", [])), \
             f"{service}: mount the model cache volume at /models (HF_HOME)"
         expected = {"default": (SD15, "cuda"), "cpu": ("/opt/paca/toy", "cpu"), "base-only": (SD15, "auto")}[variant]
         assert (settings.model, settings.device) == expected, service
+        # One engine needs one ModelSpec: the two halves read the same weights, device and dtype.
+        specs = {load_settings(n, env, monkeypatch, svc.get("volumes")).model_spec() for n in SERVES[service]}
+        assert len(specs) == 1, f"{service}: generator and attention would load different models: {specs}"
     if service == "orchestrator":
         services = merged(variant)
         for dep in ("generator", "attention", "matcher"):
-            dep_port = load_settings(dep, services[dep]["environment"], monkeypatch).port
+            host = next(s for s, names in SERVES.items() if dep in names)
+            dep_port = load_settings(dep, services[host]["environment"], monkeypatch).port
             url = getattr(settings, f"{dep}_url")
-            assert url == f"http://{dep}:{dep_port}", f"orchestrator reaches {dep} at {url}, not http://{dep}:{dep_port}"
+            assert url == f"http://{host}:{dep_port}", f"orchestrator reaches {dep} at {url}, not http://{host}:{dep_port}"
     if service == "robot-bridge":
         services = merged(variant)
         orch_port = load_settings("orchestrator", services["orchestrator"]["environment"], monkeypatch).port
@@ -366,11 +389,11 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
         if "orchestrator_api_key" in cls.model_fields:  # one exported PACA_API_KEY reaches both ends
             keyed = merged(variant, SITE_ENV | {"PACA_API_KEY": "k"})
             orch = load_settings("orchestrator", keyed["orchestrator"]["environment"], monkeypatch)
-            bridge = load_settings(service, keyed[service]["environment"], monkeypatch, svc.get("volumes"))
+            bridge = load_settings(name, keyed[service]["environment"], monkeypatch, svc.get("volumes"))
             assert settings.orchestrator_api_key == SITE_ENV["PACA_API_KEY"]
             assert orch.api_key == bridge.orchestrator_api_key == "k", (orch.api_key, bridge.orchestrator_api_key)
-            assert all(load_settings(name, keyed[name]["environment"], monkeypatch).api_key == "k"
-                       for name in ("generator", "attention", "matcher"))
+            assert all(load_settings(n, keyed[host]["environment"], monkeypatch).api_key == "k"
+                       for host, n in HOLDS if n in ("generator", "attention", "matcher"))
 
 
 # ---------------------------------------------------------------------------------------- the rest of the file
@@ -384,7 +407,7 @@ def test_dependencies_wait_for_readiness(variant: str) -> None:
         d = services[name].get("depends_on") or {}
         return {k: "service_started" for k in d} if isinstance(d, list) else {k: v["condition"] for k, v in d.items()}
 
-    assert deps("orchestrator") == dict.fromkeys(("generator", "attention", "matcher"), "service_healthy")
+    assert deps("orchestrator") == dict.fromkeys((MODEL_SERVICE, "matcher"), "service_healthy")
     zenoh_condition = "service_healthy" if "healthcheck" in services["zenoh"] else "service_started"
     assert deps("robot-bridge") == {"orchestrator": "service_healthy", "zenoh": zenoh_condition}
     for name in services:
@@ -397,8 +420,23 @@ def test_gpu_reservations() -> None:
     nvidia = [("nvidia", 1, ["gpu"])]
     for variant in VARIANTS:
         for name, svc in merged(variant).items():
-            want = nvidia if variant == "default" and name in MODEL_SERVICES else []
+            want = nvidia if variant == "default" and name == MODEL_SERVICE else []
             assert _gpu_devices(svc) == want, f"{variant}: {name} reserves {_gpu_devices(svc)}"
+
+
+def test_one_model_process_holds_the_gpu(compose_binaries: list[list[str]]) -> None:
+    """What `docker compose config` prints for a plain `docker compose up`: one service on the GPU, and it runs
+    generator and attention together (one model in memory, one step scheduler for both halves of a plan)."""
+    for binary in compose_binaries:
+        res = _run_compose(binary, None, "config")
+        assert res.returncode == 0, res.stdout + res.stderr
+        services = yaml.safe_load(res.stdout)["services"]
+        on_gpu = [name for name, svc in services.items() if _gpu_devices(svc)]
+        assert on_gpu == [MODEL_SERVICE], (binary, on_gpu)
+        model = [name for name, svc in services.items()
+                 if {"generator", "attention"} & set(svc.get("command") or [])]
+        assert model == [MODEL_SERVICE], (binary, model)
+        assert services[MODEL_SERVICE]["command"] == ["paca", "serve", "generator", "attention"]
 
 
 def test_zenoh_router_matches_the_python_package() -> None:
