@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench soak train-toy clean
+.PHONY: setup test lint demo bench soak train-toy settings-doc clean
 
 setup: $(STAMP)
 
@@ -39,6 +39,10 @@ bench: setup
 # Four robots, a hostile client and services killed on a schedule, for 10 minutes (bench/RESULTS.md, Soak).
 soak: setup
 	$(BIN)/python bench/soak.py --minutes 10
+
+# docs/settings.md from the settings classes (tests/test_settings_doc.py fails when it is stale).
+settings-doc: setup
+	$(BIN)/python scripts/settings_doc.py
 
 clean:
 	rm -rf out .pytest_cache

@@ -23,6 +23,31 @@ APPS = {
 }
 
 
+def _settings_classes(names: list[str]) -> dict:
+    import importlib
+
+    return {n: getattr(importlib.import_module(APPS[n][1]), APPS[n][2]) for n in names}
+
+
+def _one_environment(names: list[str], how: str) -> str | None:
+    """Why these services cannot read one environment as it is (None if they can): a variable several of them
+    read with different defaults would give them one port, or one timeout where the chain needs the bridge's
+    longest (docs/settings.md, "One environment, several services")."""
+    import os
+
+    from services.common.settings import other_names, shared_variables
+
+    classes = _settings_classes(names)
+    problems = []
+    for variable, defaults in shared_variables(classes, os.environ).items():
+        readers = ", ".join(f"{n} ({d})" for n, d in defaults.items())
+        instead = other_names(classes, variable)
+        fix = (f"unset it and set {', '.join(instead)} instead" if instead else
+               "unset it, or run those services as separate `paca serve NAME` processes to set it for each")
+        problems.append(f"{variable} is read by {readers}: one value would give them all the same; {fix}")
+    return f"{how}: " + "; ".join(problems) if problems else None
+
+
 def _app(name: str):
     """The service's settings (from the environment) and its app."""
     import importlib
@@ -37,8 +62,12 @@ def _serve_all(args: argparse.Namespace) -> int:
     from services.common.serve import serve
     from services.common.zenoh_router import RouterSettings, open_router
 
-    host = args.host or "127.0.0.1"
+    refused = _one_environment(list(APPS), "paca serve all")
+    if refused:
+        print(refused, file=sys.stderr)
+        return 2
     settings = {name: _app(name)[0] for name in APPS}
+    host = args.host or settings["orchestrator"].host  # --host, else PACA_HOST (127.0.0.1)
     urls = {n: f"http://{host}:{settings[n].port}" for n in ("generator", "attention", "matcher", "orchestrator")}
     router = RouterSettings()
     settings["orchestrator"] = settings["orchestrator"].model_copy(update={
@@ -141,6 +170,10 @@ def _serve(args: argparse.Namespace) -> int:
         return _serve_all(args)
     if args.port is not None and len(names) > 1:
         print("--port applies to a single service; set PACA_<SERVICE>_PORT for each instead", file=sys.stderr)
+        return 2
+    refused = _one_environment(names, f"paca serve {' '.join(names)}") if len(names) > 1 else None
+    if refused:
+        print(refused, file=sys.stderr)
         return 2
     apps = []
     for name in names:

@@ -61,6 +61,36 @@ def test_serve_generator_and_attention_in_one_process():
             proc.kill()
 
 
+def test_one_environment_for_several_services_refuses_what_would_be_shared(monkeypatch):
+    """`paca serve all` (and several names) read every service's settings from one environment: PACA_PORT would
+    give them one port and PACA_REQUEST_TIMEOUT_S one timeout (the bridge's must stay the chain's longest), so
+    both are refused at once, naming the variable and what to set instead; nothing is started."""
+    for key in [k for k in os.environ if k.upper().startswith("PACA_")]:
+        monkeypatch.delenv(key)
+    cases = [
+        (["all"], {"PACA_PORT": "9000"}, ["PACA_PORT", "PACA_GENERATOR_PORT", "PACA_BRIDGE_PORT"]),
+        (["all"], {"paca_request_timeout_s": "50"}, ["PACA_REQUEST_TIMEOUT_S", "robot-bridge (1900.0)",
+                                                     "matcher (60.0)", "paca serve NAME"]),
+        (["generator", "attention"], {"PACA_PORT": "9000"}, ["PACA_PORT", "PACA_ATTENTION_PORT"]),
+    ]
+    for names, env, said in cases:
+        t0 = time.monotonic()
+        proc = subprocess.run([sys.executable, "-m", "apps.cli", "serve", *names], env=os.environ | env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, (names, env, proc.stdout, proc.stderr)
+        assert all(s in proc.stderr for s in said), (said, proc.stderr)
+        assert "http://" not in proc.stdout, proc.stdout  # refused before any service was built
+        assert time.monotonic() - t0 < 60
+    from apps.cli import _one_environment
+
+    # the same timeout for generator and attention is one setting of one model: accepted
+    monkeypatch.setenv("PACA_REQUEST_TIMEOUT_S", "50")
+    assert _one_environment(["generator", "attention"], "paca serve generator attention") is None
+    assert "PACA_REQUEST_TIMEOUT_S" in _one_environment(["matcher", "robot-bridge"], "paca serve")
+    monkeypatch.delenv("PACA_REQUEST_TIMEOUT_S")
+    assert _one_environment(["generator", "attention", "matcher", "orchestrator", "robot-bridge"], "x") is None
+
+
 def test_rearrange_command_writes_a_plan(tmp_path, monkeypatch, capsys):
     import json
 

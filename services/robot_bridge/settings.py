@@ -16,10 +16,12 @@ from services.common.settings import ServiceSettings
 class BridgeSettings(ServiceSettings):
     """Zenoh side (robots), HTTP side (orchestrator) and the limits between them (`PACA_*` variables)."""
 
-    port: int = Field(8004, validation_alias=AliasChoices("PACA_BRIDGE_PORT", "PACA_PORT"))
-    orchestrator_url: str = "http://127.0.0.1:8000"
+    port: int = Field(8004, validation_alias=AliasChoices("PACA_BRIDGE_PORT", "PACA_PORT"),
+                      description="HTTP port of the bridge's /healthz, /readyz and /metrics")
+    orchestrator_url: str = Field("http://127.0.0.1:8000", description="the orchestrator (POST /v1/rearrange)")
     orchestrator_api_key: str | None = Field(None, description="sent as `Authorization: Bearer <key>`")
-    zenoh_mode: Literal["client", "peer"] = "client"
+    zenoh_mode: Literal["client", "peer"] = Field("client", description="client: to a router (PACA_ZENOH_CONNECT); "
+                                                 "peer: also listens itself (PACA_ZENOH_LISTEN)")
     zenoh_connect: str = Field("tcp/127.0.0.1:7447", description="comma-separated zenoh endpoints")
     zenoh_listen: str | None = Field(None, description="comma-separated endpoints to listen on (peer mode)")
     zenoh_identity: Path | None = Field(None, description="the bridge's folder from `paca certs`: TLS (ca.pem, "
@@ -46,7 +48,8 @@ class BridgeSettings(ServiceSettings):
                                      "orchestrator's PACA_PLAN_TIMEOUT_S, which it is sent as the call's budget")
     retry_budget_s: float = Field(900.0, gt=0, description="how long one call may keep failing on outages (429, "
                                   "502-504, no connection) before its task ends ERROR")
-    connect_timeout_s: float = Field(5.0, gt=0)
+    connect_timeout_s: float = Field(5.0, gt=0, description="connecting to the orchestrator; a failure is an "
+                                     "outage, retried within PACA_RETRY_BUDGET_S")
     retry_initial_s: float = Field(0.5, gt=0, description="first wait after an orchestrator outage")
     retry_max_s: float = Field(15.0, gt=0, description="longest wait between retries")
     liveliness_grace_s: float = Field(3.0, ge=0, description="a robot's token may vanish this long (and our "
