@@ -457,8 +457,28 @@ def test_a_real_cameras_frame_gets_plans_on_its_own_pixels(orchestrator, router,
             assert o.pick.position.z > 0
 
 
+# The model stack and PACA's own code: a robot-side developer has none of them. Of `proto`, only the package and
+# the generated protobuf module (which needs protobuf alone) may be imported.
+MODEL_STACK = ("torch", "transformers", "diffusers", "cv2", "open3d", "PIL", "scipy", "paca", "services", "apps",
+               "fastapi", "httpx", "rosbags", "pydantic")
+GUARD = f"""
+import importlib.abc, runpy, sys
+class Refuse(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        top = name.split(".")[0]
+        if top in {MODEL_STACK!r} or (top == "proto" and name not in ("proto", "proto.paca_pb2")):
+            raise ImportError(f"{{name}}: the minimal client must need the contract alone")
+sys.meta_path.insert(0, Refuse())
+"""
+CONTRACT_ONLY = GUARD + """
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
 def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, router):
-    """docs/robots.md's client, verbatim, against the real bridge: plans and a final status arrive."""
+    """docs/robots.md's client, verbatim, against the real bridge, with the model stack and PACA's code unimportable:
+    plans and a final status arrive."""
     import re
     import subprocess
     import sys
@@ -468,12 +488,17 @@ def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, rout
     client = (root / "docs" / "minimal_robot.py").read_text()
     embedded = re.findall(r"```python\n(.*?)```", (root / "docs" / "robots.md").read_text(), re.S)
     assert client in embedded, "docs/robots.md must embed docs/minimal_robot.py as it is"
+    refused = subprocess.run([sys.executable, "-c", GUARD + "import proto.convert"], capture_output=True,
+                             text=True, timeout=60, cwd=root)
+    assert refused.returncode != 0 and "contract alone" in refused.stderr, refused.stderr  # the guard bites
     with bridge(orchestrator, router, max_iterations=1):
-        proc = subprocess.run([sys.executable, str(root / "docs" / "minimal_robot.py"), router.endpoint, "doc1",
-                               PROMPT, "150"], capture_output=True, text=True, timeout=200, cwd=root)
+        proc = subprocess.run([sys.executable, "-c", CONTRACT_ONLY, str(root / "docs" / "minimal_robot.py"),
+                               router.endpoint, "doc1", PROMPT, "150"], capture_output=True, text=True, timeout=200,
+                              cwd=root)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     out = proc.stdout
     assert "plan 0 for frame" in out and "plan 1 for frame" in out, out[-2000:]
+    assert re.search(r"step 1 \w+#\d+: pick \(", out), out[-2000:]  # the plan's moves, in order
     assert "status INCOMPLETE" in out and "(final=True)" in out, out[-2000:]  # tiny model: never done
 
 
