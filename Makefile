@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench soak train-toy settings-doc clean
+.PHONY: setup test lint demo bench soak train-toy settings-doc wheels gpu-check clean
 
 setup: $(STAMP)
 
@@ -39,6 +39,19 @@ bench: setup
 # Four robots, a hostile client and services killed on a schedule, for 10 minutes (bench/RESULTS.md, Soak).
 soak: setup
 	$(BIN)/python bench/soak.py --minutes 10
+
+# wheels/: every dependency of .venv but torch (and its CUDA wheels), pinned, for a GPU machine without network
+# (docs/deploy.md, "The GPU check"). For another Python or platform there, pass pip's own flags, e.g.
+# make wheels WHEELS_FLAGS="--python-version 3.11 --platform manylinux2014_x86_64".
+wheels: setup
+	mkdir -p wheels
+	$(BIN)/pip freeze --exclude-editable | grep -v -E '^(torch|triton|nvidia-[a-z0-9-]+)==' > wheels/requirements.txt
+	$(BIN)/pip download --quiet --no-deps --only-binary=:all: -d wheels -r wheels/requirements.txt $(WHEELS_FLAGS)
+
+# Every GPU test and benchmark on a CUDA machine with torch installed, from wheels/, in 8 minutes: one report,
+# out/gpu-check/report.md. `bash bench/gpu.sh --dry-run` runs the same steps on a CPU (CUDA ones skipped).
+gpu-check:
+	bash bench/gpu.sh
 
 # docs/settings.md from the settings classes (tests/test_settings_doc.py fails when it is stale).
 settings-doc: setup

@@ -11,6 +11,7 @@ UNet's cost per call at each batch size (where the default max_batch comes from)
     python bench/serving.py                          # toy model, 3dof and 6dof, N = 1, 2, 4, 8
     python bench/serving.py --model sd15-random --size 512 --device cuda   # on a GPU
     python bench/serving.py --concurrency "" --robots 1,2,4,8            # the bridge alone
+    python bench/serving.py --engines batched --compile --sweep-repeats 0   # PACA_COMPILE=1's rows alone
 """
 
 from __future__ import annotations
@@ -209,11 +210,12 @@ def bridge_rate(orchestrator: str, args, port: int, n: int, mode: str) -> tuple[
 def run_engine(args, name: str, max_batch: int) -> dict:
     """Every row for one engine: its own stack, in its own process (see `main`)."""
     model = dict(model=args.model, device=args.device)
-    engine = Engine(ModelSpec(**model), queue_size=16, max_batch=max_batch)
+    engine = Engine(ModelSpec(**model), queue_size=16, max_batch=max_batch,
+                    compile_backend="inductor" if args.compile else None)
     out: dict = {"plans": [], "bridge": []}
     with ExitStack() as stack:
         port = args.base_port
-        timeout = dict(request_timeout_s=1800, max_batch=max_batch)
+        timeout = dict(request_timeout_s=1800, max_batch=max_batch, compile=args.compile)
         gen = stack.enter_context(Server(generator_app(GeneratorSettings(**model, **timeout), engine), port + 1))
         att = stack.enter_context(Server(attention_app(AttentionSettings(**model, **timeout), engine), port + 2))
         mat = stack.enter_context(Server(matcher_app(), port + 3))
@@ -277,6 +279,8 @@ def main() -> None:
     ap.add_argument("--sweep-repeats", type=int, default=10)
     ap.add_argument("--base-port", type=int, default=18400)
     ap.add_argument("--engines", default="serial,batched", help="which engines to measure")
+    ap.add_argument("--compile", action="store_true", help="torch.compile the UNet, as PACA_COMPILE=1 does (each "
+                    "batch size is compiled at warm-up, before the rows are timed)")
     ap.add_argument("--part", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     max_batch = args.max_batch or GeneratorSettings().max_batch
@@ -287,24 +291,27 @@ def main() -> None:
             result = run_engine(args, args.part, 1 if args.part == "serial" else max_batch)
         print(json.dumps(result))
         return
-    sweep = child(args, "sweep")
-    base = sweep[0][1]
-    print(f"UNet per call ({args.model}, {args.size or 'native'} px): " +
-          ", ".join(f"{r} rows {ms:.1f} ms ({r * base / ms:.2f}x samples/s)" for r, ms in sweep))
+    if args.sweep_repeats > 0:
+        sweep = child(args, "sweep")
+        base = sweep[0][1]
+        print(f"UNet per call ({args.model}, {args.size or 'native'} px): " +
+              ", ".join(f"{r} rows {ms:.1f} ms ({r * base / ms:.2f}x samples/s)" for r, ms in sweep))
     engines = args.engines.split(",")
     results = {name: child(args, name) for name in engines}
-    print("\n| mode | plans at once | engine | max batch | plans/min | p50 | p99 | rows/UNet call | peak memory "
-          "| x serial plans/min | x serial p50 |")
+    print(f"\n| mode | plans at once | engine | max batch | plans/min | p50 | p99 | rows/UNet call | peak memory "
+          f"| x serial plans/min | x serial p50 |{' (torch.compile)' if args.compile else ''}")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     serial = {(r["mode"], r["n"]): r for r in results.get("serial", {"plans": []})["plans"]}
-    for mode in args.modes.split(",") if "serial" in results else []:
+    for mode in args.modes.split(","):
         for n in counts(args.concurrency):
-            base_row = serial[(mode, n)]
+            base_row = serial.get((mode, n))
             for name in engines:
                 r = next(x for x in results[name]["plans"] if (x["mode"], x["n"]) == (mode, n))
+                ratios = (f"{r['rate'] / base_row['rate']:.2f} | {r['p50'] / base_row['p50']:.2f}" if base_row
+                          else "- | -")
                 print(f"| {mode} | {n} | {name} | {1 if name == 'serial' else max_batch} | {r['rate']:.1f} "
                       f"| {r['p50']:.2f} s | {r['p99']:.2f} s | {r['rows_per_call']:.2f} | {r['peak_mib']:.0f} MiB "
-                      f"| {r['rate'] / base_row['rate']:.2f} | {r['p50'] / base_row['p50']:.2f} |")
+                      f"| {ratios} |")
     if args.robots:
         print("\n| mode | robots | engine | plans/min | window | plans per robot |")
         print("|---|---|---|---|---|---|")
