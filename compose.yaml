@@ -82,8 +82,8 @@ services:
     command: ["-c", "/zenoh/router.json5"]
     # Only the router's own certificate and its rules: the CA's key stays on the host that enrols robots.
     volumes:
-      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/router:/zenoh/router:ro
-      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/router.json5:/zenoh/router.json5:ro
+      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (docs/deploy.md)}/router:/zenoh/router:ro
+      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (docs/deploy.md)}/router.json5:/zenoh/router.json5:ro
     ports:
       - "7447:7447"
 
@@ -157,13 +157,20 @@ services:
       PACA_MAX_INFLIGHT:
       PACA_MAX_ITERATIONS:
       PACA_GOAL_ATTEMPTS:
-      # ROS 2 robots by configuration (docs/robots.md, ROS 2 robots); recordings go to a mounted folder; the
+      PACA_SETTLE_S:
+      # ROS 2 robots by configuration (docs/ros2.md); recordings go to a mounted folder; the
       # live view needs PACA_FOXGLOVE_HOST=0.0.0.0 and a published port, and then its certificate and key
       # (mounted): its token is the site's PACA_API_KEY unless PACA_FOXGLOVE_TOKEN is set.
       PACA_ROBOTS:
       PACA_ROS2_ROBOTS:
       PACA_ROS2_KEYS:
       PACA_ROS2_DOMAIN:
+      PACA_ROS2_DISTRO:
+      PACA_ROS2_SYNC_S:
+      PACA_ROS2_RATE_HZ:
+      PACA_ROS2_COLOR_TOPIC:
+      PACA_ROS2_DEPTH_TOPIC:
+      PACA_ROS2_INFO_TOPIC:
       PACA_RECORD_DIR:
       PACA_RECORD_MAX_BYTES:
       PACA_FOXGLOVE_PORT:
@@ -173,7 +180,7 @@ services:
       PACA_FOXGLOVE_CERTIFICATE:
       PACA_FOXGLOVE_PRIVATE_KEY:
     volumes:
-      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (README, Robots)}/bridge:/zenoh/bridge:ro
+      - ${PACA_ZENOH_SITE:?run `paca certs init` and set PACA_ZENOH_SITE in .env (docs/deploy.md)}/bridge:/zenoh/bridge:ro
     expose:
       - "8004"
     healthcheck:

@@ -21,7 +21,7 @@ spec:
     # Settings: each application's `args.settings` (field names of the services' settings) over the
     # replicas' PACA_* environment (`runtime_env.env_vars`).
     # Serve's proxy listens on loopback: open it with `paca serve --ray --host 0.0.0.0` (or here) only where the
-    # site's API key is set, and only to the bridge's network (README, "Past one box").
+    # site's API key is set, and only to the bridge's network (docs/deploy.md, "Several boxes: Ray Serve").
     proxy_location: EveryNode
     http_options:
       host: 0.0.0.0  # the pod's interfaces: the Service and deploy/ray/networkpolicy.yaml decide who reaches it

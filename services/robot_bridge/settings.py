@@ -75,7 +75,7 @@ class BridgeSettings(ServiceSettings):
                                   "viewer may come from; a viewer without one needs the token all the same")
     foxglove_certificate: Path | None = Field(None, description="PEM certificate (chain) of the live view: wss://")
     foxglove_private_key: Path | None = Field(None, description="its PEM private key")
-    # ROS 2 robots (docs/robots.md, "ROS 2 robots"): served by configuration alone, no PACA code on the robot.
+    # ROS 2 robots (docs/ros2.md): served by configuration alone, no PACA code on the robot.
     ros2_robots: str = Field("", description="comma-separated ROS 2 robots, each `id` (its topics under namespace "
                              "`id`) or `id=namespace` (`id=` for topics without a namespace)")
     ros2_keys: Literal["ros2dds", "rmw_zenoh"] = Field("ros2dds", description="how topics appear on zenoh: through "
