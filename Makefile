@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench soak train-toy settings-doc wheels gpu-check clean
+.PHONY: setup test lint demo bench soak train-toy settings-doc openapi wheels gpu-check clean
 
 setup: $(STAMP)
 
@@ -39,6 +39,10 @@ bench: setup
 # Four robots, a hostile client and services killed on a schedule, for 10 minutes (bench/RESULTS.md, Soak).
 soak: setup
 	$(BIN)/python bench/soak.py --minutes 10
+
+# Every service's OpenAPI document in out/openapi/, and a Markdown digest of its /v1 fields (docs/http.md).
+openapi: setup
+	$(BIN)/python scripts/openapi.py --markdown out/openapi/http.md
 
 # wheels/: every dependency of .venv but torch (and its CUDA wheels), pinned, for a GPU machine without network
 # (docs/deploy.md, "The GPU check"). For another Python or platform there, pass pip's own flags, e.g.
