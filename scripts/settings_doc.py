@@ -119,7 +119,7 @@ SECTIONS: list[tuple[str, str, list[str], str | None]] = [
      "budgets.", ["orchestrator"], "common"),
     ("Robot bridge", "Read by `paca serve robot-bridge`: the zenoh side (robots), the HTTP side (the "
      "orchestrator), the limits between them, recordings, the live view and ROS 2 robots (docs/robots.md, "
-     "docs/ros2.md).", ["robot-bridge"], "common"),
+     "docs/deploy.md, docs/ros2.md).", ["robot-bridge"], "common"),
     ("Zenoh router", "Read by `paca serve all` (its embedded router) and `paca router`. Compose runs "
      "`eclipse/zenoh` instead, configured by the site's `router.json5`.", ["router"], "common"),
 ]
