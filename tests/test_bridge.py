@@ -40,6 +40,7 @@ from services.robot_bridge.app import create_app as bridge_app
 from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
 from tests.conftest import free_port, live_server
+from tests.contract_only import CONTRACT_ONLY, GUARD
 
 SIZE, STEPS = 64, 4
 PROMPT = "apple, orange, plate"
@@ -455,25 +456,6 @@ def test_a_real_cameras_frame_gets_plans_on_its_own_pixels(orchestrator, router,
     for p in res.plans:
         for o in p.objects:  # picks are points of the frame's own camera, in front of it
             assert o.pick.position.z > 0
-
-
-# The model stack and PACA's own code: a robot-side developer has none of them. Of `proto`, only the package and
-# the generated protobuf module (which needs protobuf alone) may be imported.
-MODEL_STACK = ("torch", "transformers", "diffusers", "cv2", "open3d", "PIL", "scipy", "paca", "services", "apps",
-               "fastapi", "httpx", "rosbags", "pydantic")
-GUARD = f"""
-import importlib.abc, runpy, sys
-class Refuse(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        top = name.split(".")[0]
-        if top in {MODEL_STACK!r} or (top == "proto" and name not in ("proto", "proto.paca_pb2")):
-            raise ImportError(f"{{name}}: the minimal client must need the contract alone")
-sys.meta_path.insert(0, Refuse())
-"""
-CONTRACT_ONLY = GUARD + """
-sys.argv = sys.argv[1:]
-runpy.run_path(sys.argv[0], run_name="__main__")
-"""
 
 
 def test_the_documented_minimal_client_runs_a_task_to_its_end(orchestrator, router):

@@ -503,3 +503,32 @@ def test_a_ros2_robot_says_and_hears_exactly_the_topics_the_bridge_reads_and_wri
                                               for n, ty in OUTPUTS.items()]
     assert "arm1-in-alive" not in rules and not any("paca/robots/arm1" in k for r in rules.values()
                                                     if r["id"].startswith("arm1") for k in r["key_exprs"])
+
+
+def test_the_minimal_client_joins_a_site_with_its_folder_alone(site: Path, router: str) -> None:
+    """docs/minimal_robot.py with a robot's folder from `paca certs` (and the contract alone importable): its
+    frames and task reach the bridge's identity over mutual TLS; speaking as another robot, they are dropped."""
+    import subprocess
+    import sys
+
+    from proto import paca_pb2 as pb
+    from tests.contract_only import CONTRACT_ONLY
+
+    root = Path(__file__).resolve().parents[1]
+    inbox = Inbox()
+    with (client(router, site / "bridge") as bridge, bridge.declare_subscriber("paca/robots/*/rgbd", inbox),
+          bridge.declare_subscriber("paca/robots/*/task", inbox)):
+        settle()
+        for robot, folder in (("r1", "r1"), ("r2", "r1")):  # r1's certificate speaking for r2: dropped
+            proc = subprocess.run([sys.executable, "-c", CONTRACT_ONLY, str(root / "docs" / "minimal_robot.py"),
+                                   router, robot, "apple, orange, plate", "3", str(site / "robots" / folder)],
+                                  capture_output=True, text=True, timeout=60, cwd=root)
+            assert proc.returncode == 1 and "no zenoh router" not in proc.stderr, proc.stderr  # timed out: no bridge
+        settle()
+    got = inbox.snapshot()
+    keys = {key for key, _ in got}
+    assert keys == {"paca/robots/r1/rgbd", "paca/robots/r1/task"}, keys
+    frame = pb.RGBDFrame.FromString(next(p for k, p in got if k.endswith("/rgbd")))
+    assert frame.robot_id == "r1" and frame.color.data.startswith(b"\x89PNG") and len(frame.calibration.K) == 9
+    task = pb.Task.FromString(next(p for k, p in got if k.endswith("/task")))
+    assert task.prompt == "apple, orange, plate, top-down" and list(task.objects) == ["apple", "orange", "plate"]
