@@ -25,8 +25,8 @@ from paca.limits import (
     MIN_FOCAL_PX,
     MIN_STEPS,
 )
-from paca.matching.track import MAX_TRACKS, MAX_VALUE, Tracks, check_moved
-from paca.matching.track import check_words as check_words_of
+from paca.matching.types import MAX_TRACKS, MAX_VALUE, Tracks, check_moved
+from paca.matching.types import check_words as check_words_of
 
 Mode = Literal["3dof", "6dof"]
 MAX_PROMPT_CHARS = 1000  # far above 77 CLIP tokens; keeps tokenising a hostile prompt cheap

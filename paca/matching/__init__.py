@@ -17,22 +17,7 @@ from paca.matching.match import MatchConfig, area_floor, match, parse_intrinsics
 from paca.matching.order import OrderConfig, arrange
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
-from paca.matching.spatial import (
-    SpatialFit,
-    TablePlane,
-    align_depth,
-    angle_about,
-    backproject,
-    fit_table_plane,
-    footprint,
-    lift_mask,
-    ray_plane,
-    register,
-    rotation_about,
-)
-from paca.matching.tolerance import Tolerance, within_tolerance
-from paca.matching.track import TrackConfig, Tracks, check_moved, check_words, follow
-from paca.matching.types import (
+from paca.matching.reasons import (
     DEPTH_MISSING,
     DEPTH_UNALIGNED,
     EMPTY_REPRESENTATION,
@@ -47,12 +32,32 @@ from paca.matching.types import (
     TOO_MANY_INSTANCES,
     WORD_NOT_IN_GOAL,
     WORD_NOT_IN_REAL,
+)
+from paca.matching.spatial import (
+    SpatialFit,
+    TablePlane,
+    align_depth,
+    angle_about,
+    backproject,
+    fit_table_plane,
+    footprint,
+    lift_mask,
+    ray_plane,
+    register,
+    rotation_about,
+)
+from paca.matching.tolerance import Tolerance, within_tolerance
+from paca.matching.track import TrackConfig, follow
+from paca.matching.types import (
     DepthAlignment,
     Intrinsics,
     MatchResult,
     ObjectMatch,
     Pose,
+    Tracks,
     Unmatched,
+    check_moved,
+    check_words,
 )
 
 __all__ = [

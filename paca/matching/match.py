@@ -14,8 +14,7 @@ from scipy.sparse.csgraph import connected_components
 
 from paca.errors import InputError
 from paca.limits import MAX_INSTANCES_PER_WORD, check_intrinsics, check_mode
-from paca.matching import spatial
-from paca.matching import types as reasons
+from paca.matching import reasons, spatial
 from paca.matching.assign import assign
 from paca.matching.instances import Footprint, Instance, capped_instances, principal_axes, split_merged
 from paca.matching.order import OrderConfig, arrange

@@ -37,8 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from paca.matching import spatial
-from paca.matching import types as reasons
+from paca.matching import reasons, spatial
 from paca.matching.instances import Footprint
 from paca.matching.poses import table_delta
 from paca.matching.spatial import TablePlane

@@ -21,8 +21,8 @@ back what the last plan returned, as it does the goal):
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping
-from dataclasses import asdict, dataclass, field
+from collections.abc import Collection
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -30,18 +30,13 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
-from paca.errors import InputError
-from paca.matching import types as reasons
+from paca.matching import reasons
 from paca.matching.instances import Instance
 from paca.matching.poses import PIXEL_NORMAL, PIXEL_TABLE, quaternion_from_matrix, table_delta, turn_and_shift
 from paca.matching.spatial import TablePlane
-from paca.matching.symmetry import CONTINUOUS, NONE, ORDERS, fold_turn
+from paca.matching.symmetry import CONTINUOUS, fold_turn
 from paca.matching.tolerance import Tolerance, within_tolerance
-from paca.matching.types import MatchResult, ObjectMatch, Pose, Unmatched
-
-MAX_TRACKS = 256  # a track is a few numbers per object; more than this is no table
-MAX_ID = 2**20  # instance numbers and look counts a track may carry (new ones count on from them)
-MAX_VALUE = 1e6  # pixels or metres: far past any frame or table, and sums of them stay finite
+from paca.matching.types import MatchResult, ObjectMatch, Pose, Track, Tracks, Unmatched
 
 
 @dataclass(frozen=True)
@@ -54,136 +49,6 @@ class TrackConfig:
     max_readings: int = 8  # readings averaged at most (older ones drop out as new ones come)
     moved_gate: float = 4.0  # tolerances: a still object's reading this far from its average was moved after all
     keep_unseen: int = 2  # looks a track is kept without being seen (an object occluded for a look)
-
-
-@dataclass
-class Track:
-    """One real instance as the latest look left it.
-
-    `pixel` is its region's centroid; `goal_instance` and `place_pixel` its goal instance and that
-    instance's centroid (None when unmatched); `in_place` whether the look found it within tolerance.
-    `readings` looks are averaged into `pick` and `place` (camera frame, the plan's `units`) and `turn`
-    (the mean of (cos k theta, sin k theta), k its symmetry order); `split_of` the id it split off.
-    """
-
-    word: str
-    id: int
-    pixel: tuple[float, float]
-    seen: int
-    goal_instance: int | None = None
-    place_pixel: tuple[float, float] | None = None
-    in_place: bool = False
-    split_of: int | None = None
-    readings: int = 0
-    units: str | None = None
-    symmetry: int = NONE
-    pick: tuple[float, float, float] | None = None
-    place: tuple[float, float, float] | None = None
-    turn: tuple[float, float] | None = None
-    height: float | None = None  # its top above the table when first seen (metres), to tell a toppled one
-
-
-@dataclass
-class Tracks:
-    """The real instances of one task so far: `looks` looks, each instance's `Track`."""
-
-    looks: int = 0
-    objects: list[Track] = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        """JSON-ready view (what a client sends back with its next frame)."""
-        return {"looks": self.looks, "objects": [asdict(t) for t in self.objects]}
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str = "track") -> Tracks:
-        """Read a track back, naming the field of anything that is not one."""
-        if not isinstance(data, Mapping):
-            raise InputError(where, f"expected an object, got {type(data).__name__}")
-        looks = data.get("looks", 0)
-        if isinstance(looks, bool) or not isinstance(looks, int) or not 1 <= looks <= MAX_ID:
-            raise InputError(f"{where}.looks", f"must be an integer from 1 to {MAX_ID}, got {looks!r}")
-        items = data.get("objects", [])
-        if not isinstance(items, list) or len(items) > MAX_TRACKS:
-            raise InputError(f"{where}.objects", f"expected a list of at most {MAX_TRACKS} tracks")
-        out = cls(looks=looks)
-        for i, item in enumerate(items):
-            out.objects.append(_track(item, f"{where}.objects.{i}", looks))
-        ids = [(t.word, t.id) for t in out.objects]
-        if len(set(ids)) != len(ids):
-            raise InputError(f"{where}.objects", "holds one word's id twice")
-        return out
-
-
-def _numbers(value: Any, n: int, field: str) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise InputError(field, f"expected {n} numbers, got {value!r}")
-    try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise InputError(field, f"expected {n} numbers, got {value!r}") from None
-    if not all(math.isfinite(v) for v in out):
-        raise InputError(field, "contains NaN or infinity")
-    if any(abs(v) > MAX_VALUE for v in out):
-        raise InputError(field, f"values must be within +-{MAX_VALUE:g}")
-    return out
-
-
-def _track(item: Any, where: str, looks: int) -> Track:
-    if not isinstance(item, Mapping):
-        raise InputError(where, f"expected an object, got {type(item).__name__}")
-    word = item.get("word")
-    if not isinstance(word, str) or not word.strip():
-        raise InputError(f"{where}.word", "must be a non-empty string")
-    ints = {}
-    for key, low, default in (("id", 0, None), ("seen", 1, None), ("goal_instance", 0, "none"),
-                              ("split_of", 0, "none"), ("readings", 0, 0), ("symmetry", 0, NONE)):
-        v = item.get(key, default)
-        if v == "none" or (v is None and default == "none"):
-            ints[key] = None
-            continue
-        if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= MAX_ID:
-            raise InputError(f"{where}.{key}", f"must be an integer from {low} to {MAX_ID}, got {v!r}")
-        ints[key] = v
-    if ints["seen"] > looks:
-        raise InputError(f"{where}.seen", f"is {ints['seen']}, after the track's {looks} looks")
-    if ints["symmetry"] not in ORDERS:
-        raise InputError(f"{where}.symmetry", f"must be one of {sorted(ORDERS)}, got {ints['symmetry']}")
-    units = item.get("units")
-    if units not in (None, "m", "px"):
-        raise InputError(f"{where}.units", f"must be 'm' or 'px', got {units!r}")
-    opt = {k: None if item.get(k) is None else _numbers(item[k], n, f"{where}.{k}")
-           for k, n in (("place_pixel", 2), ("pick", 3), ("place", 3), ("turn", 2))}
-    if ints["readings"] and (units is None or opt["pick"] is None or opt["place"] is None or opt["turn"] is None):
-        raise InputError(f"{where}.readings", "averaged readings need units, pick, place and turn")
-    height = item.get("height")
-    if height is not None:
-        height = _numbers([height], 1, f"{where}.height")[0]
-    return Track(word=word, pixel=_numbers(item.get("pixel"), 2, f"{where}.pixel"),  # type: ignore[arg-type]
-                 in_place=bool(item.get("in_place", False)), units=units, height=height,
-                 **ints, **opt)  # type: ignore[arg-type]
-
-
-def check_moved(moved: Any, tracks: Tracks | None, field: str = "moved") -> set[tuple[str, int]] | None:
-    """The (word, id) pairs a robot says it moved since the plan it executed; they must be that plan's."""
-    if moved is None:
-        return None
-    if tracks is None:
-        raise InputError(field, "needs the track of the plan it executed (send `track` back with it)")
-    known = {(t.word, t.id) for t in tracks.objects}
-    out = set()
-    for i, ref in enumerate(moved):
-        word, inst = (ref.get("word"), ref.get("instance")) if isinstance(ref, Mapping) else ref
-        if (word, inst) not in known:
-            raise InputError(f"{field}.{i}", f"{word}#{inst} is no instance of the track")
-        out.add((word, inst))
-    return out
-
-
-def check_words(tracks: Tracks | None, words: Collection[str], field: str = "track") -> None:
-    """A track belongs to the task's objects: a word it has not is another task's."""
-    for i, t in enumerate(tracks.objects if tracks else []):
-        if t.word not in words:
-            raise InputError(f"{field}.objects.{i}.word", f"{t.word!r} is not one of the objects {sorted(words)}")
 
 
 def _gap_px(a: Instance, b: Instance) -> float:
