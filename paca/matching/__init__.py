@@ -1,6 +1,8 @@
 """Matching (PACA steps 4 and 5): instances, assignment, 3-DoF and 6-DoF transforms, pick and place poses."""
 
 from paca.matching.assign import assign, descriptor_cost
+from paca.matching.config import MatchConfig, area_floor
+from paca.matching.inputs import parse_intrinsics
 from paca.matching.instances import (
     Footprint,
     Instance,
@@ -13,7 +15,7 @@ from paca.matching.instances import (
     split_instances,
     split_merged,
 )
-from paca.matching.match import MatchConfig, area_floor, match, parse_intrinsics
+from paca.matching.match import match
 from paca.matching.order import OrderConfig, arrange
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
