@@ -6,12 +6,17 @@ holds the programs of many requests (goal generations, inversions, reconstructio
 of many robots) and, per tick, puts the rows of as many of their jobs as `max_batch` allows into one
 UNet call (and one ControlNet call for the rows that carry a condition), each row at its own
 timestep with its own text, then steps every row with its own DDIM update. Jobs join and leave
-between ticks. The oldest program always runs, so none starves; a program whose deadline passes or
-whose caller cancels it leaves at the next tick and frees its rows.
+between ticks. A program whose deadline passes or whose caller cancels it leaves at the next tick and
+frees its rows.
+
+Three parts, as vLLM keeps them: this module holds the programs (submit, resume, finish, expire,
+tick); the *policy* (`paca.batching.policy`) decides which jobs' rows go into a call, by default
+`OldestFirst`, under which the oldest program always runs, so none starves; the *runner*
+(`paca.batching.runner`) assembles and runs the tensors of the chosen jobs.
 
 A job's result does not depend on its company: rows never mix, capture reads each job's own rows
-(`CrossAttentionCapture` recorders), and `max_batch=1` runs one job at a time, oldest first, which
-is the serial engine. Not thread-safe: one thread submits and ticks (the services' worker thread).
+(`CrossAttentionCapture` recorders), and `max_batch=1` under `OldestFirst` runs one job at a time,
+which is the serial engine. Not thread-safe: one thread submits and ticks (the services' worker thread).
 """
 
 from __future__ import annotations
@@ -19,16 +24,15 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Generator, Iterable
-from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import torch
 
 from paca import deadline as deadlines
-from paca.attention.capture import capture_cross_attention
-from paca.batching.ddim import ddim_update
 from paca.batching.jobs import DenoiseJob
+from paca.batching.policy import OldestFirst, SchedulingPolicy
+from paca.batching.runner import UNetRunner
 from paca.models import Models
 
 log = logging.getLogger(__name__)
@@ -51,8 +55,9 @@ class TickStats:
 
 
 @dataclass(eq=False)
-class Task:
-    """One program in flight. `cancel` may be called from any thread; the scheduler acts at its next tick."""
+class RunningProgram:
+    """One program in flight, with the job it waits on. `cancel` may be called from any thread; the scheduler
+    acts at its next tick."""
 
     program: Program
     order: int
@@ -62,7 +67,7 @@ class Task:
     result: Any = None
     error: BaseException | None = None
     finished: bool = False
-    on_done: Callable[[Task], None] | None = None
+    on_done: Callable[[RunningProgram], None] | None = None
     _cancelled: str | None = None
 
     def cancel(self, why: str = "cancelled by its caller") -> None:
@@ -71,34 +76,54 @@ class Task:
 
 class StepScheduler:
     def __init__(self, models: Models, max_batch: int = MAX_BATCH, compile_backend: str | None = None,
-                 on_tick: Callable[[TickStats], None] | None = None) -> None:
+                 on_tick: Callable[[TickStats], None] | None = None, policy: SchedulingPolicy | None = None) -> None:
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
         self.models = models
         self.max_batch = max_batch
         self.on_tick = on_tick
-        self.tasks: list[Task] = []
+        self.policy: SchedulingPolicy = policy or OldestFirst()
+        self.runner = UNetRunner(models, max_batch, compile_backend)
+        self.tasks: list[RunningProgram] = []  # in arrival order (`order`), oldest first
         self._order = 0
-        self.unet = models.sd.unet
-        # Ticks that record run the eager module with capture processors swapped in; the others run the
-        # compiled one at padded batch sizes (powers of two), so it compiles once per size.
-        self.fast_unet = torch.compile(self.unet, backend=compile_backend, dynamic=False) if compile_backend else None
+
+    # -- the runner's, as the scheduler's callers know them ----------------------------------------
+    @property
+    def fast_unet(self) -> Any:
+        """The compiled UNet the runner calls on ticks that do not record (None when not compiling)."""
+        return self.runner.fast_unet
+
+    @fast_unet.setter
+    def fast_unet(self, module: Any) -> None:
+        self.runner.fast_unet = module
+
+    def bucket(self, rows: int) -> int:
+        """The padded batch size the compiled UNet runs `rows` rows at."""
+        return self.runner.bucket(rows)
+
+    def warm_sizes(self) -> list[int]:
+        """The batch sizes `warm` runs (see `UNetRunner.warm_sizes`)."""
+        return self.runner.warm_sizes()
+
+    def warm(self, latent_size: tuple[int, int], control: bool) -> list[int]:
+        """One call at every batch size ticks will use, so none meets a cold kernel (or a compile) later."""
+        return self.runner.warm(latent_size, control)
 
     # -- programs --------------------------------------------------------------------------------
-    def submit(self, program: Program, deadline: float | None = None, on_done: Callable[[Task], None] | None = None,
-               order: int | None = None) -> Task:
+    def submit(self, program: Program, deadline: float | None = None,
+               on_done: Callable[[RunningProgram], None] | None = None, order: int | None = None) -> RunningProgram:
         """Run `program` up to its first job. `order` (default: arrival) decides who is oldest."""
         if order is None:
             order = self._order
         self._order = max(self._order, order) + 1
-        task = Task(program=program, order=order, deadline=deadline, on_done=on_done)
+        task = RunningProgram(program=program, order=order, deadline=deadline, on_done=on_done)
         self._resume(task, None)
         if not task.finished:
             self.tasks.append(task)
             self.tasks.sort(key=lambda t: t.order)
         return task
 
-    def _resume(self, task: Task, value: DenoiseJob | None) -> None:
+    def _resume(self, task: RunningProgram, value: DenoiseJob | None) -> None:
         try:
             job = task.program.send(value)
         except StopIteration as stop:
@@ -113,7 +138,7 @@ class StepScheduler:
             return
         task.job = job
 
-    def _finish(self, task: Task, result: Any = None, error: BaseException | None = None) -> None:
+    def _finish(self, task: RunningProgram, result: Any = None, error: BaseException | None = None) -> None:
         if task.job is not None:
             task.job.finish()
         task.job, task.result, task.error, task.finished = None, result, error, True
@@ -122,7 +147,7 @@ class StepScheduler:
         if task.on_done is not None:
             task.on_done(task)
 
-    def _drop(self, task: Task, error: BaseException) -> None:
+    def _drop(self, task: RunningProgram, error: BaseException) -> None:
         task.program.close()
         self._finish(task, error=error)
 
@@ -141,18 +166,9 @@ class StepScheduler:
         return len(self.tasks)
 
     # -- ticks -----------------------------------------------------------------------------------
-    def choose(self) -> list[Task]:
-        """The oldest task's job, then the oldest others of its shape group, up to `max_batch` rows."""
-        if not self.tasks:
-            return []
-        first = self.tasks[0]
-        chosen, rows = [first], first.job.rows
-        for task in self.tasks[1:]:
-            job = task.job
-            if job.group == first.job.group and rows + job.rows <= self.max_batch:
-                chosen.append(task)
-                rows += job.rows
-        return chosen
+    def choose(self) -> list[RunningProgram]:
+        """The programs whose jobs run in the next call, as the policy decides (up to `max_batch` rows)."""
+        return self.policy.choose(self.tasks, self.max_batch)
 
     def tick(self) -> TickStats | None:
         """One UNet call for the chosen jobs, one DDIM step each; finished jobs go back to their programs."""
@@ -167,7 +183,7 @@ class StepScheduler:
         jobs = [task.job for task in chosen]
         try:
             with torch.inference_mode():
-                recorded = self._step(jobs)
+                recorded = self.runner.step(jobs)
         except Exception as exc:  # one call holds every chosen row: all of them fail with it
             for task in chosen:
                 self._drop(task, exc)
@@ -189,104 +205,6 @@ class StepScheduler:
         """Tick until every program has returned (the in-process path)."""
         while self.tasks:
             self.tick()
-
-    # -- one batched step ------------------------------------------------------------------------
-    def _step(self, jobs: list[DenoiseJob]) -> bool:
-        device = self.models.device
-        starts, n = [], 0
-        for job in jobs:
-            starts.append(n)
-            n += job.rows
-        spans = list(zip(jobs, starts, strict=True))
-        latents = torch.cat([j.latents.expand(j.rows, *j.latents.shape[1:]) for j in jobs])
-        timesteps = torch.tensor([j.timestep for j in jobs for _ in range(j.rows)], device=device)
-        embeds = torch.cat([j.embeds for j in jobs])
-        recorders = [(j.store, slice(s, s + j.rows)) for j, s in spans if j.records_now]
-        controlled = [r for j, s in spans if j.control is not None for r in range(s, s + j.rows)]
-        controls = [j.control.expand(j.rows, *j.control.shape[1:]) for j in jobs if j.control is not None]
-        if recorders or self.fast_unet is None:
-            residuals = self._residuals(latents, timesteps, embeds, controlled, controls)
-            with capture_cross_attention(self.unet, recorders) if recorders else nullcontext():
-                out = self.unet(latents, timesteps, encoder_hidden_states=embeds, return_dict=False, **residuals)[0]
-        else:
-            out = self._compiled(latents, timesteps, embeds, controlled, controls)
-        for job, s in spans:
-            job.steps_batched.append(n)
-            eps = out[s:s + job.rows]
-            if job.cfg:
-                uncond, cond = eps.chunk(2)
-                eps = uncond + job.guidance_scale * (cond - uncond)
-            sched, i = job.schedule, job.step
-            job.latents = ddim_update(job.latents, eps, torch.tensor([sched.alpha_from[i]]),
-                                      torch.tensor([sched.alpha_to[i]]), sched.prediction_type, sched.clip_range)
-            if job.store is not None:
-                job.store.end_step(i)
-            job.step += 1
-        return bool(recorders)
-
-    def _residuals(self, latents: torch.Tensor, timesteps: torch.Tensor, embeds: torch.Tensor,
-                   controlled: list[int], controls: list[torch.Tensor]) -> dict:
-        """ControlNet residuals for the controlled rows, zeros for the rest (adding zero changes nothing)."""
-        if not controlled:
-            return {}
-        cn = self.models.controlnet.controlnet
-        control = torch.cat(controls)
-        if len(controlled) == latents.shape[0]:
-            down, mid = cn(latents, timesteps, encoder_hidden_states=embeds, controlnet_cond=control,
-                           conditioning_scale=1.0, return_dict=False)
-        else:
-            idx = torch.tensor(controlled, device=latents.device)
-            d, m = cn(latents[idx], timesteps[idx], encoder_hidden_states=embeds[idx], controlnet_cond=control,
-                      conditioning_scale=1.0, return_dict=False)
-            down = [r.new_zeros((latents.shape[0], *r.shape[1:])).index_copy_(0, idx, r) for r in d]
-            mid = m.new_zeros((latents.shape[0], *m.shape[1:])).index_copy_(0, idx, m)
-        return dict(down_block_additional_residuals=down, mid_block_additional_residual=mid)
-
-    def bucket(self, rows: int) -> int:
-        """The padded batch size the compiled UNet runs `rows` rows at."""
-        size = 1
-        while size < rows:
-            size *= 2
-        return max(rows, min(size, max(self.max_batch, rows)))
-
-    def _compiled(self, latents, timesteps, embeds, controlled, controls) -> torch.Tensor:
-        n = latents.shape[0]
-        pad = self.bucket(n) - n
-        if pad:  # repeat the first row; its outputs are dropped
-            latents = torch.cat([latents, latents[:1].expand(pad, *latents.shape[1:])])
-            timesteps = torch.cat([timesteps, timesteps[:1].expand(pad)])
-            embeds = torch.cat([embeds, embeds[:1].expand(pad, *embeds.shape[1:])])
-        residuals = self._residuals(latents, timesteps, embeds, controlled, controls)
-        if hasattr(torch, "compiler") and latents.is_cuda:
-            torch.compiler.cudagraph_mark_step_begin()
-        return self.fast_unet(latents, timesteps, encoder_hidden_states=embeds, return_dict=False, **residuals)[0][:n]
-
-    def warm_sizes(self) -> list[int]:
-        """Every padded size when compiled (each is a graph); else the common ones (1, a CFG pair, full)."""
-        if self.fast_unet is not None:
-            return sorted({self.bucket(r) for r in range(1, self.max_batch + 1)})
-        return sorted({1, min(2, self.max_batch), self.max_batch})
-
-    def warm(self, latent_size: tuple[int, int], control: bool) -> list[int]:
-        """One call at every batch size ticks will use, so none meets a cold kernel (or a compile) later."""
-        sizes = self.warm_sizes()
-        m = self.models
-        dim = self.unet.config.cross_attention_dim
-        with torch.inference_mode():
-            for rows in sizes:
-                latents = torch.zeros(rows, self.unet.config.in_channels, *latent_size, device=m.device, dtype=m.dtype)
-                t = torch.full((rows,), 1, device=m.device)
-                emb = torch.zeros(rows, 77, dim, device=m.device, dtype=m.dtype)
-                for with_control in (False, True) if control else (False,):
-                    f = m.vae_scale_factor
-                    ctrl = [torch.zeros(rows, 3, latent_size[0] * f, latent_size[1] * f, device=m.device,
-                                        dtype=m.dtype)] if with_control else []
-                    rows_ctrl = list(range(rows)) if with_control else []
-                    if self.fast_unet is not None:
-                        self._compiled(latents, t, emb, rows_ctrl, ctrl)
-                    res = self._residuals(latents, t, emb, rows_ctrl, ctrl)
-                    self.unet(latents, t, encoder_hidden_states=emb, return_dict=False, **res)
-        return sizes
 
 
 def run_programs(models: Models, programs: Iterable[Program], max_batch: int = MAX_BATCH) -> list[Any]:

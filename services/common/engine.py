@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 import torch
 
-from paca.batching import MAX_BATCH, Cancelled, StepScheduler, Task, TickStats
+from paca.batching import MAX_BATCH, Cancelled, RunningProgram, StepScheduler, TickStats
 from paca.deadline import DeadlineExceeded as LibraryDeadline
 from paca.deadline import scope as deadline_scope
 from paca.models import Models, ModelSpec, load_models
@@ -64,7 +64,7 @@ class Work:
     order: int
     arrived: float = field(default_factory=time.monotonic)
     future: Future = field(default_factory=Future)
-    task: Task | None = None
+    task: RunningProgram | None = None
     cancelled: str | None = None
 
     def cancel(self, why: str) -> None:
@@ -195,7 +195,7 @@ class Engine:
             self._settle(work, out)
 
     def _settle(self, work: Work, result: Any = None, error: BaseException | None = None,
-                task: Task | None = None) -> None:
+                task: RunningProgram | None = None) -> None:
         if task is not None and task.started is not None:
             for cb in self.on_wait:
                 cb(task.started - work.arrived)
