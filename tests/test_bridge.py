@@ -573,7 +573,7 @@ def test_oversized_payloads_are_dropped_unread_and_answered(orchestrator, router
 
 def test_idle_robots_let_go_of_their_kept_frame():
     """A robot with no task that stays silent past PACA_IDLE_S keeps its entry but not its frame."""
-    from services.common.app import Metrics
+    from services.common.metrics import Metrics
     from services.robot_bridge.bridge import Bridge
 
     async def scenario() -> tuple[int, int, bool, bool]:
@@ -611,7 +611,7 @@ def test_an_outage_longer_than_the_retry_budget_ends_the_task(router):
 
 def test_a_plan_the_robot_may_have_missed_is_sent_again_before_its_status():
     """Zenoh keeps nothing: a plan put while the robot's token was gone goes out again when it is back, once."""
-    from services.common.app import Metrics
+    from services.common.metrics import Metrics
     from services.robot_bridge.bridge import Bridge
 
     async def scenario() -> list[tuple[str, bytes]]:
@@ -637,7 +637,7 @@ def test_a_plan_the_robot_may_have_missed_is_sent_again_before_its_status():
 def test_a_task_that_arrives_before_its_token_waits_for_it():
     """A token and the task sent just after it travel apart: the task that wins the race waits PACA_TOKEN_WAIT_S
     for the token (and then runs, once), and is refused, final and naming the token, when none comes."""
-    from services.common.app import Metrics
+    from services.common.metrics import Metrics
     from services.robot_bridge.bridge import Bridge
 
     async def scenario() -> tuple[list[str], list[pb.Status], dict]:

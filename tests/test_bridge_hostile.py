@@ -199,7 +199,7 @@ def test_a_frame_left_unread_is_never_parsed_nor_answered():
     frame travelled, the bridge counts it stale and says nothing (no `malformed` error for bytes never read)."""
     import asyncio
 
-    from services.common.app import Metrics
+    from services.common.metrics import Metrics
     from services.robot_bridge.bridge import UNREAD, Bridge
     from services.robot_bridge.settings import BridgeSettings
 

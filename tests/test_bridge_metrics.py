@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 from prometheus_client import generate_latest
 
-from services.common.app import Metrics
+from services.common.metrics import Metrics
 from services.robot_bridge.bridge import OTHER_ROBOTS, Bridge, Robot
 from services.robot_bridge.settings import BridgeSettings
 

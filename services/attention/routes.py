@@ -10,7 +10,7 @@ from paca.limits import check_cost
 from paca.real import RealResult, real_program
 from paca.real.inversion import check_invert_args
 from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
-from services.common.app import unless_disconnected
+from services.common.disconnect import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
 from services.common.timeouts import caller_timeout

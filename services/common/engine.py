@@ -223,7 +223,7 @@ class Engine:
         Oldest first decides who gets rows; requests of one `group` (the orchestrator's request id, which
         its generate and invert calls share) count as old as the group's first, so one plan's two
         threads are served together rather than behind another plan's. Cancelling the awaiting task (its
-        caller went away: see `services.common.app.unless_disconnected`) stops the work at the next tick.
+        caller went away: see `services.common.disconnect.unless_disconnected`) stops the work at the next tick.
         """
         if self.models is None:
             raise NotReady(self.error or "models are still loading")

@@ -11,8 +11,9 @@ from fastapi import Depends, FastAPI, Request
 
 from paca.goal import generate_goal
 from paca.models import Models
-from services.common.app import Metrics, install
+from services.common.app import install
 from services.common.engine import Engine, shared_engine
+from services.common.metrics import Metrics
 from services.common.settings import ModelServiceSettings
 
 

@@ -10,7 +10,7 @@ from paca.goal import GoalResult, goal_program
 from paca.goal.generate import check_goal_args
 from paca.limits import check_cost
 from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
-from services.common.app import unless_disconnected
+from services.common.disconnect import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep
 from services.common.timeouts import caller_timeout

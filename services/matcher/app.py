@@ -12,8 +12,9 @@ from starlette.concurrency import run_in_threadpool
 from paca.matching import MatchConfig, match
 from paca.matching import Tolerance as LibTolerance
 from proto.http import MatchRequest, MatchResponse, decode_match, decode_track, match_response
-from services.common.app import Metrics, install
+from services.common.app import install
 from services.common.engine import DeadlineExceeded
+from services.common.metrics import Metrics
 from services.common.timeouts import caller_timeout
 from services.matcher.settings import MatcherSettings
 

@@ -41,7 +41,10 @@ from proto.http import (
     decode_track,
 )
 from proto.http import Goal as GoalHandle
-from services.common.app import Metrics, field_errors, install, unless_disconnected
+from services.common.app import install
+from services.common.disconnect import unless_disconnected
+from services.common.errors import field_errors
+from services.common.metrics import Metrics
 from services.common.timeouts import caller_timeout
 from services.orchestrator.clients import (
     AttentionClient,

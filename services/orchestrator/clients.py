@@ -23,7 +23,8 @@ from proto.http import (
     MatchRequest,
     MatchResponse,
 )
-from services.common.app import REQUEST_ID, response_detail
+from services.common.clients import response_detail
+from services.common.metrics import REQUEST_ID
 from services.common.timeouts import TIMEOUT_HEADER, margin
 
 R = TypeVar("R", bound=BaseModel)

@@ -14,7 +14,8 @@ from contextlib import asynccontextmanager
 import httpx
 from fastapi import FastAPI
 
-from services.common.app import Metrics, install
+from services.common.app import install
+from services.common.metrics import Metrics
 from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.link import ZenohLink
 from services.robot_bridge.live import LiveView

@@ -25,7 +25,8 @@ from paca.errors import InputError
 from proto import convert
 from proto import paca_pb2 as pb
 from proto.http import Goal, RearrangeResponse, Track
-from services.common.app import Metrics, describe_detail, response_detail
+from services.common.clients import describe_detail, response_detail
+from services.common.metrics import Metrics
 from services.common.timeouts import TIMEOUT_HEADER, margin
 from services.robot_bridge.record import Recorder
 from services.robot_bridge.settings import BridgeSettings
