@@ -24,7 +24,7 @@ from pydantic import ValidationError
 from paca.errors import InputError
 from proto import convert
 from proto import paca_pb2 as pb
-from proto.http import Goal, RearrangeResponse, Track
+from proto.http import Frame, Goal, RearrangeResponse, Track
 from services.common.clients import describe_detail, response_detail
 from services.common.metrics import Metrics
 from services.common.timeouts import TIMEOUT_HEADER, margin
@@ -462,6 +462,7 @@ class Bridge:
 
     # -- one task --------------------------------------------------------------------------------------
     async def _run(self, robot: Robot, task: pb.Task) -> None:
+        """The task's loop: a plan for the latest frame, then one per frame after it, until done or given up."""
         s = self.settings
         goal: Goal | None = None
         track: Track | None = None
@@ -474,16 +475,10 @@ class Bridge:
         try:
             while True:
                 number, frame = await robot.frame_after(answered)
-                try:
-                    http_frame = await asyncio.to_thread(convert.frame_to_http, frame)
-                except InputError as exc:
+                http_frame = await self._read_frame(robot, task, frame)
+                if http_frame is None:
                     answered = number
-                    self.metrics.malformed.labels(self._label(robot.id), "rgbd").inc()
-                    self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
-                                 "waiting for the next frame", final=False)
                     continue
-                if self.recorder is not None:
-                    self.recorder.frame_used(robot.id, task, frame)
                 body = convert.rearrange_request(task, http_frame, goal=goal, steps=s.steps,
                                                  goal_attempts=s.goal_attempts, track=track,
                                                  moved=convert.executed_moves(frame, iteration - 1, track))
@@ -491,28 +486,10 @@ class Bridge:
                 plan = convert.plan_from_response(resp, task_id=task.task_id, robot_id=robot.id, frame=frame,
                                                   iteration=iteration, last=iteration >= s.max_iterations)
                 answered = robot.frame_no
-                data = plan.SerializeToString()
-                self._publish(robot.id, "plan", data)
-                if self.recorder is not None:
-                    self.recorder.planned(robot.id, task, frame, plan, resp)
-                # Zenoh keeps nothing: a plan put while the robot (or our link) is away is lost, so it is sent
-                # again when the robot's token is back. Only then: a robot that got it would execute it twice.
-                reachable = self.link_up_since is not None and robot.present is not False
-                robot.unsent_plan = None if reachable else data
-                self.metrics.plans.labels(self._label(robot.id)).inc()
+                self._publish_plan(robot, task, frame, plan, resp)
                 goal, track = resp.goal, resp.track
-                moves = sum(1 for o in resp.objects if not o.within_tolerance)
-                summary = f"plan {iteration}: {moves} to move, {len(resp.objects) - moves} in place, " \
-                          f"{len(resp.unmatched)} unmatched"
-                if resp.done:
-                    self._end(robot, task, pb.STATE_DONE, f"{summary}; every object is at its goal")
+                if self._ended(robot, task, resp, iteration):
                     return
-                if iteration >= s.max_iterations:
-                    self._end(robot, task, pb.STATE_INCOMPLETE,
-                              f"{summary}; gave up after {s.max_iterations} re-observations")
-                    return
-                self._status(robot, task, pb.STATE_PLANNED, f"{summary}; waiting for a new frame",
-                             progress=(iteration + 1) / (s.max_iterations + 1))
                 if s.settle_s > 0:  # frames of the robot still acting on the plan are not re-observed
                     await asyncio.sleep(s.settle_s)
                     answered = robot.frame_no
@@ -525,6 +502,50 @@ class Bridge:
             log.exception("robot %r task %r failed", robot.id, task.task_id)
             self._end(robot, task, pb.STATE_ERROR, f"bridge error: {type(exc).__name__}: {exc}")
 
+    async def _read_frame(self, robot: Robot, task: pb.Task, frame: pb.RGBDFrame) -> Frame | None:
+        """The frame as the orchestrator takes it (decoded off the loop), or None when it is malformed: the
+        robot is told, and the task waits for the next frame."""
+        try:
+            http_frame = await asyncio.to_thread(convert.frame_to_http, frame)
+        except InputError as exc:
+            self.metrics.malformed.labels(self._label(robot.id), "rgbd").inc()
+            self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
+                         "waiting for the next frame", final=False)
+            return None
+        if self.recorder is not None:
+            self.recorder.frame_used(robot.id, task, frame)
+        return http_frame
+
+    def _publish_plan(self, robot: Robot, task: pb.Task, frame: pb.RGBDFrame, plan: pb.Plan,
+                      resp: RearrangeResponse) -> None:
+        data = plan.SerializeToString()
+        self._publish(robot.id, "plan", data)
+        if self.recorder is not None:
+            self.recorder.planned(robot.id, task, frame, plan, resp)
+        # Zenoh keeps nothing: a plan put while the robot (or our link) is away is lost, so it is sent
+        # again when the robot's token is back. Only then: a robot that got it would execute it twice.
+        reachable = self.link_up_since is not None and robot.present is not False
+        robot.unsent_plan = None if reachable else data
+        self.metrics.plans.labels(self._label(robot.id)).inc()
+
+    def _ended(self, robot: Robot, task: pb.Task, resp: RearrangeResponse, iteration: int) -> bool:
+        """Whether plan `iteration` ends the task (every object at its goal, or no re-observation left); the
+        robot is told either way."""
+        s = self.settings
+        moves = sum(1 for o in resp.objects if not o.within_tolerance)
+        summary = f"plan {iteration}: {moves} to move, {len(resp.objects) - moves} in place, " \
+                  f"{len(resp.unmatched)} unmatched"
+        if resp.done:
+            self._end(robot, task, pb.STATE_DONE, f"{summary}; every object is at its goal")
+            return True
+        if iteration >= s.max_iterations:
+            self._end(robot, task, pb.STATE_INCOMPLETE, f"{summary}; gave up after {s.max_iterations} re-observations")
+            return True
+        self._status(robot, task, pb.STATE_PLANNED, f"{summary}; waiting for a new frame",
+                     progress=(iteration + 1) / (s.max_iterations + 1))
+        return False
+
+    # -- one orchestrator answer -----------------------------------------------------------------------
     async def _call(self, robot: Robot, task: pb.Task, body: str, iteration: int,
                     frame: pb.RGBDFrame) -> RearrangeResponse:
         """One orchestrator answer for this body: outages wait and retry, refusals raise TaskFailed."""
@@ -534,43 +555,12 @@ class Bridge:
         give_up = time.monotonic() + s.retry_budget_s
         holder = (robot.id, task.task_id)  # a replaced task's worker may still be letting go of its slot
         while True:
-            if len(self.slots.active) >= self.slots.limit:
-                self._status(robot, task, pb.STATE_ACCEPTED,
-                             f"waiting for an orchestrator slot ({len(self.slots.waiting)} robots ahead)")
-            self.metrics.waiting.inc()
+            await self._take_slot(robot, task, holder)
             try:
-                await self.slots.acquire(holder)
-            finally:
-                self.metrics.waiting.dec()
-            try:
-                if iteration == 0:
-                    self._status(robot, task, pb.STATE_PLANNING, f"imagining the goal and reading frame "
-                                 f"{frame.sequence}")
-                else:
-                    self._status(robot, task, pb.STATE_OBSERVING, f"re-observing frame {frame.sequence} against "
-                                 f"the kept goal (iteration {iteration})",
-                                 progress=iteration / (s.max_iterations + 1))
-                self.metrics.inflight.inc()
-                t0 = time.perf_counter()
-                try:
-                    r = await self.http.post(url, content=body, headers=self._headers, timeout=self._timeout)
-                except httpx.TransportError as exc:
-                    why, reason = f"{type(exc).__name__}: {exc or 'no answer'}", type(exc).__name__
-                else:
-                    self.metrics.call_seconds.observe(time.perf_counter() - t0)
-                    if r.status_code == 200:
-                        try:
-                            return RearrangeResponse.model_validate_json(r.content)
-                        except ValidationError as exc:
-                            self.metrics.orchestrator_errors.labels("bad_response").inc()
-                            raise TaskFailed(f"orchestrator answered an unreadable plan: {exc}") from exc
-                    said = describe_detail(response_detail(r))
-                    if r.status_code not in (429, 502, 503, 504):
-                        self.metrics.orchestrator_errors.labels(f"http_{r.status_code}").inc()
-                        raise TaskFailed(f"orchestrator refused the task (HTTP {r.status_code}): {said}")
-                    why, reason = f"HTTP {r.status_code}: {said}", f"http_{r.status_code}"
-                finally:
-                    self.metrics.inflight.dec()
+                self._announce(robot, task, iteration, frame)
+                resp, why, reason = await self._post(url, body)
+                if resp is not None:
+                    return resp
             finally:
                 self.slots.release(holder)
             self.metrics.orchestrator_errors.labels(reason).inc()
@@ -581,6 +571,50 @@ class Bridge:
                          f"orchestrator unavailable: {why} (next try in {delay:.1f} s), retrying", final=False)
             await asyncio.sleep(delay)
             delay = min(delay * 2, s.retry_max_s)
+
+    async def _take_slot(self, robot: Robot, task: pb.Task, holder: tuple[str, str]) -> None:
+        """Wait for an orchestrator slot (FairSlots), telling the robot when others are ahead of it."""
+        if len(self.slots.active) >= self.slots.limit:
+            self._status(robot, task, pb.STATE_ACCEPTED,
+                         f"waiting for an orchestrator slot ({len(self.slots.waiting)} robots ahead)")
+        self.metrics.waiting.inc()
+        try:
+            await self.slots.acquire(holder)
+        finally:
+            self.metrics.waiting.dec()
+
+    def _announce(self, robot: Robot, task: pb.Task, iteration: int, frame: pb.RGBDFrame) -> None:
+        s = self.settings
+        if iteration == 0:
+            self._status(robot, task, pb.STATE_PLANNING, f"imagining the goal and reading frame {frame.sequence}")
+        else:
+            self._status(robot, task, pb.STATE_OBSERVING, f"re-observing frame {frame.sequence} against "
+                         f"the kept goal (iteration {iteration})", progress=iteration / (s.max_iterations + 1))
+
+    async def _post(self, url: str, body: str) -> tuple[RearrangeResponse | None, str, str]:
+        """One POST: the orchestrator's plan, or (None, why, reason) for an outage worth retrying (no answer,
+        429, 502, 503, 504); any other refusal, or an unreadable plan, raises TaskFailed."""
+        self.metrics.inflight.inc()
+        t0 = time.perf_counter()
+        try:
+            try:
+                r = await self.http.post(url, content=body, headers=self._headers, timeout=self._timeout)
+            except httpx.TransportError as exc:
+                return None, f"{type(exc).__name__}: {exc or 'no answer'}", type(exc).__name__
+            self.metrics.call_seconds.observe(time.perf_counter() - t0)
+            if r.status_code == 200:
+                try:
+                    return RearrangeResponse.model_validate_json(r.content), "", ""
+                except ValidationError as exc:
+                    self.metrics.orchestrator_errors.labels("bad_response").inc()
+                    raise TaskFailed(f"orchestrator answered an unreadable plan: {exc}") from exc
+            said = describe_detail(response_detail(r))
+            if r.status_code not in (429, 502, 503, 504):
+                self.metrics.orchestrator_errors.labels(f"http_{r.status_code}").inc()
+                raise TaskFailed(f"orchestrator refused the task (HTTP {r.status_code}): {said}")
+            return None, f"HTTP {r.status_code}: {said}", f"http_{r.status_code}"
+        finally:
+            self.metrics.inflight.dec()
 
 
 def _task_id_of(payload: bytes) -> str:
