@@ -30,6 +30,7 @@ from proto.http import (
     GenerateRequest,
     GoalSide,
     InvertRequest,
+    InvertResponse,
     MatchRequest,
     MatchResponse,
     ObjectPlanOut,
@@ -154,91 +155,115 @@ async def rearrange(req: RearrangeRequest, request: Request, clients: ClientsDep
 
 
 async def _rearrange(req: RearrangeRequest, rid: str, clients: Clients) -> RearrangeResponse:
-    t0 = time.perf_counter()
-    timings: dict[str, float] = {}
-    warnings: list[str] = []
-    goal = req.goal
-    if goal is not None and (goal.mode != req.mode or goal.prompt != req.prompt):
-        warnings.append("re-observation uses the kept goal's prompt and mode")
-    prompt = goal.prompt if goal else req.prompt
-    objects = goal.objects if goal else (req.objects or split_objects(req.prompt))
-    mode = goal.mode if goal else req.mode
-    h, w = await run_in_threadpool(_validate_frame, req, mode)
-    work = dict(work_size=req.work_size, fit=req.fit)
-    inv_req = InvertRequest(image=req.frame.color, prompt=prompt, objects=objects, mode=mode, steps=req.steps,
-                            **work)
+    plan = _Planning(req, rid, clients)
+    h, w = await run_in_threadpool(_validate_frame, req, plan.mode)
+    inv_req = InvertRequest(image=req.frame.color, prompt=plan.prompt, objects=plan.objects, mode=plan.mode,
+                            steps=req.steps, **plan.work)
+    if req.goal is None:
+        goal, goals, inv, matched = await plan.first_look(inv_req, h, w)
+    else:
+        goal, goals = req.goal, 0
+        inv = await plan.timed("invert", clients.attention.invert(inv_req, rid))
+        matched = await plan.match_goal(goal, inv)
+    plan.warnings += inv.warnings
+    return plan.response(goal, goals, inv, *matched)
 
-    async def timed(name: str, coro):
+
+Matched = tuple[MatchResponse | None, list[UnmatchedOut], str | None]  # the plan, its unmatched, a refusal
+
+
+class _Planning:
+    """One plan's calls: the task it is for (a kept goal's prompt, objects and mode, else the request's),
+    and the seconds per stage and warnings they gather."""
+
+    def __init__(self, req: RearrangeRequest, rid: str, clients: Clients) -> None:
+        self.t0 = time.perf_counter()
+        self.req, self.rid, self.clients = req, rid, clients
+        self.timings: dict[str, float] = {}
+        self.warnings: list[str] = []
+        goal = req.goal
+        if goal is not None and (goal.mode != req.mode or goal.prompt != req.prompt):
+            self.warnings.append("re-observation uses the kept goal's prompt and mode")
+        self.prompt = goal.prompt if goal else req.prompt
+        self.objects = goal.objects if goal else (req.objects or split_objects(req.prompt))
+        self.mode = goal.mode if goal else req.mode
+        self.work = dict(work_size=req.work_size, fit=req.fit)
+
+    async def timed(self, name: str, coro):
         s = time.perf_counter()
         try:
             return await coro
         finally:
-            timings[name] = timings.get(name, 0.0) + time.perf_counter() - s
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - s
 
-    async def match_goal(g: GoalHandle) -> tuple[MatchResponse | None, list[UnmatchedOut], str | None]:
+    async def match_goal(self, g: GoalHandle, inv: InvertResponse) -> Matched:
         """The matcher's plan; or None, its refusal of the representations as unmatched objects, and why."""
-        match_req = MatchRequest(mode=mode, intrinsics=req.frame.intrinsics, objects=objects,
+        req = self.req
+        match_req = MatchRequest(mode=self.mode, intrinsics=req.frame.intrinsics, objects=self.objects,
                                  real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
                                  goal=GoalSide(objects=g.representations, depth=g.depth, depth_kind="relative"),
                                  track=req.track, moved=req.moved, tolerance=req.tolerance)
         try:
-            m = await timed("match", clients.matcher.match(match_req, rid))
+            m = await self.timed("match", self.clients.matcher.match(match_req, self.rid))
         except DependencyRejected as exc:
             if req.goal is not None and any(e.get("loc", [])[1:2] == ["goal"] for e in exc.errors):
                 raise _goal_rejected(exc) from None
             # The client's frame was checked above, so the matcher refused the representations themselves.
-            unmatched = [UnmatchedOut(**u.to_dict()) for u in refused(objects, mode, exc.detail).unmatched]
+            unmatched = [UnmatchedOut(**u.to_dict()) for u in refused(self.objects, self.mode, exc.detail).unmatched]
             return None, unmatched, exc.detail
         return m, m.unmatched, None
 
-    goals = 0
-    if goal is None:
-        gen_req = GenerateRequest(prompt=prompt, objects=objects, seed=req.seed, mode=mode, steps=req.steps,
-                                  image=req.frame.color if mode == "6dof" else None, height=h, width=w,
-                                  return_depth=mode == "6dof", **work)
+    async def first_look(self, inv_req: InvertRequest, h: int,
+                         w: int) -> tuple[GoalHandle, int, InvertResponse, Matched]:
+        """A goal generated while the frame is inverted, then goals of the next seeds until one gives every
+        object a place (or the attempts run out): the best goal, how many were drawn, the inversion, its plan."""
+        req, rid, clients, mode = self.req, self.rid, self.clients, self.mode
+        gen_req = GenerateRequest(prompt=self.prompt, objects=self.objects, seed=req.seed, mode=mode,
+                                  steps=req.steps, image=req.frame.color if mode == "6dof" else None, height=h,
+                                  width=w, return_depth=mode == "6dof", **self.work)
         # Generator and attention need only the request: run them at once, cancel both if one fails.
         try:
             async with asyncio.TaskGroup() as tg:
-                gen_task = tg.create_task(timed("generate", clients.generator.generate(gen_req, rid)))
-                inv_task = tg.create_task(timed("invert", clients.attention.invert(inv_req, rid)))
+                gen_task = tg.create_task(self.timed("generate", clients.generator.generate(gen_req, rid)))
+                inv_task = tg.create_task(self.timed("invert", clients.attention.invert(inv_req, rid)))
         except* DependencyError as group:
             raise group.exceptions[0] from None
         gen, inv = gen_task.result(), inv_task.result()
         # Another seed usually draws a goal that gives every object a place (see paca.rearrange.GoalSearch).
-        search = GoalSearch(req.seed, req.goal_attempts, len(objects))
+        search = GoalSearch(req.seed, req.goal_attempts, len(self.objects))
         while True:
-            candidate = GoalHandle(prompt=prompt, objects=objects, mode=mode, seed=gen.seed, image=gen.image,
-                                   representations=_reps(gen.objects), depth=gen.depth, line_map=gen.line_map,
-                                   framing=gen.framing)
-            plan = await match_goal(candidate)
+            candidate = GoalHandle(prompt=self.prompt, objects=self.objects, mode=mode, seed=gen.seed,
+                                   image=gen.image, representations=_reps(gen.objects), depth=gen.depth,
+                                   line_map=gen.line_map, framing=gen.framing)
+            plan = await self.match_goal(candidate, inv)
             if search.offer(candidate.seed, (candidate, plan, gen.warnings), plan[1]):
                 break
-            gen = await timed("generate", clients.generator.generate(
+            gen = await self.timed("generate", clients.generator.generate(
                 gen_req.model_copy(update={"seed": search.next_seed}), rid))
         goal, kept, gen_warnings = search.best
-        goals = search.generated
-        warnings += search.warnings + gen_warnings
-        m, unmatched, refusal = kept
-    else:
-        inv = await timed("invert", clients.attention.invert(inv_req, rid))
-        m, unmatched, refusal = await match_goal(goal)
-    warnings += inv.warnings
-    tol = Tolerance(**req.tolerance.model_dump())
-    if m is None:
-        timings["total"] = time.perf_counter() - t0
-        return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal, goals_generated=goals,
-                                 track=req.track,
+        self.warnings += search.warnings + gen_warnings
+        return goal, search.generated, inv, kept
+
+    def response(self, goal: GoalHandle, goals: int, inv: InvertResponse, m: MatchResponse | None,
+                 unmatched: list[UnmatchedOut], refusal: str | None) -> RearrangeResponse:
+        """The plan as the client gets it: each object within tolerance or not, `done`, the goal to send back."""
+        req, timings = self.req, self.timings
+        tol = Tolerance(**req.tolerance.model_dump())
+        if m is None:
+            timings["total"] = time.perf_counter() - self.t0
+            return RearrangeResponse(objects=[], unmatched=unmatched, done=False, goal=goal, goals_generated=goals,
+                                     track=req.track,
+                                     real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
+                                     psnr=inv.psnr, framing=inv.framing, timings=timings,
+                                     warnings=[*self.warnings, f"matcher refused the representations: {refusal}"])
+        plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=in_place(o, tol)) for o in m.objects]
+        timings["total"] = time.perf_counter() - self.t0
+        done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
+        return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal, goals_generated=goals,
                                  real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
-                                 psnr=inv.psnr, framing=inv.framing, timings=timings,
-                                 warnings=[*warnings, f"matcher refused the representations: {refusal}"])
-    plans = [ObjectPlanOut(**o.model_dump(), within_tolerance=in_place(o, tol)) for o in m.objects]
-    timings["total"] = time.perf_counter() - t0
-    done = is_done([p.within_tolerance for p in plans], [u.reason for u in m.unmatched])
-    return RearrangeResponse(objects=plans, unmatched=m.unmatched, done=done, goal=goal, goals_generated=goals,
-                             real_representations=_reps(inv.objects), reconstruction=inv.reconstruction,
-                             psnr=inv.psnr, depth_alignment=m.depth_alignment, table_frame=m.table_frame,
-                             track=m.track, framing=inv.framing,
-                             timings=timings, warnings=warnings)
+                                 psnr=inv.psnr, depth_alignment=m.depth_alignment, table_frame=m.table_frame,
+                                 track=m.track, framing=inv.framing,
+                                 timings=timings, warnings=self.warnings)
 
 
 def create_app(settings: OrchestratorSettings | None = None,
