@@ -16,11 +16,10 @@ import cv2
 import numpy as np
 
 from paca.errors import InputError
+from paca.limits import MAX_FRAME_SIDE, MIN_FRAME_SIDE
 
 FITS = ("crop", "pad")
 FIT = "crop"
-MIN_FRAME_SIDE = 16  # below this a frame holds no object worth planning for
-MAX_FRAME_SIDE = 4096  # 4K and a little more; decoding checks the pixel count on its own
 
 
 def check_fit(fit: str, field: str = "fit") -> None:

@@ -1,4 +1,8 @@
-"""Argument checks shared by the library and the HTTP models, raised up front like diffusers does."""
+"""Bounds, defaults and argument checks shared by the library and the contract, raised up front like diffusers.
+
+The contract (`proto/`) reads its bounds and defaults here, so this module imports nothing but
+`paca.errors`: a robot-side install needs no model stack for them.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +20,11 @@ MAX_COST = 1000.0  # megapixel-steps one request may ask for (see check_cost)
 MIN_FOCAL_PX, MAX_FOCAL_PX = 1.0, 1e6
 MAX_PRINCIPAL_PX = 16384.0  # |cx|, |cy|: four of the largest frames away from the image
 MAX_INSTANCES_PER_WORD = 16  # connected components of one word the matcher fits; the smallest past it are reported
+MIN_FRAME_SIDE = 16  # below this a frame holds no object worth planning for
+MAX_FRAME_SIDE = 4096  # 4K and a little more; decoding checks the pixel count on its own
+TAU_REGION, TAU_CORE = 0.3, 0.9  # R(w) = Step(M(w, T/2), tau_region) + Step(M(w, 1), tau_core), the paper's
+MAX_TRACKS = 256  # a track is a few numbers per object; more than this is no table
+MAX_VALUE = 1e6  # pixels or metres: far past any frame or table, and sums of them stay finite
 
 
 def check_mode(mode: str) -> None:

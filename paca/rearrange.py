@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from paca.attention.tokens import split_objects
 from paca.batching import run_programs
 from paca.errors import InputError
 from paca.framing import FIT
@@ -38,6 +37,7 @@ from paca.matching import (
 from paca.matching.tolerance import Tolerance, within_tolerance
 from paca.models import Models
 from paca.real import RealResult, real_program
+from paca.words import split_objects
 
 MATCH_REFUSED = "match_refused"  # the matcher could not use the representations (e.g. no table left)
 

@@ -24,11 +24,11 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from PIL import Image
 
 from paca import codec
-from paca.attention.tokens import split_objects
 from paca.errors import InputError
 from paca.framing import undistort
 from paca.limits import GOAL_ATTEMPTS, check_intrinsics, check_mode
 from paca.matching.poses import quaternion_from_matrix
+from paca.words import split_objects
 from proto import paca_pb2 as pb
 from proto.http import (
     MAX_PROMPT_CHARS,

@@ -13,19 +13,25 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from paca import codec
-from paca.attention.representation import TAU_CORE, TAU_REGION, Representation
+from paca.attention.representation import Representation
 from paca.errors import InputError
-from paca.framing import MAX_FRAME_SIDE, MIN_FRAME_SIDE, Framing
+from paca.framing import Framing
 from paca.limits import (
     GOAL_ATTEMPTS,
     MAX_FOCAL_PX,
+    MAX_FRAME_SIDE,
     MAX_GOAL_ATTEMPTS,
     MAX_PRINCIPAL_PX,
     MAX_STEPS,
+    MAX_TRACKS,
+    MAX_VALUE,
     MIN_FOCAL_PX,
+    MIN_FRAME_SIDE,
     MIN_STEPS,
+    TAU_CORE,
+    TAU_REGION,
 )
-from paca.matching.types import MAX_TRACKS, MAX_VALUE, Tracks, check_moved
+from paca.matching.types import Tracks, check_moved
 from paca.matching.types import check_words as check_words_of
 
 Mode = Literal["3dof", "6dof"]

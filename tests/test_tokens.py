@@ -1,8 +1,9 @@
 import pytest
 
-from paca.attention.tokens import map_words_to_tokens, split_objects
+from paca.attention.tokens import map_words_to_tokens
 from paca.errors import InputError
 from paca.models.tokenizer import TABLETOP_WORDS, build_tokenizer
+from paca.words import split_objects
 
 tok = build_tokenizer()
 

@@ -23,9 +23,9 @@ import zenoh
 
 from apps.sim.body import Body
 from apps.sim.teleport import POLICIES, TeleportBody
-from paca.attention.tokens import split_objects
 from paca.scenes import Scene, objects_in_place
 from paca.scenes.world import SIZE, world_prompt, world_scene
+from paca.words import split_objects
 from proto import convert
 from proto import paca_pb2 as pb
 from proto.session import zenoh_config

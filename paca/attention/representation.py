@@ -11,9 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from paca.errors import InputError
-
-TAU_REGION = 0.3
-TAU_CORE = 0.9
+from paca.limits import TAU_CORE, TAU_REGION
 
 
 @dataclass

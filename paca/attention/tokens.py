@@ -43,11 +43,6 @@ def tokenizer_lock(tokenizer: PreTrainedTokenizerBase) -> threading.Lock:
         return lock
 
 
-def split_objects(prompt: str) -> list[str]:
-    """The default object list: the comma-separated entries of the prompt."""
-    return [p.strip() for p in prompt.split(",") if p.strip()]
-
-
 def map_words_to_tokens(tokenizer: PreTrainedTokenizerBase, prompt: str, objects: list[str]) -> list[WordTokens]:
     """Token positions per object word; a word that appears twice contributes both occurrences."""
     if not prompt or not prompt.strip():

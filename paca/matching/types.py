@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from paca.errors import InputError
+from paca.limits import MAX_TRACKS, MAX_VALUE
 from paca.matching.instances import Instance
 from paca.matching.symmetry import NONE, ORDERS
 
@@ -186,9 +187,7 @@ class MatchResult:
 
 
 # -- a task's track: what carries from one look to the next (following it: paca.matching.track) ----------
-MAX_TRACKS = 256  # a track is a few numbers per object; more than this is no table
 MAX_ID = 2**20  # instance numbers and look counts a track may carry (new ones count on from them)
-MAX_VALUE = 1e6  # pixels or metres: far past any frame or table, and sums of them stay finite
 
 
 @dataclass

@@ -4,11 +4,11 @@ from fastapi import APIRouter, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
 from paca import codec
-from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
 from paca.limits import check_cost
 from paca.real import RealResult, real_program
 from paca.real.inversion import check_invert_args
+from paca.words import split_objects
 from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
 from services.common.disconnect import unless_disconnected
 from services.common.engine import NotReady

@@ -4,11 +4,11 @@ from fastapi import APIRouter, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
 from paca import codec
-from paca.attention.tokens import split_objects
 from paca.denoise import CaptureOptions
 from paca.goal import GoalResult, goal_program
 from paca.goal.generate import check_goal_args
 from paca.limits import check_cost
+from paca.words import split_objects
 from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
 from services.common.disconnect import unless_disconnected
 from services.common.engine import NotReady

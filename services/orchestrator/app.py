@@ -20,12 +20,12 @@ from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
 from paca import codec
-from paca.attention.tokens import split_objects
 from paca.deadline import scope as deadline_scope
 from paca.errors import InputError
 from paca.framing import check_frame_side
 from paca.limits import check_cost
 from paca.rearrange import GoalSearch, Tolerance, in_place, is_done, refused
+from paca.words import split_objects
 from proto.http import (
     GenerateRequest,
     GoalSide,
