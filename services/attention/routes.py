@@ -9,7 +9,8 @@ from paca.limits import check_cost
 from paca.real import RealResult, real_program
 from paca.real.inversion import check_invert_args
 from paca.words import split_objects
-from proto.http import InvertRequest, InvertResponse, finite_or_none, framing_out, representations_out
+from proto.http import InvertRequest, InvertResponse
+from services.common.convert import finite_or_none, framing_out, representations_out
 from services.common.disconnect import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep

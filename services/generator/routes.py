@@ -9,7 +9,8 @@ from paca.goal import GoalResult, goal_program
 from paca.goal.generate import check_goal_args
 from paca.limits import check_cost
 from paca.words import split_objects
-from proto.http import GenerateRequest, GenerateResponse, framing_out, representations_out
+from proto.http import GenerateRequest, GenerateResponse
+from services.common.convert import framing_out, representations_out
 from services.common.disconnect import unless_disconnected
 from services.common.engine import NotReady
 from services.common.model_app import EngineDep, SettingsDep

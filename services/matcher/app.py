@@ -11,8 +11,9 @@ from starlette.concurrency import run_in_threadpool
 
 from paca.matching import MatchConfig, match
 from paca.matching import Tolerance as LibTolerance
-from proto.http import MatchRequest, MatchResponse, decode_match, decode_track, match_response
+from proto.http import MatchRequest, MatchResponse
 from services.common.app import install
+from services.common.convert import decode_match, decode_track, match_response
 from services.common.engine import DeadlineExceeded
 from services.common.metrics import Metrics
 from services.common.timeouts import caller_timeout

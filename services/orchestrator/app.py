@@ -39,10 +39,10 @@ from proto.http import (
     RearrangeResponse,
     RepresentationIn,
     UnmatchedOut,
-    decode_track,
 )
 from proto.http import Goal as GoalHandle
 from services.common.app import install
+from services.common.convert import decode_track
 from services.common.disconnect import unless_disconnected
 from services.common.errors import field_errors
 from services.common.metrics import Metrics
