@@ -7,6 +7,10 @@ cx, cy taken from the row-major K, poses as position plus [qx, qy, qz, qw].
 
 Problems raise `paca.errors.InputError` naming the field (`rgbd.depth.raw.step`, `task.prompt`, ...)
 so a robot's status message can say exactly what was wrong.
+
+A robot's side of the contract: it needs protobuf, pydantic, numpy and Pillow (PNG), nothing of the
+model stack. How the bridge reads a frame for a plan (images decoded, a lens's distortion removed with
+OpenCV) is `services.robot_bridge.frames`.
 """
 
 from __future__ import annotations
@@ -25,9 +29,7 @@ from PIL import Image
 
 from paca import codec
 from paca.errors import InputError
-from paca.framing import undistort
 from paca.limits import GOAL_ATTEMPTS, check_intrinsics, check_mode
-from paca.matching.poses import quaternion_from_matrix
 from paca.words import split_objects
 from proto import paca_pb2 as pb
 from proto.http import (
@@ -305,46 +307,6 @@ def intrinsics_from_calibration(cal: pb.CameraCalibration) -> Intrinsics | None:
     return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
 
 
-def frame_to_http(frame: pb.RGBDFrame) -> Frame:
-    """The orchestrator's Frame; images are decoded once here so a bad one is the robot's error, not a 422.
-
-    A frame must mean what it says: colour as the sensor took it (an EXIF turn would turn neither
-    depth nor K), a calibration for the frame's own size, and a lens's distortion removed (with
-    OpenCV) before any pixel is lifted through K.
-    """
-    check_frame(frame)
-    if (turn := codec.exif_orientation(frame.color.data, "rgbd.color")) != 1:
-        raise InputError("rgbd.color", f"carries EXIF orientation {turn}: send the image as the sensor took it "
-                                       "(depth and K are not turned with it)")
-    color = base64.b64encode(frame.color.data).decode("ascii")
-    rgb = codec.decode_rgb(color, "rgbd.color")
-    h, w = rgb.shape[:2]
-    depth = None
-    if frame.HasField("depth"):
-        depth = depth_mm_png(frame.depth)
-        shape = codec.decode_gray(depth, "rgbd.depth").shape
-        if shape != rgb.shape[:2]:
-            raise InputError("rgbd.depth", f"is {shape[1]}x{shape[0]}, the color image {w}x{h}")
-    cal = frame.calibration if frame.HasField("calibration") else None
-    intrinsics = intrinsics_from_calibration(cal) if cal is not None else None
-    if cal is not None and (cal.width or cal.height) and (cal.width, cal.height) != (w, h):
-        field = "rgbd.calibration.width" if cal.width != w else "rgbd.calibration.height"
-        raise InputError(field, f"calibration is for {cal.width}x{cal.height}, the color image is {w}x{h}: "
-                                "send K for the frame as sent (scale it with the image)")
-    if cal is not None and any(c != 0.0 for c in cal.D):
-        if intrinsics is None:
-            raise InputError("rgbd.calibration.K", "is needed to remove the lens distortion D")
-        metres = None if depth is None else codec.decode_depth_mm(depth, "rgbd.depth")
-        try:
-            rgb, metres = undistort(rgb, metres, (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy),
-                                    list(cal.D), cal.distortion_model)
-        except InputError as exc:
-            raise InputError(f"rgbd.calibration.{exc.field}", exc.message) from None
-        color = codec.encode_rgb(rgb)
-        depth = None if metres is None else codec.encode_depth_mm(metres)
-    return Frame(color=color, depth=depth, intrinsics=intrinsics)
-
-
 def task_fields(task: pb.Task) -> dict:
     """The RearrangeRequest fields a Task carries: prompt, objects, mode, seed."""
     check_task(task)
@@ -423,6 +385,30 @@ def transform_matrix(obj: pb.ObjectPlan) -> np.ndarray:
 
 
 # -- numpy <-> RGBDFrame (robots, simulation, tests) ----------------------------------------------------
+def quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
+    """[qx, qy, qz, qw] of a rotation matrix, qw >= 0: SciPy's `Rotation.from_matrix(...).as_quat(canonical=True)`
+    to the bit (tested against it), without SciPy. A matrix that is not quite orthogonal is taken as its
+    nearest rotation, as SciPy does; a reflection raises ValueError."""
+    m = np.asarray(rotation, dtype=np.float64)
+    if m.shape != (3, 3) or not np.linalg.det(m) > 0:
+        raise ValueError(f"expected a 3x3 rotation matrix (positive determinant), got {m.tolist()}")
+    if not np.all(np.isclose(m @ m.T, np.eye(3), atol=1e-12)):
+        u, _, vt = np.linalg.svd(m, full_matrices=False)
+        m = u @ vt
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    choice = int(np.argmax([m[0, 0], m[1, 1], m[2, 2], trace]))
+    if choice == 3:
+        q = [m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1], 1 + trace]
+    else:  # Shepperd's method, from the largest diagonal entry
+        i, j, k = choice, (choice + 1) % 3, (choice + 2) % 3
+        q = [0.0] * 4
+        q[i], q[j], q[k], q[3] = 1 - trace + 2 * m[i, i], m[j, i] + m[i, j], m[k, i] + m[i, k], m[k, j] - m[j, k]
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    out = np.array([v / norm for v in q])
+    first = out[3] if out[3] != 0 else next((v for v in out if v != 0), 0.0)
+    return -out if first < 0 else out
+
+
 def _png_bytes(img: Image.Image) -> bytes:
     buf = io.BytesIO()
     img.save(buf, format="PNG")
@@ -471,15 +457,6 @@ def frame_from_scene(scene, robot_id: str = "", sequence: int = 0, *, depth_enco
     """The RGBDFrame of a `paca.scenes.Scene` (the simulated robot's camera); the table is the base frame."""
     return make_frame(scene.rgb, scene.depth, scene.intrinsics, robot_id=robot_id, sequence=sequence,
                       depth_encoding=depth_encoding, camera_to_base=scene.table_from_camera)
-
-
-def frame_arrays(frame: pb.RGBDFrame) -> tuple[np.ndarray, np.ndarray | None, tuple[float, float, float, float] | None]:
-    """(rgb uint8, depth in metres or None, (fx, fy, cx, cy) or None) of a frame."""
-    http = frame_to_http(frame)
-    rgb = codec.decode_rgb(http.color, "rgbd.color")
-    depth = codec.decode_depth_mm(http.depth, "rgbd.depth") if http.depth else None
-    k = http.intrinsics
-    return rgb, depth, (k.fx, k.fy, k.cx, k.cy) if k else None
 
 
 def make_task(prompt: str, *, objects: list[str] | None = None, mode: str = "3dof", seed: int = 0,

@@ -12,6 +12,7 @@ from paca.scenes import make_scene, oblique_camera, top_down_camera
 from proto import convert
 from proto import paca_pb2 as pb
 from proto.http import Goal, ObjectPlanOut, PoseOut, RearrangeResponse, RepresentationIn, UnmatchedOut
+from services.robot_bridge import frames
 
 
 def known_depth(h: int = 16, w: int = 24) -> np.ndarray:
@@ -27,10 +28,10 @@ def test_frame_with_known_depth_survives_the_round_trip_exactly():
         frame = convert.make_frame(rgb, mm / 1000.0, (50.0, 51.0, 12.0, 8.0), robot_id="r1", sequence=7,
                                    depth_encoding=encoding)
         wire = pb.RGBDFrame.FromString(frame.SerializeToString())
-        http = convert.frame_to_http(wire)
+        http = frames.frame_to_http(wire)
         assert_array_equal(codec.decode_gray(http.depth, "d"), mm)
         assert_array_equal(codec.decode_rgb(http.color), rgb)
-        back_rgb, back_depth, k = convert.frame_arrays(wire)
+        back_rgb, back_depth, k = frames.frame_arrays(wire)
         assert_array_equal(back_rgb, rgb)
         assert_array_equal(np.round(back_depth * 1000).astype(np.uint16), mm)
         assert k == (50.0, 51.0, 12.0, 8.0)
@@ -85,14 +86,14 @@ def test_malformed_messages_name_the_problem():
         convert.parse_frame(pb.RGBDFrame(robot_id="r").SerializeToString())
     bad_png = pb.RGBDFrame(color=pb.CompressedImage(format="png", data=b"not a png"))
     with pytest.raises(InputError, match=r"rgbd\.color"):
-        convert.frame_to_http(bad_png)
+        frames.frame_to_http(bad_png)
     with pytest.raises(InputError, match=r"task\.prompt"):
         convert.parse_task(pb.Task(task_id="t", prompt="  ").SerializeToString())
     with pytest.raises(InputError, match="not a Task"):
         convert.parse_task(b"\xff\xff\xff")
     frame = convert.make_frame(np.zeros((8, 8, 3), np.uint8), np.ones((4, 4)), None)
     with pytest.raises(InputError, match=r"rgbd\.depth.*4x4"):
-        convert.frame_to_http(frame)
+        frames.frame_to_http(frame)
 
 
 def test_task_to_request_fields_and_keys():
@@ -162,7 +163,7 @@ def test_status_and_finality():
 def test_frame_from_scene(camera):
     scene = make_scene("apple, orange", camera=camera, seed=2)
     frame = convert.frame_from_scene(scene, "sim", 3)
-    rgb, depth, k = convert.frame_arrays(frame)
+    rgb, depth, k = frames.frame_arrays(frame)
     assert_array_equal(rgb, scene.rgb)
     assert np.abs(depth - scene.depth).max() <= 0.0005 + 1e-7  # millimetre quantisation
     assert_allclose(k, scene.intrinsics)
@@ -207,7 +208,7 @@ def test_lens_distortion_is_removed_before_the_frame_is_planned():
     rgb, depth = _distorted(truth_rgb, k, d, cv2.INTER_LINEAR), _distorted(scene.depth, k, d, cv2.INTER_NEAREST)
     frame = convert.make_frame(rgb, depth, k, robot_id="r1", sequence=1)
     frame.calibration.D[:] = d
-    http = convert.frame_to_http(pb.RGBDFrame.FromString(frame.SerializeToString()))
+    http = frames.frame_to_http(pb.RGBDFrame.FromString(frame.SerializeToString()))
     inner = (slice(30, 130), slice(30, 130))  # the corners hold what the lens never saw
     fixed = codec.decode_rgb(http.color).astype(float)[inner]
     before = np.abs(rgb.astype(float)[inner] - truth_rgb[inner]).mean()
@@ -218,7 +219,7 @@ def test_lens_distortion_is_removed_before_the_frame_is_planned():
     assert np.mean(np.abs(mm - truth) < 0.002) > 0.97  # depth read at the right pixel, not interpolated
     frame.calibration.distortion_model = "kannala_brandt"
     with pytest.raises(InputError) as err:
-        convert.frame_to_http(frame)
+        frames.frame_to_http(frame)
     assert err.value.field == "rgbd.calibration.distortion_model"
 
 
@@ -231,7 +232,7 @@ def test_a_calibration_for_another_size_and_a_turned_colour_image_are_refused():
     frame = convert.make_frame(rgb, None, (50.0, 50.0, 32.0, 18.0), robot_id="r1", sequence=1)
     frame.calibration.width, frame.calibration.height = 1280, 720  # K for the full sensor, frames at 64x36
     with pytest.raises(InputError) as err:
-        convert.frame_to_http(frame)
+        frames.frame_to_http(frame)
     assert err.value.field == "rgbd.calibration.width" and "1280x720" in str(err.value)
     exif = Image.Exif()
     exif[0x0112] = 6  # "rotate 90 degrees to display"
@@ -240,7 +241,7 @@ def test_a_calibration_for_another_size_and_a_turned_colour_image_are_refused():
     turned = convert.make_frame(rgb, None, (50.0, 50.0, 32.0, 18.0), robot_id="r1", sequence=2)
     turned.color.format, turned.color.data = "jpeg", buf.getvalue()
     with pytest.raises(InputError) as err:
-        convert.frame_to_http(turned)
+        frames.frame_to_http(turned)
     assert err.value.field == "rgbd.color" and "orientation 6" in str(err.value)
 
 
@@ -352,5 +353,23 @@ def test_a_decompression_bomb_in_a_frame_is_the_robots_error_naming_the_field():
                                                      data=b"\x00" * 64)))
     for frame, field in ((color, "rgbd.color"), (depth, "rgbd.depth.compressed"), (raw, "rgbd.depth.raw")):
         with pytest.raises(InputError) as err:
-            convert.frame_to_http(frame)
+            frames.frame_to_http(frame)
         assert err.value.field.startswith(field), (field, err.value)
+
+
+def test_the_contracts_quaternion_is_the_libraries_to_the_bit():
+    """make_frame turns camera_to_base with numpy alone, as the library's SciPy turn does, near-rotations too."""
+    from scipy.spatial.transform import Rotation
+
+    from paca.matching.poses import quaternion_from_matrix
+
+    rng = np.random.default_rng(0)
+    rotations = list(Rotation.random(2000, random_state=1).as_matrix())
+    rotations += [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]),
+                  Rotation.from_rotvec([0, np.pi, 0]).as_matrix(), Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()]
+    rotations += [r + rng.normal(0, 1e-6, (3, 3)) for r in rotations[:200]]  # not quite orthogonal
+    rotations += [r.astype(np.float32).astype(np.float64) for r in rotations[:200]]  # a robot's float32
+    for r in rotations:
+        assert_array_equal(convert.quaternion_from_matrix(r), quaternion_from_matrix(r))
+    with pytest.raises(ValueError):
+        convert.quaternion_from_matrix(np.diag([1.0, 1, -1]))  # a mirror is no turn

@@ -24,6 +24,7 @@ from proto import convert, ros2
 from proto import paca_pb2 as pb
 from proto.http import RearrangeResponse
 from proto.session import zenoh_config
+from services.robot_bridge import frames
 from services.robot_bridge.ros2 import OUTPUTS, Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
 from tests.conftest import free_port
@@ -71,7 +72,7 @@ def test_images_depth_and_camera_info_become_the_frame_they_describe():
     frame = ros2.rgbd_frame("r1", 7, ros2.color_image(image(rgb[..., ::-1], "bgr8", 5 * 10**9, pad=3), ros2.IMAGE),
                             ros2.depth_image(image(mm, "16UC1", 5 * 10**9, pad=2, bigendian=True)),
                             ros2.calibration(camera_info(5, 6, k, 5 * 10**9)))
-    got_rgb, got_depth, got_k = convert.frame_arrays(frame)
+    got_rgb, got_depth, got_k = frames.frame_arrays(frame)
     assert np.array_equal(got_rgb, rgb)  # bgr8 turned, row padding dropped
     assert np.allclose(got_depth, mm / 1000.0, atol=1e-9)  # big-endian millimetres read as such
     assert got_k == k and frame.sequence == 7 and frame.timestamp.ToNanoseconds() == 5 * 10**9
@@ -90,7 +91,7 @@ def test_a_compressed_colour_is_passed_on_as_it_came(kind):
                              data=np.frombuffer(data.tobytes(), np.uint8))
     color = ros2.color_image(ros2.decode(cdr(msg), ros2.COMPRESSED, "color"), ros2.COMPRESSED)
     assert color.format == kind and color.data == data.tobytes()
-    got, _, _ = convert.frame_arrays(ros2.rgbd_frame("r1", 1, color, None, None))
+    got, _, _ = frames.frame_arrays(ros2.rgbd_frame("r1", 1, color, None, None))
     error = np.abs(got.astype(int) - rgb)
     assert error.max() == 0 if kind == "png" else error.mean() < 3  # the JPEG decoded, not reinterpreted
     settings = BridgeSettings(ros2_robots="r1", ros2_color_topic="/camera/camera/color/image_raw/compressed")
@@ -242,7 +243,7 @@ def test_a_ros2_robot_is_served_by_configuration_alone(orchestrator, router, sty
         assert [struct.unpack_from("<q", a)[0] for a in atts] == [1, 2]
 
     # The protobuf path, for the same frame, prompt, seed and steps, gives the same poses.
-    body = convert.rearrange_request(ros2.task_from_text(task), convert.frame_to_http(scene_frame(scene)),
+    body = convert.rearrange_request(ros2.task_from_text(task), frames.frame_to_http(scene_frame(scene)),
                                      steps=STEPS, goal_attempts=BridgeSettings().goal_attempts)
     r = httpx.post(orchestrator.url + "/v1/rearrange", content=body.model_dump_json(exclude_none=True),
                    headers={"content-type": "application/json"}, timeout=120)

@@ -28,6 +28,7 @@ from proto.http import Frame, Goal, RearrangeResponse, Track
 from services.common.clients import describe_detail, response_detail
 from services.common.metrics import Metrics
 from services.common.timeouts import TIMEOUT_HEADER, margin
+from services.robot_bridge import frames
 from services.robot_bridge.record import Recorder
 from services.robot_bridge.settings import BridgeSettings
 from services.robot_bridge.slots import FairSlots
@@ -506,7 +507,7 @@ class Bridge:
         """The frame as the orchestrator takes it (decoded off the loop), or None when it is malformed: the
         robot is told, and the task waits for the next frame."""
         try:
-            http_frame = await asyncio.to_thread(convert.frame_to_http, frame)
+            http_frame = await asyncio.to_thread(frames.frame_to_http, frame)
         except InputError as exc:
             self.metrics.malformed.labels(self._label(robot.id), "rgbd").inc()
             self._status(robot, task, pb.STATE_ERROR, f"malformed rgbd message: {exc}; "
