@@ -20,8 +20,9 @@ import json
 import shutil
 from pathlib import Path
 
-from proto import access, ros2
+from proto import access
 from proto.session import endpoints
+from services.robot_bridge import cdr
 
 SITE = Path("deploy/zenoh/site")
 ROOT = "/zenoh"  # where compose mounts the site folder in the router's container
@@ -85,7 +86,7 @@ def _ros2_profile(layout: dict, robot_id: str, args: argparse.Namespace) -> dict
     env = BridgeSettings(ros2_robots="")
     overrides = {k: v for k, v in (("ros2_keys", args.keys), ("ros2_domain", args.domain)) if v is not None}
     settings = env.model_copy(update=overrides)
-    namespace = ros2.check_namespace(robot_id if args.namespace is None else args.namespace)
+    namespace = cdr.check_namespace(robot_id if args.namespace is None else args.namespace)
     for other, profile in (layout.get("ros2") or {}).items():
         if other != robot_id and (profile["keys"], profile["domain"]) != (settings.ros2_keys, settings.ros2_domain):
             raise ValueError(f"ROS 2 robot {other} is enrolled with {profile['keys']} keys in domain "

@@ -47,9 +47,10 @@ sys.path.insert(0, str(ROOT))
 
 from apps.cli import main as paca  # noqa: E402
 from apps.sim.robot import SimRobot  # noqa: E402
-from proto import convert, ros2  # noqa: E402
+from proto import convert  # noqa: E402
 from proto import paca_pb2 as pb  # noqa: E402
 from proto.session import zenoh_config  # noqa: E402
+from services.robot_bridge import cdr as ros2  # noqa: E402
 from tests.test_codec import bomb  # noqa: E402
 
 ROBOTS = [f"r{i}" for i in range(4)]

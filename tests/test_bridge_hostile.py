@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from proto import convert, ros2
+from proto import convert
 from proto import paca_pb2 as pb
+from services.robot_bridge import cdr as ros2
 from tests.test_bridge import (  # noqa: F401
     PROMPT,
     bridge,

@@ -202,7 +202,7 @@ def test_the_physics_arm_drives_the_ros2_path(style):
 
     from apps.sim.cli import physics_body
     from apps.sim.ros2 import Ros2SimRobot
-    from proto import ros2
+    from services.robot_bridge import cdr as ros2
     from tests.test_bridge import PROMPT, Router, bridge, orchestrator_server
 
     router = Router()

@@ -163,8 +163,8 @@ def test_the_live_view_needs_its_token_an_allowed_origin_and_with_certificates_t
     from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
 
-    from proto import foxglove
     from proto.access import self_signed
+    from services.robot_bridge import foxglove
     from services.robot_bridge.live import LiveView
 
     def status(url: str, **kwargs) -> int:

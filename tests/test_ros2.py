@@ -20,10 +20,11 @@ import zenoh
 
 from paca.errors import InputError
 from paca.scenes.world import world_scene
-from proto import convert, ros2
+from proto import convert
 from proto import paca_pb2 as pb
 from proto.http import RearrangeResponse
 from proto.session import zenoh_config
+from services.robot_bridge import cdr as ros2
 from services.robot_bridge import frames
 from services.robot_bridge.ros2 import OUTPUTS, Ros2Robots
 from services.robot_bridge.settings import BridgeSettings

@@ -17,9 +17,10 @@ import pytest
 import zenoh
 
 from apps.cli import main
-from proto import access, ros2
+from proto import access
 from proto.session import zenoh_config
 from services.common.zenoh_router import open_router
+from services.robot_bridge import cdr as ros2
 from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -22,8 +22,8 @@ import zenoh
 
 from apps.sim.body import Body
 from proto import paca_pb2 as pb
-from proto import ros2
 from proto.session import zenoh_config
+from services.robot_bridge import cdr as ros2
 from services.robot_bridge.ros2 import OUTPUTS
 from services.robot_bridge.settings import BridgeSettings
 

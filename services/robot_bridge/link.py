@@ -17,8 +17,9 @@ from collections.abc import Callable
 
 import zenoh
 
-from proto import convert, ros2
+from proto import convert
 from proto.session import zenoh_config
+from services.robot_bridge import cdr
 from services.robot_bridge.bridge import UNREAD, Bridge
 from services.robot_bridge.ros2 import Ros2Robots
 from services.robot_bridge.settings import BridgeSettings
@@ -26,8 +27,8 @@ from services.robot_bridge.settings import BridgeSettings
 log = logging.getLogger("paca.robot_bridge.zenoh")
 # Channels whose messages are small whatever the robot: their own caps, below PACA_MAX_PAYLOAD_BYTES.
 CAPS = {"task": (convert.MAX_TASK_BYTES, "a task's largest size"),
-        "ros2:task": (ros2.MAX_TEXT_BYTES, "a ROS 2 task's largest size"),
-        "ros2:info": (ros2.MAX_INFO_BYTES, "a CameraInfo's largest size")}
+        "ros2:task": (cdr.MAX_TEXT_BYTES, "a ROS 2 task's largest size"),
+        "ros2:info": (cdr.MAX_INFO_BYTES, "a CameraInfo's largest size")}
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:

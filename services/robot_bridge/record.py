@@ -1,7 +1,7 @@
 """Recordings and the live view: every task the bridge runs as an MCAP file, and on a Foxglove WebSocket server.
 
 The bridge tells this what happened (a task began, a frame was used, a plan made, a status sent, the task
-ended); the Foxglove messages (`proto.foxglove`) are built and written by one worker thread, in order, so
+ended); the Foxglove messages (`foxglove.py` beside this) are built and written by one worker thread, in order, so
 PNG overlays and disk writes never hold up the bridge's loop. The queue is bounded: when the disk or the
 viewer falls that far behind, events are dropped and counted, and the robots are served as before.
 
@@ -24,9 +24,10 @@ from pathlib import Path
 from mcap_protobuf.writer import Writer
 
 from paca.errors import InputError
-from proto import convert, foxglove
+from proto import convert
 from proto import paca_pb2 as pb
 from proto.http import RearrangeResponse
+from services.robot_bridge import foxglove
 from services.robot_bridge.live import LiveView
 
 log = logging.getLogger("paca.robot_bridge.record")

@@ -18,14 +18,14 @@ from dataclasses import dataclass, field
 
 from paca.errors import InputError
 from proto import paca_pb2 as pb
-from proto import ros2
+from services.robot_bridge import cdr
 from services.robot_bridge.bridge import Bridge
 from services.robot_bridge.settings import BridgeSettings
 
 log = logging.getLogger("paca.robot_bridge.ros2")
 PARTS_WAIT_S = 2.0  # depth and CameraInfo may come this long after the first colour before their absence is an error
-OUTPUTS = {"picks": ros2.POSE_ARRAY, "places": ros2.POSE_ARRAY, "markers": ros2.MARKER_ARRAY,
-           "plan": ros2.STRING, "status": ros2.STRING}
+OUTPUTS = {"picks": cdr.POSE_ARRAY, "places": cdr.POSE_ARRAY, "markers": cdr.MARKER_ARRAY,
+           "plan": cdr.STRING, "status": cdr.STRING}
 
 
 @dataclass
@@ -46,16 +46,16 @@ class Ros2Robot:
 def input_topics(settings: BridgeSettings) -> dict[str, tuple[str, str]]:
     """The topics the bridge reads of every ROS 2 robot: input name -> (topic, type); empty topics are off."""
     color = settings.ros2_color_topic
-    color_type = ros2.COMPRESSED if color.rstrip("/").endswith("/compressed") else ros2.IMAGE
-    return {"color": (color, color_type), "depth": (settings.ros2_depth_topic, ros2.IMAGE),
-            "info": (settings.ros2_info_topic, ros2.CAMERA_INFO), "task": (settings.ros2_task_topic, ros2.STRING)}
+    color_type = cdr.COMPRESSED if color.rstrip("/").endswith("/compressed") else cdr.IMAGE
+    return {"color": (color, color_type), "depth": (settings.ros2_depth_topic, cdr.IMAGE),
+            "info": (settings.ros2_info_topic, cdr.CAMERA_INFO), "task": (settings.ros2_task_topic, cdr.STRING)}
 
 
 def topic_keys(settings: BridgeSettings, namespace: str) -> dict[str, list[str]]:
     """One ROS 2 robot's keys the bridge reads (`in`) and writes (`out`), in the settings' key style, rmw_zenoh's
     type hash a wildcard (the robot's side hashes its own definitions): what a site router must let through
     for it (`paca certs robot ID --ros2`), and nothing more."""
-    style = ros2.KeyStyle(settings.ros2_keys, settings.ros2_domain, settings.ros2_distro)
+    style = cdr.KeyStyle(settings.ros2_keys, settings.ros2_domain, settings.ros2_distro)
     ins = [style.key(namespace, topic, typename, subscribe=True)
            for topic, typename in input_topics(settings).values() if topic]
     outs = [style.key(namespace, f"{settings.ros2_output_prefix}/{name}", typename, subscribe=True)
@@ -67,7 +67,7 @@ class Ros2Robots:
     def __init__(self, settings: BridgeSettings, bridge: Bridge) -> None:
         self.settings = settings
         self.bridge = bridge
-        self.style = ros2.KeyStyle(settings.ros2_keys, settings.ros2_domain, settings.ros2_distro)
+        self.style = cdr.KeyStyle(settings.ros2_keys, settings.ros2_domain, settings.ros2_distro)
         self.distro = settings.ros2_distro
         self.robots = {rid: Ros2Robot(rid, ns) for rid, ns in settings.ros2_robot_namespaces().items()}
         self.topics = input_topics(settings)
@@ -93,10 +93,10 @@ class Ros2Robots:
         robot = self.robots[robot_id]
         try:
             if name == "task":
-                text = ros2.decode(payload, ros2.STRING, "task", self.distro).data
-                self.bridge.on_task(robot_id, ros2.task_from_text(text).SerializeToString())
+                text = cdr.decode(payload, cdr.STRING, "task", self.distro).data
+                self.bridge.on_task(robot_id, cdr.task_from_text(text).SerializeToString())
             elif name == "info":
-                robot.info = ros2.calibration(ros2.decode(payload, ros2.CAMERA_INFO, "camera_info", self.distro))
+                robot.info = cdr.calibration(cdr.decode(payload, cdr.CAMERA_INFO, "camera_info", self.distro))
             elif name == "depth":
                 robot.depth = payload
             else:
@@ -130,8 +130,8 @@ class Ros2Robots:
                info: pb.CameraCalibration | None) -> pb.RGBDFrame | None:
         """One RGBDFrame of the latest colour; None while its depth has not come (a later colour will pair)."""
         s = self.settings
-        msg = ros2.decode(color_cdr, self.color_type, "color", self.distro)
-        color = ros2.color_image(msg, self.color_type)
+        msg = cdr.decode(color_cdr, self.color_type, "color", self.distro)
+        color = cdr.color_image(msg, self.color_type)
         depth = None
         starting = time.monotonic() - (robot.first_color or 0.0) < PARTS_WAIT_S  # topics arrive in any order
         if s.ros2_depth_topic:
@@ -140,14 +140,14 @@ class Ros2Robots:
             if depth_cdr is None:
                 raise InputError("depth", f"has not arrived on {s.ros2_depth_topic} (set PACA_ROS2_DEPTH_TOPIC= "
                                           "for colour only)")
-            depth_msg = ros2.decode(depth_cdr, ros2.IMAGE, "depth", self.distro)
-            gap = (ros2.stamp_ns(depth_msg) - ros2.stamp_ns(msg)) / 1e9
+            depth_msg = cdr.decode(depth_cdr, cdr.IMAGE, "depth", self.distro)
+            gap = (cdr.stamp_ns(depth_msg) - cdr.stamp_ns(msg)) / 1e9
             if abs(gap) > s.ros2_sync_s:
                 if -1.0 < gap < 0:
                     return None  # this colour's depth is on its way
                 raise InputError("depth.header.stamp", f"is {gap:+.3f} s from the colour's: not one moment "
                                                        f"(PACA_ROS2_SYNC_S is {s.ros2_sync_s:g} s)")
-            depth = ros2.depth_image(depth_msg)
+            depth = cdr.depth_image(depth_msg)
         if s.ros2_info_topic and info is None:
             if starting:
                 return None
@@ -155,7 +155,7 @@ class Ros2Robots:
                                             "for pixel plans)")
         robot.sequence += 1
         robot.frame_id = msg.header.frame_id
-        return ros2.rgbd_frame(robot.id, robot.sequence, color, depth, info)
+        return cdr.rgbd_frame(robot.id, robot.sequence, color, depth, info)
 
     # -- out ----------------------------------------------------------------------------------------------
     def outputs(self, robot_id: str, channel: str, data: bytes) -> list[tuple[str, bytes, bytes | None]]:
@@ -164,16 +164,16 @@ class Ros2Robots:
         if robot is None or channel not in ("plan", "status"):
             return []
         if channel == "plan":
-            messages = ros2.plan_messages(pb.Plan.FromString(data), robot.frame_id, self.distro)
+            messages = cdr.plan_messages(pb.Plan.FromString(data), robot.frame_id, self.distro)
         else:
-            messages = {"status": ros2.text_message(ros2.status_json(pb.Status.FromString(data)), self.distro)}
+            messages = {"status": cdr.text_message(cdr.status_json(pb.Status.FromString(data)), self.distro)}
         out = []
         for name, payload in messages.items():
             key = self.style.key(robot.namespace, f"{self.settings.ros2_output_prefix}/{name}", OUTPUTS[name])
             attachment = None
             if self.style.style == "rmw_zenoh":
                 n = robot.publish_sequence[name] = robot.publish_sequence.get(name, 0) + 1
-                attachment = ros2.rmw_attachment(n, time.time_ns(), self.gid)
+                attachment = cdr.rmw_attachment(n, time.time_ns(), self.gid)
             out.append((key, payload, attachment))
         return out
 

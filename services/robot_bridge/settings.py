@@ -6,11 +6,12 @@ from typing import Literal
 from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
-from proto import convert, ros2
+from proto import convert
 from proto.access import MAX_MESSAGE_BYTES, check_identity
 from proto.convert import check_robots_pattern
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
+from services.robot_bridge import cdr
 
 
 class BridgeSettings(ServiceSettings):
@@ -132,7 +133,7 @@ class BridgeSettings(ServiceSettings):
             if not convert.valid_robot_id(robot_id) or robot_id in robots:
                 rule = convert.ID_RULE.format(n=convert.MAX_ROBOT_ID)
                 raise ValueError(f"PACA_ROS2_ROBOTS: {entry!r} needs a unique id of {rule}")
-            robots[robot_id] = ros2.check_namespace((namespace if "=" in entry else robot_id).strip())
+            robots[robot_id] = cdr.check_namespace((namespace if "=" in entry else robot_id).strip())
         return robots
 
     def connect_endpoints(self) -> list[str]:
