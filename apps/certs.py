@@ -20,8 +20,9 @@ import json
 import shutil
 from pathlib import Path
 
-from proto import access
+from proto import convert
 from proto.session import endpoints
+from services import zenoh_site
 from services.robot_bridge import cdr
 
 SITE = Path("deploy/zenoh/site")
@@ -33,19 +34,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"the site folder (default {SITE}; compose mounts PACA_ZENOH_SITE)")
     sub = parser.add_subparsers(dest="certs_command", required=True)
     init = sub.add_parser("init", help="a new site: CA, router and bridge certificates (or logins), router.json5")
-    init.add_argument("--auth", choices=access.AUTHS, default="tls", help="tls: mutual TLS with certificates "
+    init.add_argument("--auth", choices=zenoh_site.AUTHS, default="tls", help="tls: mutual TLS with certificates "
                       "(default); password: a user name and random password each, over plain tcp")
     init.add_argument("--host", action="append", default=[], help="a name or address robots dial the router by "
-                      f"(repeatable; {', '.join(access.DEFAULT_HOSTS)} are always included; TLS sites)")
+                      f"(repeatable; {', '.join(zenoh_site.DEFAULT_HOSTS)} are always included; TLS sites)")
     init.add_argument("--robot", action="append", default=[], help="enrol this robot id too (repeatable)")
     init.add_argument("--listen", default=None, help="the router's endpoint(s), comma-separated (default "
-                      f"{access.LISTEN}, or {access.LISTEN_PASSWORD} with --auth password)")
+                      f"{zenoh_site.LISTEN}, or {zenoh_site.LISTEN_PASSWORD} with --auth password)")
     init.add_argument("--root", default=ROOT, help="the site folder's path as the router sees it "
                       "(compose mounts it at /zenoh; give the site's own path for a zenohd on this machine)")
-    init.add_argument("--days", type=int, default=access.DEFAULT_DAYS, help="certificate lifetime")
+    init.add_argument("--days", type=int, default=zenoh_site.DEFAULT_DAYS, help="certificate lifetime")
     robot = sub.add_parser("robot", help="enrol robots: a folder each under robots/, to copy onto the robot")
     robot.add_argument("ids", nargs="+")
-    robot.add_argument("--days", type=int, default=access.DEFAULT_DAYS)
+    robot.add_argument("--days", type=int, default=zenoh_site.DEFAULT_DAYS)
     robot.add_argument("--ros2", action="store_true", help="ROS 2 robots (zenoh-bridge-ros2dds or rmw_zenoh): "
                        "rules for exactly the topics the bridge reads and writes under their namespace")
     robot.add_argument("--namespace", default=None, help="the ROS 2 namespace (default: the id; '' for none); "
@@ -99,15 +100,15 @@ def _ros2_profile(layout: dict, robot_id: str, args: argparse.Namespace) -> dict
 def _rewrite(site: Path) -> Path:
     layout = _layout(site)
     if layout.get("auth", "tls") == "password":
-        access.write_credentials(site)
-    config = access.router_config(site, endpoints(layout["listen"]), root=layout["root"])
-    return access.write_router_config(site, config)
+        zenoh_site.write_credentials(site)
+    config = zenoh_site.router_config(site, endpoints(layout["listen"]), root=layout["root"])
+    return zenoh_site.write_router_config(site, config)
 
 
-def _enrol(site: Path, auth: str, folder: Path, name: str, hosts: list[str] = (), days: int = access.DEFAULT_DAYS):
+def _enrol(site: Path, auth: str, folder: Path, name: str, hosts: list[str] = (), days: int = zenoh_site.DEFAULT_DAYS):
     if auth == "password":
-        return access.issue_login(folder, name)
-    return access.issue(site, folder, name, hosts, days=days)
+        return zenoh_site.issue_login(folder, name)
+    return zenoh_site.issue(site, folder, name, hosts, days=days)
 
 
 def run_certs(args: argparse.Namespace) -> int:
@@ -115,40 +116,40 @@ def run_certs(args: argparse.Namespace) -> int:
     try:
         if args.certs_command == "init":
             for robot_id in args.robot:
-                access.robot_name(robot_id)  # a bad id is refused before anything is written
+                zenoh_site.robot_name(robot_id)  # a bad id is refused before anything is written
             auth = args.auth
-            listen = endpoints(args.listen or (access.LISTEN if auth == "tls" else access.LISTEN_PASSWORD))
-            access.check_protocol(listen, auth)
+            listen = endpoints(args.listen or (zenoh_site.LISTEN if auth == "tls" else zenoh_site.LISTEN_PASSWORD))
+            zenoh_site.check_protocol(listen, auth)
             if auth == "password" and args.host:
                 raise ValueError("--host names the router in its certificate; a password site has none")
             if (site / "site.json").exists():
                 raise FileExistsError(f"{site} is already a site (site.json); enrol robots in it instead")
-            hosts = list(dict.fromkeys([*access.DEFAULT_HOSTS, *args.host])) if auth == "tls" else []
+            hosts = list(dict.fromkeys([*zenoh_site.DEFAULT_HOSTS, *args.host])) if auth == "tls" else []
             if auth == "tls":  # a password site has no CA, and its router no login: it checks, and dials no one
-                access.make_ca(site)
-                _enrol(site, auth, site / "router", access.ROUTER_NAME, hosts, args.days)
-            _enrol(site, auth, site / "bridge", access.BRIDGE_NAME, days=args.days)
+                zenoh_site.make_ca(site)
+                _enrol(site, auth, site / "router", zenoh_site.ROUTER_NAME, hosts, args.days)
+            _enrol(site, auth, site / "bridge", zenoh_site.BRIDGE_NAME, days=args.days)
             site.mkdir(parents=True, exist_ok=True)
             layout = {"auth": auth, "listen": listen, "root": args.root, "hosts": hosts,
                       "enrolments": dict.fromkeys(args.robot, 1)}
             _save(site, layout)
             for robot_id in args.robot:
-                _enrol(site, auth, site / "robots" / robot_id, access.robot_name(robot_id), days=args.days)
+                _enrol(site, auth, site / "robots" / robot_id, zenoh_site.robot_name(robot_id), days=args.days)
             path = _rewrite(site)
             made = f"CA, router ({', '.join(hosts)})" if auth == "tls" else "logins, the router's dictionary"
-            print(f"site {site}: {made}, bridge, robots {access.robots(site) or 'none yet'}")
+            print(f"site {site}: {made}, bridge, robots {zenoh_site.robots(site) or 'none yet'}")
             print(f"router configuration: {path} (the router reads the site at {args.root})")
         elif args.certs_command == "robot":
             layout = _layout(site)
             auth = layout.get("auth", "tls")
             for robot_id in args.ids:
-                access.check_robot_id(robot_id)  # every id checked before anything is written
+                convert.check_robot_id(robot_id)  # every id checked before anything is written
             if args.ros2 and args.namespace is not None and len(args.ids) > 1:
                 raise ValueError("--namespace names one robot's topics: enrol ROS 2 robots one at a time with it")
             profiles = {r: _ros2_profile(layout, r, args) for r in args.ids} if args.ros2 else {}
             for robot_id in args.ids:
                 generation = _generation(layout, robot_id) if auth == "tls" else 1
-                name = access.robot_name(robot_id, generation)
+                name = zenoh_site.robot_name(robot_id, generation)
                 _enrol(site, auth, site / "robots" / robot_id, name, days=args.days)
                 layout.setdefault("enrolments", {})[robot_id] = generation
                 ros = layout.setdefault("ros2", {})
@@ -169,7 +170,7 @@ def run_certs(args: argparse.Namespace) -> int:
             print(f"router configuration: {_rewrite(site)}; restart the router to read it")
         elif args.certs_command == "remove":
             layout = _layout(site)
-            folders = {r: site / "robots" / access.check_robot_id(r) for r in args.ids}  # all checked first
+            folders = {r: site / "robots" / convert.check_robot_id(r) for r in args.ids}  # all checked first
             for robot_id, folder in folders.items():
                 if not folder.is_dir():
                     print(f"robot {robot_id} is not enrolled in {site}")
@@ -181,9 +182,9 @@ def run_certs(args: argparse.Namespace) -> int:
             print(f"router configuration: {_rewrite(site)}; restart the router to read it")
         else:
             _layout(site)
-            for robot_id in access.robots(site):
-                ident = access.identity(site / "robots" / robot_id)
-                if isinstance(ident, access.Login):
+            for robot_id in zenoh_site.robots(site):
+                ident = zenoh_site.identity(site / "robots" / robot_id)
+                if isinstance(ident, zenoh_site.Login):
                     print(f"{robot_id}\t{ident.user}\tpassword")
                 else:
                     print(f"{robot_id}\t{ident.common_name()}\tuntil {ident.not_after():%Y-%m-%d}")
@@ -195,8 +196,8 @@ def run_certs(args: argparse.Namespace) -> int:
 
 def _revoked(folder: Path) -> str:
     """What withdrawing this folder's identity revokes, for the operator's record."""
-    ident = access.identity(folder)
-    if isinstance(ident, access.Login):
+    ident = zenoh_site.identity(folder)
+    if isinstance(ident, zenoh_site.Login):
         return f"login {ident.user} leaves the router's dictionary"
     cert = ident.certificate()
     return (f"certificate {ident.common_name()} (serial {cert.serial_number:x}, valid until "

@@ -35,7 +35,7 @@ def _app(name: str):
 def _serve_all(args: argparse.Namespace) -> int:
     """Every service on loopback, one shared model, and an embedded zenoh router."""
     from services.common.serve import serve
-    from services.common.zenoh_router import RouterSettings, open_router
+    from services.zenoh_site.router import RouterSettings, open_router
 
     host = args.host or "127.0.0.1"
     settings = {name: _app(name)[0] for name in APPS}
@@ -68,7 +68,7 @@ def _router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from services.common.zenoh_router import RouterSettings, open_router
+    from services.zenoh_site.router import RouterSettings, open_router
 
     router = RouterSettings()
     session = open_router(router.endpoints(), router.router_site)

@@ -206,9 +206,9 @@ def _plan_until(url: str, body: dict, stop: float, done: list[float]) -> None:
 def bridge_throughput(orchestrator: str, args, port: int) -> dict[int, tuple[int, list[int]]]:
     """Robots re-observing without end (no iteration limit): plans delivered per window."""
     from apps.sim.robot import SimRobot
-    from services.common.zenoh_router import open_router
     from services.robot_bridge.app import create_app as bridge_app
     from services.robot_bridge.settings import BridgeSettings
+    from services.zenoh_site.router import open_router
 
     endpoint = f"tcp/127.0.0.1:{port}"
     router = open_router([endpoint])

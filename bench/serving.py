@@ -236,7 +236,7 @@ def run_engine(args, name: str, max_batch: int) -> dict:
                       f"p50 {row['p50']:6.2f} s  p99 {row['p99']:6.2f} s  rows/call {row['rows_per_call']:4.2f}  "
                       f"peak {row['peak_mib']:7.0f} MiB", file=sys.stderr, flush=True)
         if args.robots:
-            from services.common.zenoh_router import open_router
+            from services.zenoh_site.router import open_router
 
             zport = port + 50
             router = open_router([f"tcp/127.0.0.1:{zport}"])

@@ -379,8 +379,8 @@ def test_robot_with_its_identity_is_served_by_a_site_router(orchestrator, tmp_pa
     rules, the bridge with its identity, and `paca sim-robot --identity` with robot r1's folder: the task runs to
     its end."""
     from apps.cli import main
-    from proto import access
-    from services.common.zenoh_router import open_router
+    from services import zenoh_site as access
+    from services.zenoh_site.router import open_router
 
     site = tmp_path / "site"
     assert main(["certs", "--site", str(site), "init", "--auth", auth, "--robot", "r1"]) == 0

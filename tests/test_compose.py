@@ -358,7 +358,7 @@ def test_service_matches_its_settings(variant: str, service: str, monkeypatch: p
         if "zenoh_connect" in cls.model_fields:
             assert "tls/zenoh:7447" in str(settings.zenoh_connect), settings.zenoh_connect
         if "zenoh_identity" in cls.model_fields:  # the site's bridge identity, and nothing else of the site
-            from proto.access import BRIDGE_NAME, TlsIdentity
+            from services.zenoh_site import BRIDGE_NAME, TlsIdentity
 
             assert settings.zenoh_identity == SITE_DIR / "bridge", settings.zenoh_identity
             assert TlsIdentity(settings.zenoh_identity).common_name() == BRIDGE_NAME
@@ -440,7 +440,7 @@ def test_a_password_site_runs_through_the_same_compose(tmp_path: Path, monkeypat
     import json
 
     from apps.cli import main
-    from proto.access import BRIDGE_NAME, Login
+    from services.zenoh_site import BRIDGE_NAME, Login
 
     folder = tmp_path / "site"
     assert main(["certs", "--site", str(folder), "init", "--auth", "password", "--robot", "r1"]) == 0

@@ -163,9 +163,9 @@ def test_the_live_view_needs_its_token_an_allowed_origin_and_with_certificates_t
     from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
 
-    from proto.access import self_signed
     from services.robot_bridge import foxglove
     from services.robot_bridge.live import LiveView
+    from services.zenoh_site.certificates import self_signed
 
     def status(url: str, **kwargs) -> int:
         try:

@@ -290,7 +290,7 @@ def test_a_ros2_robot_enrolled_by_paca_certs_is_served_over_the_sites_mutual_tls
     """A secured site serves a ROS 2 robot by configuration alone: `paca certs robot --ros2` gives it the rules of
     exactly its topics, the router checks them over mutual TLS, and its task runs to its end."""
     from apps.cli import main
-    from services.common.zenoh_router import open_router
+    from services.zenoh_site.router import open_router
 
     site = tmp_path / "site"
     assert main(["certs", "--site", str(site), "init", "--robot", "r1"]) == 0

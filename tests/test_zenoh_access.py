@@ -17,10 +17,10 @@ import pytest
 import zenoh
 
 from apps.cli import main
-from proto import access
 from proto.session import zenoh_config
-from services.common.zenoh_router import open_router
+from services import zenoh_site as access
 from services.robot_bridge import cdr as ros2
+from services.zenoh_site.router import open_router
 from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]

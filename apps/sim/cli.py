@@ -69,7 +69,7 @@ def run_sim_robot(args: argparse.Namespace) -> int:
         print("--tool and --video need --physics (the arm in pybullet)")
         return 2
     if args.identity:
-        from proto.access import check_identity
+        from proto.identity import check_identity
         from proto.session import endpoints
 
         try:

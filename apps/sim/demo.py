@@ -91,9 +91,9 @@ def pictures(out: Path, orchestrator: str, robot: SimRobot, frame: dict, steps: 
 def run_stack_demo(out_dir: str | Path, mode: str = "3dof", size: int = 64, steps: int = 50, seed: int = 0,
                    iterations: int = 10, timeout_s: float = 600.0, teleport: bool = False,
                    tool: str = "suction") -> int:
-    from services.common.zenoh_router import RouterSettings
     from services.orchestrator.settings import OrchestratorSettings
     from services.robot_bridge.settings import BridgeSettings
+    from services.zenoh_site.router import RouterSettings
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -39,8 +39,8 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from proto.access import self_signed
 from services.robot_bridge import foxglove
+from services.zenoh_site.certificates import self_signed
 
 log = logging.getLogger("paca.robot_bridge.live")
 VIEWER_MESSAGE_BYTES = 64 * 2**10  # what a viewer sends: subscribe and unsubscribe, JSON

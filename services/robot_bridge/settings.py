@@ -7,8 +7,8 @@ from pydantic import AliasChoices, Field, model_validator
 
 from paca.limits import GOAL_ATTEMPTS, MAX_GOAL_ATTEMPTS, MAX_STEPS, MIN_STEPS
 from proto import convert
-from proto.access import MAX_MESSAGE_BYTES, check_identity
 from proto.convert import check_robots_pattern
+from proto.identity import MAX_MESSAGE_BYTES, check_identity
 from proto.session import endpoints
 from services.common.settings import ServiceSettings
 from services.robot_bridge import cdr

@@ -8,9 +8,9 @@ from pathlib import Path
 import zenoh
 from pydantic import Field
 
-from proto.access import router_config
 from proto.session import endpoints, zenoh_config
 from services.common.settings import ServiceSettings
+from services.zenoh_site.access import router_config
 
 
 class RouterSettings(ServiceSettings):
