@@ -1,17 +1,20 @@
 """How every PACA zenoh participant configures its session: robots, the bridge and the router.
 
 Explicit endpoints and multicast scouting off (as zenoh's own examples and tests do), and quick
-reconnection, so a restarted router is found again within seconds.
+reconnection, so a restarted router is found again within seconds. zenoh itself is imported when a
+configuration is made, so the rest of the contract imports without it.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import zenoh
+from proto.identity import MAX_MESSAGE_BYTES, check_identity, transport
 
-from proto.access import MAX_MESSAGE_BYTES, check_identity, transport
+if TYPE_CHECKING:
+    import zenoh
 
 
 def endpoints(value: str | list[str] | None) -> list[str]:
@@ -29,6 +32,8 @@ def zenoh_config(mode: str, connect: str | list[str] | None = None, listen: str 
     and `key.pem`, only mutual-TLS links are made and endpoints must be `tls/host:port`; with a `login.json`,
     the user name and password are presented on `tcp/host:port` links. A message larger than
     `max_message_bytes` is dropped by zenoh before it is reassembled (its default allows 1 GiB)."""
+    import zenoh
+
     config = zenoh.Config()
     config.insert_json5("transport/link/rx/max_message_size", json.dumps(int(max_message_bytes)))
     # Zenoh's shared memory maps each same-host sender's 16 MiB segments into every receiver and keeps them: a
