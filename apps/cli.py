@@ -60,7 +60,7 @@ def _app(name: str):
 def _serve_all(args: argparse.Namespace) -> int:
     """Every service on loopback, one shared model, and an embedded zenoh router."""
     from services.common.serve import serve
-    from services.common.zenoh_router import RouterSettings, open_router
+    from services.zenoh_site.router import RouterSettings, open_router
 
     refused = _one_environment(list(APPS), "paca serve all")
     if refused:
@@ -97,7 +97,7 @@ def _router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from services.common.zenoh_router import RouterSettings, open_router
+    from services.zenoh_site.router import RouterSettings, open_router
 
     router = RouterSettings()
     session = open_router(router.endpoints(), router.router_site)

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from proto import convert, ros2
+from proto import convert
 from proto import paca_pb2 as pb
+from services.robot_bridge import cdr as ros2
 from tests.test_bridge import (  # noqa: F401
     PROMPT,
     bridge,
@@ -199,7 +200,7 @@ def test_a_frame_left_unread_is_never_parsed_nor_answered():
     frame travelled, the bridge counts it stale and says nothing (no `malformed` error for bytes never read)."""
     import asyncio
 
-    from services.common.app import Metrics
+    from services.common.metrics import Metrics
     from services.robot_bridge.bridge import UNREAD, Bridge
     from services.robot_bridge.settings import BridgeSettings
 
