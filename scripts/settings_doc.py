@@ -129,7 +129,7 @@ def classes() -> dict[str, type[BaseSettings]]:
     """`paca serve` name -> settings class (apps.cli.APPS), the router's, and the base every service shares."""
     from apps.cli import APPS
     from services.common.settings import ServiceSettings
-    from services.common.zenoh_router import RouterSettings
+    from services.zenoh_site.router import RouterSettings
 
     out: dict[str, type[BaseSettings]] = {"common": ServiceSettings}
     for name, (_, module, cls) in APPS.items():
