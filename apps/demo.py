@@ -68,7 +68,8 @@ def enlarge(image: np.ndarray, factor: int) -> np.ndarray:
 
 def label(image: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.6) -> np.ndarray:
     """White text with a dark outline: legible on any picture."""
-    for colour, width in (((0, 0, 0), 5), ((255, 255, 255), 2 if scale > 0.7 else 1)):
+    stroke = max(1, round(scale * 2.2))
+    for colour, width in (((0, 0, 0), stroke + 3), ((255, 255, 255), stroke)):
         cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, width, cv2.LINE_AA)
     return image
 
@@ -78,13 +79,14 @@ def arrows(rgb: np.ndarray, moves: list[tuple[str, tuple[float, float], tuple[fl
     """Pick (dot) to place (arrow head) for every (word, pick pixel, place pixel), on `rgb` enlarged by `factor`."""
     out = np.ascontiguousarray(enlarge(rgb, factor))
     big = factor > 1 or min(rgb.shape[:2]) >= PICTURE_SIDE
+    k = max(1.0, max(out.shape[:2]) / 512)  # a camera-sized frame is shrunk onto the sheet: draw to survive it
     for word, pick, place in moves:
         p = tuple(round((float(v) + 0.5) * factor - 0.5) for v in pick)
         q = tuple(round((float(v) + 0.5) * factor - 0.5) for v in place)
-        cv2.circle(out, p, 6 if big else 3, (255, 255, 0), -1)
-        cv2.arrowedLine(out, p, q, (255, 255, 0), 2 if big else 1, cv2.LINE_AA, tipLength=0.15)
+        cv2.circle(out, p, round(6 * k) if big else 3, (255, 255, 0), -1)
+        cv2.arrowedLine(out, p, q, (255, 255, 0), round(2 * k) if big else 1, cv2.LINE_AA, tipLength=0.15)
         if big:
-            label(out, word, (p[0] + 10, p[1] - 10), 0.9)
+            label(out, word, (p[0] + round(10 * k), p[1] - round(10 * k)), 0.9 * k)
         else:
             cv2.putText(out, word, (p[0] + 4, p[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
     return out
@@ -98,7 +100,8 @@ def sheet(rows: list[list[tuple[str, np.ndarray]]], side: int = 320) -> np.ndarr
         for caption, image in row:
             h, w = image.shape[:2]
             k = side / max(h, w)
-            cells.append((caption, cv2.resize(image, (round(w * k), round(h * k)), interpolation=cv2.INTER_NEAREST)))
+            how = cv2.INTER_NEAREST if k >= 1 else cv2.INTER_AREA  # crisp model pixels; no aliasing when shrinking
+            cells.append((caption, cv2.resize(image, (round(w * k), round(h * k)), interpolation=how)))
     cell_h = max(c[1].shape[0] for c in cells) + band
     cols = max(len(r) for r in rows)
     out = np.full((len(rows) * (cell_h + gap) + gap, cols * (side + gap) + gap, 3), 24, np.uint8)
