@@ -17,6 +17,7 @@
     python bench/physics.py                         # 30 tasks per view per robot, 50 scenes of frames
     python bench/physics.py --skip frames --tasks 10 --robots suction --modes 3dof
     python bench/physics.py --markdown              # also the tables for bench/RESULTS.md
+    python bench/physics.py --skip frames --robots suction --clean-depth   # without the D405's depth noise
 """
 
 from __future__ import annotations
@@ -136,7 +137,8 @@ def _sound(body) -> list[str]:
 
 
 def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: tuple[str, ...],
-                robots: tuple[str, ...], events: bool, only: set[int] | None = None) -> dict:
+                robots: tuple[str, ...], events: bool, only: set[int] | None = None,
+                clean_depth: bool = False) -> dict:
     from apps.sim.physics.camera import WristCamera
     from apps.sim.physics.robot import PhysicsBody
     from apps.sim.robot import SimRobot
@@ -153,8 +155,8 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                     if only is not None and i not in only:
                         continue
                     scene = world_scene(None, mode, UNSEEN + 10_000 + i)
-                    body = None if kind == "teleport" else PhysicsBody(scene, mode, kind, seed=i,
-                                                                      camera=WristCamera(*FRAME))
+                    wrist = WristCamera(*FRAME, noise=None) if clean_depth else WristCamera(*FRAME)
+                    body = None if kind == "teleport" else PhysicsBody(scene, mode, kind, seed=i, camera=wrist)
                     if kind == "teleport":  # the same table through the same 848x480 frame, drawn by the ray caster
                         scene = world_scene(None, mode, UNSEEN + 10_000 + i, frame=FRAME)
                     say = (lambda line: print("   ", line, flush=True)) if events else (lambda line: None)
@@ -244,6 +246,8 @@ def main() -> None:
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: frames, robots")
     ap.add_argument("--events", action="store_true", help="print what each robot did, plan by plan")
     ap.add_argument("--only", default="", help="comma-separated task indices to run (default: all of --tasks)")
+    ap.add_argument("--clean-depth", action="store_true", help="the wrist camera without the D405's depth noise "
+                    "and dropout (what the noise costs)")
     ap.add_argument("--base-port", type=int, default=18600)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
@@ -261,7 +265,7 @@ def main() -> None:
         os.environ["PACA_MODEL"] = args.model
         only = {int(i) for i in args.only.split(",") if i} or None
         robot_rows = robots_part(args.tasks, args.steps, args.iterations, args.base_port + 20, modes, robots,
-                                 args.events, only)
+                                 args.events, only, args.clean_depth)
     if args.markdown:
         markdown(frames, robot_rows, args.iterations)
 

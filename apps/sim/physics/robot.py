@@ -154,7 +154,12 @@ class PhysicsBody:
         held = self.arm.grasp()
         if held is None:
             self.counts.took_nothing += 1
-            say(f"{name}: the {self.arm.tool} took nothing at the pick")
+            x, y = pick[0, 3], pick[1, 3]
+            near = min(before, key=lambda s: math.hypot(s.x - x, s.y - y), default=None)
+            where = "" if near is None else (f"; nearest {near.word} {near.instance}, its centre "
+                                             f"{math.hypot(near.x - x, near.y - y) * 100:.1f} cm away")
+            say(f"{name}: the {self.arm.tool} took nothing at the pick {np.round(pick[:3, 3], 3).tolist()} "
+                f"(table frame){where}")
             self.arm.release()
             self.arm.move_line(_raised(pick, carry))
             return False
