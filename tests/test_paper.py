@@ -1,0 +1,96 @@
+"""bench/paper.py's pieces on a few seeded tables: the judge on engine renders, the scoring, one served pair."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import random
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apps.sim.physics.world import PhysicsWorld
+from paca.scenes.paper import (
+    PAPER_SCENES,
+    expected_counts,
+    object_reading,
+    paper_scene,
+    paper_words,
+    read_instances,
+)
+from paca.scenes.world import world_scene
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+paper = importlib.import_module("paper")
+SEED = 2**31 + 77_000
+
+
+def test_scenes_are_seeded_and_hold_the_papers_objects():
+    for name, options in PAPER_SCENES.items():
+        words = paper_words(name, SEED)
+        assert tuple(words) in options and len(words) == 3
+        a, b = paper_scene(name, "3dof", SEED), paper_scene(name, "3dof", SEED)
+        assert [(o.word, o.x, o.y) for o in a.objects] == [(o.word, o.x, o.y) for o in b.objects]
+    assert {w for opts in PAPER_SCENES["office"] for w in opts} == {"mug", "keyboard", "mouse"}
+
+
+@pytest.mark.parametrize(("mode", "tolerance_m"), [("3dof", 0.015), ("6dof", 0.035)])
+def test_the_judge_finds_every_object_of_an_engine_render_where_the_engine_has_it(mode, tolerance_m):
+    for name in PAPER_SCENES:
+        scene = paper_scene(name, mode, SEED)
+        with PhysicsWorld.from_scene(scene) as world:
+            frame = world.render(scene.camera)
+        reading = read_instances(frame.rgb, expected_counts(scene), scene.camera)
+        assert reading.counts_agree, (name, reading.verdict)
+        for word, blobs in reading.blobs.items():
+            truth = [object_reading(o)[0] for o in scene.objects if o.word == word]
+            for i, j in paper.pair_up(truth, [b.centre for b in blobs]):
+                assert np.linalg.norm(truth[i] - blobs[j].centre) < tolerance_m, (name, word)
+
+
+def test_wilson_interval_matches_the_closed_form():
+    lo, hi = paper.wilson(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    assert np.isnan(paper.wilson(0, 0)[0])
+
+
+def _pixel_of(mask: np.ndarray, camera, z: float) -> list[float]:
+    """A camera-frame point at depth z seen at the mask's most central pixel."""
+    vs, us = np.nonzero(mask)
+    k = int(np.argmin((us - us.mean()) ** 2 + (vs - vs.mean()) ** 2))
+    return [(us[k] - camera.cx) / camera.fx * z, (vs[k] - camera.cy) / camera.fy * z, z]
+
+
+def test_a_plan_that_picks_and_places_on_the_right_objects_scores_them_all_and_a_swap_does_not():
+    real = paper_scene("dining", "3dof", SEED)
+    goal = world_scene(real.words, "3dof", SEED + 1)
+    with PhysicsWorld.from_scene(real) as w:
+        f, bodies = w.render(real.camera), list(w.bodies)
+    with PhysicsWorld.from_scene(goal) as w:
+        goal_rgb = w.render(goal.camera).rgb
+    entries = []
+    for k, (r, g) in enumerate(zip(real.objects, goal.objects, strict=True)):
+        entries.append({"word": r.word, "pick": {"position": _pixel_of(f.body_ids == bodies[k], real.camera, 0.44)},
+                        "place": {"position": _pixel_of(goal.masks[g.word][0], goal.camera, 0.44)}})
+    s = paper.score_pair(real, f.body_ids, bodies, goal_rgb, {"objects": entries, "unmatched": []})
+    assert (s["unsure"], s["right"], s["objects"], s["causes"]) == (False, 3, 3, [])
+    entries[1]["place"], entries[2]["place"] = entries[2]["place"], entries[1]["place"]  # cutlery swapped
+    s = paper.score_pair(real, f.body_ids, bodies, goal_rgb, {"objects": entries, "unmatched": []})
+    assert s["right"] == 1 and s["causes"] == ["region on the wrong object"] * 2
+
+
+def test_one_served_pair_gives_a_well_formed_row(monkeypatch):
+    monkeypatch.setenv("PACA_MODEL", "toy")
+    base = random.Random(os.getpid()).randrange(20_000, 40_000, 10)
+    with paper.serve_all(base, 4, 0):
+        rows = paper.matching_part(f"http://127.0.0.1:{base + 3}", 1, 4, ("3dof",), 1)
+    for name in PAPER_SCENES:
+        r = rows[("3dof", name)]
+        assert r["pairs"] == 1 and r["unsure"] + len(r["shares"]) == 1
+        assert all(0.0 <= x <= 1.0 for x in r["shares"])
+        assert sum(r["causes"].values()) == r["objects"] - r["right"]
+    lines = paper.tables(None, rows, None, ("3dof",))
+    assert any(line.startswith("| paper: matching, PACA | 83.75%") for line in lines)
+    assert any(line.startswith("| ours, toy on the physics arm, 3dof |") for line in lines)
