@@ -36,6 +36,7 @@ bench: setup
 	$(BIN)/python bench/serving.py
 	$(BIN)/python bench/toy.py --markdown
 	$(BIN)/python bench/physics.py --markdown
+	$(BIN)/python bench/paper.py --markdown
 
 # Four robots, a hostile client and services killed on a schedule, for 10 minutes (bench/RESULTS.md, Soak).
 soak: setup
