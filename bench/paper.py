@@ -50,11 +50,12 @@ from toy import UNSEEN, serve_all
 
 from paca import codec
 from paca.limits import MODES
+from paca.matching.spatial import project
+from paca.matching.symmetry import TWOFOLD, fold_turn
 from paca.scenes.camera import Camera
 from paca.scenes.paper import (
     PAPER_SCENES,
     Reading,
-    angle_mod_pi,
     expected_counts,
     object_reading,
     pair_up,
@@ -116,7 +117,7 @@ def judge_part(n: int, modes: tuple[str, ...]) -> dict:
                     centre, axis = object_reading(obj)
                     row["centre_mm"].append(float(np.linalg.norm(best.centre - centre)) * 1000)
                     if axis is not None and best.axis is not None:
-                        row["axis_deg"].append(math.degrees(angle_mod_pi(axis, best.axis)))
+                        row["axis_deg"].append(math.degrees(abs(fold_turn(axis - best.axis, TWOFOLD))))
             out[(mode, name)] = row
             print(f"judge {mode} {name}: {_judge_line(row)}", flush=True)
     return out
@@ -133,8 +134,8 @@ def _judge_line(r: dict) -> str:
 def _pixel(camera: Camera, p: list[float]) -> tuple[int, int] | None:
     if p[2] <= 0:
         return None
-    u, v = camera.fx * p[0] / p[2] + camera.cx, camera.fy * p[1] / p[2] + camera.cy
-    return round(u), round(v)
+    u, v = project(np.array([p], float), camera)
+    return round(float(u[0])), round(float(v[0]))
 
 
 def _label_at(labels: np.ndarray, uv: tuple[int, int] | None, reach: int = 1) -> int:
@@ -248,7 +249,7 @@ def judge_table(look: Look, reading: Reading, mode: str) -> tuple[bool, str | No
         for i, j in pair_up([r[0] for r in readings], [b.centre for b in blobs]):
             offsets.append(blobs[j].centre - readings[i][0])
             if readings[i][1] is not None and blobs[j].axis is not None:
-                turns.append(math.degrees(angle_mod_pi(readings[i][1], blobs[j].axis)))
+                turns.append(math.degrees(abs(fold_turn(readings[i][1] - blobs[j].axis, TWOFOLD))))
     if mode == "3dof":
         ok = all(np.linalg.norm(d) <= POSITION_M for d in offsets) and all(t <= ROTATION_DEG for t in turns)
     else:

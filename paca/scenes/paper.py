@@ -229,12 +229,6 @@ def expected_counts(scene: Scene) -> dict[str, tuple[int, float]]:
     return {w: (len(ms), float(np.median([m.sum() for m in ms]))) for w, ms in scene.masks.items()}
 
 
-def angle_mod_pi(a: float, b: float) -> float:
-    """The difference of two axis angles, mod pi, in [0, pi/2]."""
-    d = (a - b) % math.pi
-    return min(d, math.pi - d)
-
-
 def object_reading(obj: SceneObject) -> tuple[np.ndarray, float | None]:
     """(footprint centre, long axis mod pi) of an object where it stands: what a reading of it should give."""
     return planar_reading(footprint(obj))
