@@ -206,7 +206,10 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     assert statuses[-10:] == [200] * 10
     # The orchestrator retries a call whose replica died; one it cannot place is a 503 naming the matcher.
     assert all(c == 200 or (c == 503 and "matcher" in text) for _, c, text in plans), plans
-    after = answering(serve_url, body)
+    # The proxy's router hears of the new replica by long poll, a moment after the controller counts it RUNNING.
+    deadline = time.monotonic() + 60
+    while len(after := answering(serve_url, body)) < 2 and time.monotonic() < deadline:
+        time.sleep(1.0)
     assert len(after) == 2 and sorted(replicas)[0] not in after  # the dead one's place is a new replica
 
 
