@@ -122,7 +122,8 @@ def plan(goal, real, scene, mode: str):
             for side, res in (("goal", goal), ("real", real))}
     try:
         return match(reps["goal"], reps["real"], mode=mode, real_depth=scene.depth,
-                     goal_depth=goal.depth if mode == "6dof" else None, intrinsics=scene.intrinsics), None
+                     goal_depth=goal.depth if mode == "6dof" else None, intrinsics=scene.intrinsics,
+                     region_scale=real.framing.scale if real.framing else 1.0), None
     except InputError as exc:
         return None, str(exc)
 

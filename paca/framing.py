@@ -59,6 +59,11 @@ class Framing:
         return cls(height, width, int(work), fit, (width - side) // 2, (height - side) // 2, side)
 
     @property
+    def scale(self) -> float:
+        """Working pixels per frame pixel: the detail of whatever the model returns, on the frame."""
+        return self.work / self.side
+
+    @property
     def identity(self) -> bool:
         return self.height == self.width == self.work
 
@@ -119,7 +124,7 @@ class Framing:
     def to_dict(self) -> dict:
         x0, y0, x1, y1 = self.seen
         return {"frame": [self.width, self.height], "work": [self.work, self.work], "fit": self.fit,
-                "seen": [x0, y0, x1, y1], "scale": self.work / self.side}
+                "seen": [x0, y0, x1, y1], "scale": self.scale}
 
 
 def _resize(image: np.ndarray, height: int, width: int, interp: int) -> np.ndarray:

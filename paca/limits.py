@@ -22,6 +22,9 @@ MAX_PRINCIPAL_PX = 16384.0  # |cx|, |cy|: four of the largest frames away from t
 MAX_INSTANCES_PER_WORD = 16  # connected components of one word the matcher fits; the smallest past it are reported
 MIN_FRAME_SIDE = 16  # below this a frame holds no object worth planning for
 MAX_FRAME_SIDE = 4096  # 4K and a little more; decoding checks the pixel count on its own
+# A model's working pixels per frame pixel (paca.framing.Framing.scale): from the smallest model on the largest
+# frame to the largest on the smallest, with room for sizes no model has yet.
+MIN_REGION_SCALE, MAX_REGION_SCALE = 1.0 / MAX_FRAME_SIDE, float(MAX_FRAME_SIDE)
 TAU_REGION, TAU_CORE = 0.3, 0.9  # R(w) = Step(M(w, T/2), tau_region) + Step(M(w, 1), tau_core), the paper's
 MAX_TRACKS = 256  # a track is a few numbers per object; more than this is no table
 MAX_VALUE = 1e6  # pixels or metres: far past any frame or table, and sums of them stay finite

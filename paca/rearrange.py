@@ -189,7 +189,8 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
         s = time.perf_counter()
         reps = {w: {"region": r.region, "core": r.core} for w, r in g.objects.items()}
         out = match_or_refuse(reps, real_reps, objects, mode=mode, real_depth=depth, goal_depth=g.depth,
-                              intrinsics=intrinsics, track=track, moved=moved, tolerance=tolerance)
+                              intrinsics=intrinsics, track=track, moved=moved, tolerance=tolerance,
+                              region_scale=real.framing.scale if real.framing else 1.0)
         timings["match"] += time.perf_counter() - s
         return out
 

@@ -19,11 +19,13 @@ from paca.limits import (
     MAX_FRAME_SIDE,
     MAX_GOAL_ATTEMPTS,
     MAX_PRINCIPAL_PX,
+    MAX_REGION_SCALE,
     MAX_STEPS,
     MAX_TRACKS,
     MAX_VALUE,
     MIN_FOCAL_PX,
     MIN_FRAME_SIDE,
+    MIN_REGION_SCALE,
     MIN_STEPS,
     TAU_CORE,
     TAU_REGION,
@@ -202,6 +204,9 @@ class MatchRequest(BaseModel):
     moved: list[ObjectRef] | None = Field(None, max_length=MAX_TRACKS, description=(
         "the instances of the previous plan the robot moved since (null: it does not say)"))
     tolerance: Tolerance = Tolerance()
+    region_scale: float = Field(1.0, ge=MIN_REGION_SCALE, le=MAX_REGION_SCALE, description=(
+        "the model's working pixels per frame pixel the masks were drawn at (the attention response's "
+        "`framing.scale`): outlines are judged for symmetry at that detail, not the frame's"))
 
 
 class PoseOut(BaseModel):

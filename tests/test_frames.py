@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from paca import codec
+from paca.matching.instances import split_instances
+from paca.matching.symmetry import pair_symmetry, symmetry_order
 from paca.models import ModelSpec
 from paca.scenes.world import world_prompt, world_scene
 from services.attention.app import create_app as attention_app
@@ -146,3 +148,34 @@ def test_invert_takes_a_frame_whose_sides_are_no_multiple_of_eight(stack):
     region = codec.decode_mask(out["objects"]["plate"]["region"], "plate")
     truth = scene.masks["plate"][0]
     assert (region & truth).sum() / (region | truth).sum() > 0.4
+
+
+def test_outlines_are_judged_at_the_models_detail_not_the_frames(stack):
+    """A book the model drew at 64 px fits itself under a half turn; stretched over the frame's 480 px it
+    no longer does within a frame pixel. The plan's symmetry is the one read at `framing.scale` from the
+    masks it returns (a table of bench/physics.py's: mug and book)."""
+    scene = world_scene(None, "6dof", 2**31 + 10_002, frame=(848, 480))
+    words = list(dict.fromkeys(scene.words))
+    fx, fy, cx, cy = scene.intrinsics
+    body = dict(prompt=world_prompt(scene.words, "6dof"), objects=words, mode="6dof", seed=2, steps=STEPS,
+                goal_attempts=1,
+                frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                           intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy)))
+    r = httpx.post(stack["orchestrator"] + "/v1/rearrange", json=body, timeout=300)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    scale = out["framing"]["scale"]
+    assert scale == pytest.approx(64 / 480)
+
+    def order(rep: dict, detail: float) -> int:
+        mask = codec.decode_mask(rep["region"], "region")
+        inst = max(split_instances("x", mask, None), key=lambda i: i.area)
+        return symmetry_order(inst.mask, inst.elongation, detail=detail)
+
+    reps = {"real": out["real_representations"], "goal": out["goal"]["representations"]}
+    judged = {o["word"]: o["symmetry"] for o in out["objects"]}
+    assert set(judged) == set(words)
+    at = {d: {w: pair_symmetry(order(reps["real"][w], d), order(reps["goal"][w], d)) for w in words}
+          for d in (scale, 1.0)}
+    assert judged == at[scale]
+    assert at[scale] != at[1.0]  # the frame's pixels would have judged otherwise

@@ -113,6 +113,9 @@ def _base(real, goal) -> dict:
         (lambda b: b["goal"].update(depth_kind="absolute"), ["goal", "depth_kind"]),
         (lambda b: (b["real"].update(objects={}), b["goal"].update(objects={})), ["real", "objects"]),
         (lambda b: b.pop("real"), ["real"]),
+        (lambda b: b.update(region_scale=0), ["region_scale"]),
+        (lambda b: b.update(region_scale=1e5), ["region_scale"]),
+        (lambda b: b.update(region_scale="fine"), ["region_scale"]),
     ],
 )
 def test_bad_input_is_422_naming_the_field(url, oblique, mutate, loc):

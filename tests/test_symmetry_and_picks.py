@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from paca.errors import InputError
 from paca.matching import describe, match
-from paca.matching.symmetry import CONTINUOUS, NONE, SYMMETRY_TOLERANCE, TWOFOLD, fold_turn, pair_symmetry
+from paca.matching.symmetry import (
+    CONTINUOUS,
+    NONE,
+    SYMMETRY_TOLERANCE,
+    TWOFOLD,
+    at_detail,
+    fold_turn,
+    pair_symmetry,
+    symmetry_order,
+)
 from paca.rearrange import Tolerance, within_tolerance
 from paca.scenes import PlanarMove, make_goal_pair, make_scene, oblique_camera, top_down_camera
 from tests.test_matching import oracle, relative_depth
@@ -251,3 +263,46 @@ def test_a_pick_next_to_another_object_moves_where_a_gripper_takes_only_its_own(
 
     assert object_under(real, pen_pick(0.0)) == ("book", 0)  # the centre of what the region covers
     assert object_under(real, pen_pick(MatchConfig().grip_clearance_m)) == ("pen", 0)
+
+
+DRAWN_CUP = Path(__file__).parent / "data" / "toy_goal_cup_848x480.png"  # the toy model's goal cup, an 848x480 frame
+
+
+def test_a_drawn_outline_is_judged_at_the_detail_it_was_drawn_at() -> None:
+    """The toy model drew this cup at 64 px; mapped onto the frame's 480 px square its wobbles are 7.5 px wide."""
+    mask = cv2.imread(str(DRAWN_CUP), cv2.IMREAD_GRAYSCALE) > 127
+    cup = describe("cup", 0, mask, np.zeros_like(mask))
+    assert cup.area == 13586 and cup.symmetry == NONE  # at the frame's pixels no drawn disc fits itself
+    cup.detail = 64 / 480
+    del cup.symmetry  # a cached_property: measured again at the new detail
+    assert cup.symmetry == CONTINUOUS
+    assert symmetry_order(mask, cup.elongation, detail=64 / 480) == CONTINUOUS
+    assert at_detail(mask, 64 / 480).shape == (18, 17) and at_detail(mask, 1.5) is mask
+
+
+@pytest.mark.parametrize(("word", "order"), [("fork", NONE), ("spoon", NONE), ("book", TWOFOLD), ("plate", CONTINUOUS)])
+def test_an_outline_stretched_from_64_px_keeps_its_order_at_its_detail(word, order) -> None:
+    """What the 64 px view reads, the same outline stretched to 480 px reads at detail 64 / 480."""
+    scene = make_scene([word], camera=top_down_camera(64, height=0.45), seed=1, poses=[(0.0, 0.0, 0.3)], margin_px=0)
+    small = scene.masks[word][0]
+    big = cv2.resize(small.astype(np.float32), (480, 480), interpolation=cv2.INTER_LINEAR) > 0.5
+    inst = describe(word, 0, big, np.zeros_like(big))
+    assert describe(word, 0, small, np.zeros_like(small)).symmetry == order
+    assert symmetry_order(big, inst.elongation, detail=64 / 480) == order
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), 1e9, "x", None])
+def test_a_bad_region_scale_is_refused_by_name(bad) -> None:
+    real, goal, _ = make_goal_pair(["apple"], camera=top_down_camera(64, height=0.45), seed=2)
+    with pytest.raises(InputError) as err:
+        match(oracle(goal), oracle(real), region_scale=bad)
+    assert err.value.field == "region_scale"
+
+
+def test_the_match_judges_every_instance_at_the_region_scale() -> None:
+    real, goal, _ = make_goal_pair(["apple", "pen"], camera=top_down_camera(64, height=0.45), seed=2)
+    res = match(oracle(goal), oracle(real), region_scale=0.25)
+    details = {inst.detail for side in res.instances.values() for insts in side.values() for inst in insts}
+    assert details == {0.25}
+    res = match(oracle(goal), oracle(real), region_scale=2.0)  # a model working finer than the frame: the frame's
+    assert {i.detail for side in res.instances.values() for insts in side.values() for i in insts} == {1.0}

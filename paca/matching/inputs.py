@@ -5,6 +5,7 @@ Bad input raises `paca.errors.InputError` naming the field (`real.objects.apple.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -12,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from paca.errors import InputError
-from paca.limits import check_intrinsics, check_mode
+from paca.limits import MAX_REGION_SCALE, MIN_REGION_SCALE, check_intrinsics, check_mode
 from paca.matching.types import Intrinsics
 
 Masks = dict[str, tuple[np.ndarray, np.ndarray]]  # word -> (region, core), HxW bool (core all False when absent)
@@ -30,14 +31,16 @@ class MatchInputs:
     real_depth: np.ndarray | None  # metres, 0 = no reading
     goal_depth: np.ndarray | None  # 6-DoF only: relative (NaN = no value) or metric, as `goal_depth_kind` says
     goal_depth_kind: str
+    region_scale: float = 1.0  # the model's pixels per frame pixel the masks were drawn at
 
 
 def read_inputs(goal: Any, real: Any, mode: str, real_depth: Any, goal_depth: Any, intrinsics: Any,
-                goal_depth_kind: str) -> MatchInputs:
+                goal_depth_kind: str, region_scale: Any = 1.0) -> MatchInputs:
     """Every argument of `match` checked, in the order a caller fixes them: mode, masks, intrinsics, depths."""
     check_mode(mode)
     if goal_depth_kind not in ("relative", "metric"):
         raise InputError("goal.depth_kind", f"expected 'relative' or 'metric', got {goal_depth_kind!r}")
+    scale = _region_scale(region_scale)
     shapes: list[tuple[int, int]] = []
     real_masks = _side(real, "real", shapes)
     goal_masks = _side(goal, "goal", shapes)
@@ -57,7 +60,18 @@ def read_inputs(goal: Any, real: Any, mode: str, real_depth: Any, goal_depth: An
         depth_goal = _depth(goal_depth, "goal.depth", shape, metric=goal_depth_kind == "metric")
     elif depth_real is not None and k is None:
         raise InputError("intrinsics", "required to turn real.depth into metres")
-    return MatchInputs(mode, real_masks, goal_masks, shape, k, depth_real, depth_goal, goal_depth_kind)
+    return MatchInputs(mode, real_masks, goal_masks, shape, k, depth_real, depth_goal, goal_depth_kind, scale)
+
+
+def _region_scale(value: Any) -> float:
+    try:
+        scale = float(value)
+    except (TypeError, ValueError):
+        raise InputError("region_scale", f"expected a number, got {type(value).__name__}") from None
+    if not math.isfinite(scale) or not MIN_REGION_SCALE <= scale <= MAX_REGION_SCALE:
+        raise InputError("region_scale", f"must be between {MIN_REGION_SCALE} and {MAX_REGION_SCALE} (model "
+                                         f"pixels per frame pixel), got {value!r}")
+    return scale
 
 
 def parse_intrinsics(value: Any, field: str = "intrinsics") -> Intrinsics:

@@ -53,6 +53,7 @@ class Instance:
     absolute values so that it does not depend on that pi ambiguity. `extent` is the length and width
     along and across the principal axis (exact for a uniform bar, see principal_extents), in pixels.
     `footprint` is the metric top view, when depth can give one (the matcher fills it in 6-DoF).
+    `detail` is set by the matcher before `symmetry` is first read, from the request's `region_scale`.
 
     `mask` and `core_mask` cover the component's bounding box only, whose top-left pixel is `origin`
     (row, column) of a `frame` (height, width): an instance costs its box, not the frame. `region` and
@@ -75,6 +76,7 @@ class Instance:
     core_offset: np.ndarray
     extent: np.ndarray = field(default_factory=lambda: np.zeros(2))
     footprint: Footprint | None = None
+    detail: float = 1.0  # the model's pixels per frame pixel the outline was drawn at (paca.matching.symmetry)
 
     @property
     def window(self) -> tuple[slice, slice]:
@@ -114,7 +116,7 @@ class Instance:
     @cached_property
     def symmetry(self) -> int:
         """Rotational symmetry order of the region's outline (paca.matching.symmetry), measured once."""
-        return symmetry_order(self.mask, self.elongation)
+        return symmetry_order(self.mask, self.elongation, detail=self.detail)
 
     def contains(self, u: int, v: int) -> bool:
         """Whether frame pixel (u, v) is in the region."""

@@ -48,6 +48,7 @@ def match(
     track: Tracks | None = None,
     moved: Collection[tuple[str, int]] | None = None,
     tolerance: Tolerance = Tolerance(),
+    region_scale: float = 1.0,
 ) -> MatchResult:
     """Pair each word's goal and real instances and return pick/place poses for the robot.
 
@@ -61,9 +62,12 @@ def match(
     `track` is the previous look's `result.track` when re-observing a task (with `moved`, the (word,
     instance) pairs the robot says it moved since): real instances keep their ids, pieces split off an
     instance in place are reported, and still objects' readings are averaged (paca.matching.track).
+
+    `region_scale` is the model's working pixels per frame pixel the masks were drawn at (the framing's
+    `scale`): outlines are judged for symmetry at that detail (paca.matching.symmetry).
     """
     cfg = config or MatchConfig()
-    inputs = read_inputs(goal, real, mode, real_depth, goal_depth, intrinsics, goal_depth_kind)
+    inputs = read_inputs(goal, real, mode, real_depth, goal_depth, intrinsics, goal_depth_kind, region_scale)
     min_area = area_floor(cfg, inputs.shape)
     result = MatchResult(mode=mode)
     reals, goals, capped = find_instances(inputs, min_area, cfg)
@@ -76,6 +80,8 @@ def match(
             result.track = follow(result, track, moved, tolerance, cfg.track)
             return result
     split_touching(reals, goals, inputs.real_depth, aligned_goal, min_area, cfg)
+    for inst in (i for side in (reals, goals) for insts in side.values() for i in insts):
+        inst.detail = min(1.0, inputs.region_scale)
     result.instances = {"real": reals, "goal": goals}
     if mode == "6dof":
         assert geometry is not None and inputs.real_depth is not None and aligned_goal is not None

@@ -22,6 +22,13 @@ not separate: what is below the image's resolution (a mug's handle is 3 px at 64
 as do an 8 x 5 px mouse and, once in the table above, a 64 px banana), and the perspective taper of
 tall objects close to a 256 px camera (an apple or a cup seen obliquely at 0.45 m leaves 0.06-0.08,
 so reads twofold; a book's near edge is longer than its far one, so it reads as having no symmetry).
+
+The outline's detail is the model's, not the camera's: a region the toy model drew at 64 px and a
+camera's 848x480 frame maps back is a 64 px blob bilinearly stretched 7.5 times, whose wobbles are
+several frame pixels wide, so at the frame's pixels a drawn cup never fits itself within one pixel.
+`detail` (the model's working pixels per frame pixel, `paca.framing.Framing.scale`) shrinks the outline
+back to the resolution it was drawn at before it is judged, where the tolerance above was measured; at
+1 (a frame the model sees at its own size or larger) nothing changes.
 """
 
 from __future__ import annotations
@@ -65,10 +72,23 @@ def self_mismatch(canvas: np.ndarray, centre: float, turn_deg: float, slack: flo
     return (int(np.count_nonzero(turned & far_a)) + int(np.count_nonzero(canvas & far_b))) / max(total, 1)
 
 
-def symmetry_order(mask: np.ndarray, elongation: float, slack: float = 1.0,
-                   tolerance: float = SYMMETRY_TOLERANCE) -> int:
-    """0 if the outline fits itself under every tested turn, 2 under a half turn, else 1 (see module doc)."""
+def at_detail(mask: np.ndarray, detail: float) -> np.ndarray:
+    """The mask at `detail` of its pixels per side (area-averaged, then half covered), unchanged at >= 1."""
     mask = np.asarray(mask, dtype=bool)
+    if detail >= 1.0:
+        return mask
+    h, w = mask.shape
+    size = (max(1, round(w * detail)), max(1, round(h * detail)))
+    return cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
+
+
+def symmetry_order(mask: np.ndarray, elongation: float, slack: float = 1.0,
+                   tolerance: float = SYMMETRY_TOLERANCE, detail: float = 1.0) -> int:
+    """0 if the outline fits itself under every tested turn, 2 under a half turn, else 1 (see module doc).
+
+    `elongation` is the outline's at the frame's pixels (a squash survives the shrink to `detail`).
+    """
+    mask = at_detail(mask, detail)
     if int(mask.sum()) < 3:
         return NONE  # a speck shows no shape: nothing to excuse its turn by
     if elongation >= ROUND_ELONGATION:

@@ -47,7 +47,8 @@ def _match(req: MatchRequest, config: MatchConfig) -> MatchResponse:
     k = req.intrinsics
     result = match(goal, real, mode=req.mode, real_depth=real_depth, goal_depth=goal_depth,
                    intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind,
-                   config=config, track=track, moved=moved, tolerance=LibTolerance(**req.tolerance.model_dump()))
+                   config=config, track=track, moved=moved, tolerance=LibTolerance(**req.tolerance.model_dump()),
+                   region_scale=req.region_scale)
     return match_response(result, {"decode": t1 - t0, "match": time.perf_counter() - t1})
 
 

@@ -202,7 +202,8 @@ class _Planning:
         match_req = MatchRequest(mode=self.mode, intrinsics=req.frame.intrinsics, objects=self.objects,
                                  real=RealSide(objects=_reps(inv.objects), depth=req.frame.depth),
                                  goal=GoalSide(objects=g.representations, depth=g.depth, depth_kind="relative"),
-                                 track=req.track, moved=req.moved, tolerance=req.tolerance)
+                                 track=req.track, moved=req.moved, tolerance=req.tolerance,
+                                 region_scale=inv.framing.scale if inv.framing else 1.0)
         try:
             m = await self.timed("match", self.clients.matcher.match(match_req, self.rid))
         except DependencyRejected as exc:
