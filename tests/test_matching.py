@@ -920,3 +920,21 @@ def test_the_table_frame_is_a_pose_on_the_table(view) -> None:
     for m in res.objects:
         d = axes.T @ (m.place.position - m.pick.position)
         assert [m.delta["x"], m.delta["y"], m.delta["z"]] == pytest.approx(list(d), abs=1e-9)
+
+
+def test_the_smallest_instance_counts_the_models_pixels() -> None:
+    """A 64 px model's 19 px speck stretched over an 848x480 frame is 19 x 7.5^2 frame pixels, still a speck."""
+    from paca.matching import MatchConfig, area_floor
+
+    cfg = MatchConfig()
+    assert [area_floor(cfg, (480, 848), d) for d in (1.0, 2.0, 64 / 480, 64 / 848)] == [230, 230, 1125, 3511]
+    assert area_floor(MatchConfig(min_area=20), (480, 848), 64 / 480) == 20
+    scale = 64 / 480
+    for side, expect in ((4, 0), (5, 1)):  # a square of 16 and of 25 model pixels
+        n = round(side / scale)
+        goal, speck = np.zeros((480, 848), bool), np.zeros((480, 848), bool)
+        goal[100:100 + 2 * n, 100:100 + 2 * n] = True
+        speck[300:300 + n, 500:500 + n] = True
+        res = match({"apple": {"region": goal}}, {"apple": {"region": speck}}, region_scale=scale)
+        assert len(res.objects) == expect, side
+        assert len(match({"apple": {"region": goal}}, {"apple": {"region": speck}}).objects) == 1

@@ -300,9 +300,9 @@ def test_a_bad_region_scale_is_refused_by_name(bad) -> None:
 
 
 def test_the_match_judges_every_instance_at_the_region_scale() -> None:
-    real, goal, _ = make_goal_pair(["apple", "pen"], camera=top_down_camera(64, height=0.45), seed=2)
-    res = match(oracle(goal), oracle(real), region_scale=0.25)
-    details = {inst.detail for side in res.instances.values() for insts in side.values() for inst in insts}
-    assert details == {0.25}
+    real, goal, _ = make_goal_pair(["apple", "book"], camera=top_down_camera(256, height=0.45), seed=2)
+    res = match(oracle(goal), oracle(real), region_scale=0.25)  # a 64 px model on a 256 px frame
+    details = [inst.detail for side in res.instances.values() for insts in side.values() for inst in insts]
+    assert len(details) == 4 and set(details) == {0.25}
     res = match(oracle(goal), oracle(real), region_scale=2.0)  # a model working finer than the frame: the frame's
     assert {i.detail for side in res.instances.values() for insts in side.values() for i in insts} == {1.0}

@@ -45,8 +45,14 @@ class MatchConfig:
     order: OrderConfig = OrderConfig()  # places, order and steps of the plan (paca.matching.order)
 
 
-def area_floor(cfg: MatchConfig, shape: tuple[int, int]) -> int:
-    """The smallest component, in pixels, that counts as an instance in a frame of `shape` (see MatchConfig)."""
+def area_floor(cfg: MatchConfig, shape: tuple[int, int], detail: float = 1.0) -> int:
+    """The smallest component, in pixels, that counts as an instance in a frame of `shape` (see MatchConfig).
+
+    The floor counts the model's pixels: masks drawn at `detail` model pixels per frame pixel (below 1:
+    a 64 px model's regions on an 848x480 frame) need `min_area_floor` of those, as a speck the model
+    draws is as large as its pixels, not the camera's.
+    """
     if cfg.min_area is not None:
         return cfg.min_area
-    return max(cfg.min_area_floor, round(cfg.min_area_share * min(shape) ** 2))
+    floor = cfg.min_area_floor / min(1.0, detail) ** 2
+    return max(round(floor), round(cfg.min_area_share * min(shape) ** 2))

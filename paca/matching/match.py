@@ -68,7 +68,7 @@ def match(
     """
     cfg = config or MatchConfig()
     inputs = read_inputs(goal, real, mode, real_depth, goal_depth, intrinsics, goal_depth_kind, region_scale)
-    min_area = area_floor(cfg, inputs.shape)
+    min_area = area_floor(cfg, inputs.shape, inputs.region_scale)
     result = MatchResult(mode=mode)
     reals, goals, capped = find_instances(inputs, min_area, cfg)
     table = table_pixels(inputs, cfg.table_margin_px)
