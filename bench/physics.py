@@ -169,7 +169,7 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                                       if not o.within_tolerance]
                             still = [(o.word, o.instance) for o in p.objects if o.within_tolerance]
                             print(f"    plan {p.iteration}: moves {moving}, in place {still}, unmatched "
-                                  f"{[(u.word, u.instance, u.reason) for u in p.unmatched]}", flush=True)
+                                  f"{[(u.word, u.instance, u.reason, u.detail) for u in p.unmatched]}", flush=True)
                     n = len(scene.objects)
                     at3 = min(LOOKS, len(result.plans) - 1)
                     ok3 = sum(result.objects_in_place(at3)) if result.plans else 0
