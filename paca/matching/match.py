@@ -68,7 +68,8 @@ def match(
     """
     cfg = config or MatchConfig()
     inputs = read_inputs(goal, real, mode, real_depth, goal_depth, intrinsics, goal_depth_kind, region_scale)
-    min_area = area_floor(cfg, inputs.shape, inputs.region_scale)
+    detail = min(1.0, inputs.region_scale)  # a model finer than the frame draws no finer than its pixels
+    min_area = area_floor(cfg, inputs.shape, detail)
     result = MatchResult(mode=mode)
     reals, goals, capped = find_instances(inputs, min_area, cfg)
     table = table_pixels(inputs, cfg.table_margin_px)
@@ -81,7 +82,7 @@ def match(
             return result
     split_touching(reals, goals, inputs.real_depth, aligned_goal, min_area, cfg)
     for inst in (i for side in (reals, goals) for insts in side.values() for i in insts):
-        inst.detail = min(1.0, inputs.region_scale)
+        inst.detail = detail
     result.instances = {"real": reals, "goal": goals}
     if mode == "6dof":
         assert geometry is not None and inputs.real_depth is not None and aligned_goal is not None
