@@ -55,7 +55,7 @@ NOT_OBJECTS = (reasons.SHARED_PICK, reasons.SPLIT_INSTANCE)  # real entries that
 
 @dataclass(frozen=True)
 class OrderConfig:
-    clash_share: float = 0.05  # of the smaller footprint: two objects this much in one place are stacked
+    clash_share: float = 0.15  # of the smaller footprint: two objects this much in one place are stacked
     place_gap_m: float = 0.006  # a place nearer another object than this is shifted off it, if the shift is small
     nudge_of_tolerance: float = 1.0  # by at most this share of the translation tolerance
     block_share: float = 0.05  # a place this much on an object still to move waits for it
@@ -256,6 +256,18 @@ def _nudge(movers: list[_Object], objects: dict[tuple[str, int], _Object], geo: 
     limits = [np.maximum(geo.table_view(o.place_cells, cfg.table_drop_m), (0.0, cfg.unread_share)) + 0.02
               for o in movers]
     splits = (1.0,) if len(movers) == 1 else (0.5, 0.25, 0.75)
+    others = [b for b in objects.values() if all(b is not o for o in movers)]
+    # every other object's cells and the gap around them, sorted: most candidates clear them all at once
+    near = _grown(np.unique(np.concatenate([b.final() for b in others])), cfg.place_gap_m) if others else \
+        np.empty(0, np.int64)
+
+    def clear(o: _Object, k: np.ndarray) -> bool:
+        if len(near):
+            at = np.searchsorted(near, k)
+            if not (near[np.minimum(at, len(near) - 1)] == k).any():
+                return True
+        return not any(_clashes(o, k, b, cfg) for b in others)
+
     for r in np.arange(QUANTUM_M, len(movers) * limit_m + 1e-9, QUANTUM_M):
         for a in np.linspace(0, 2 * np.pi, cfg.free_directions, endpoint=False):
             d = r * np.array([math.cos(a), math.sin(a)])
@@ -265,8 +277,9 @@ def _nudge(movers: list[_Object], objects: dict[tuple[str, int], _Object], geo: 
                     continue
                 cells = [o.place_cells + x for o, x in zip(movers, shifts, strict=True)]
                 keys = {o.key: _keys(c) for o, c in zip(movers, cells, strict=True)}
-                if any(_clashes(o, keys[o.key], b, cfg, keys.get(b.key)) for o in movers
-                       for b in objects.values() if b is not o):
+                if not all(clear(o, keys[o.key]) for o in movers) or (
+                        len(movers) == 2 and _clashes(movers[0], keys[movers[0].key], movers[1], cfg,
+                                                      keys[movers[1].key])):
                     continue
                 if any((np.asarray(geo.table_view(c, cfg.table_drop_m)) > lim).any()
                        for c, lim in zip(cells, limits, strict=True)):
