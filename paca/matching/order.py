@@ -58,6 +58,7 @@ class OrderConfig:
     clash_share: float = 0.15  # of the smaller footprint: two objects this much in one place are stacked
     place_gap_m: float = 0.006  # a place nearer another object than this is shifted off it, if the shift is small
     nudge_of_tolerance: float = 1.0  # by at most this share of the translation tolerance
+    max_shift_searches: int = 6  # clashes per plan that look for a shift; later ones are judged as they are
     block_share: float = 0.05  # a place this much on an object still to move waits for it
     support_share: float = 0.8  # of the upper footprint within the lower one: it lies on it
     support_height_m: float = 0.03  # a support is flat: its top at most this high
@@ -198,6 +199,7 @@ def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _
             nudge_m: float) -> None:
     """Shift or report moves whose place lands on another object; the better fit keeps a contested place."""
     kept: set[tuple[tuple[str, int], tuple[str, int]]] = set()  # overlaps too small to report, with no shift
+    searches = cfg.max_shift_searches  # a table of blobs (an untrained model's) clashes everywhere: bounded work
     while True:
         taken = None
         movers = sorted((o for o in objects.values() if o.moves), key=lambda o: (-o.entry.fitness, o.entry.cost))
@@ -215,9 +217,11 @@ def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _
         if taken is None:
             return
         a, b = taken
-        if _nudge([a], objects, geo, cfg, nudge_m) or (b.moves and (_nudge([b], objects, geo, cfg, nudge_m) or
-                                                                 _nudge([a, b], objects, geo, cfg, nudge_m))):
-            continue
+        if searches > 0:
+            searches -= 1
+            if _nudge([a], objects, geo, cfg, nudge_m) or (b.moves and (_nudge([b], objects, geo, cfg, nudge_m) or
+                                                                     _nudge([a, b], objects, geo, cfg, nudge_m))):
+                continue
         share = _overlap(a.place, b.final())
         if share <= cfg.clash_share:
             kept.add((a.key, b.key))
