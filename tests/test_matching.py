@@ -25,6 +25,7 @@ from paca.matching import (
     MatchConfig,
     MatchResult,
     ObjectMatch,
+    OrderConfig,
     TablePlane,
     align_depth,
     angle_about,
@@ -53,7 +54,7 @@ from paca.scenes import (
     render_scene,
     top_down_camera,
 )
-from paca.scenes.objects import BUILDERS
+from paca.scenes.objects import BUILDERS, build_object
 from paca.scenes.world import MARGIN_PX, world_camera, world_pair, world_table
 
 
@@ -540,6 +541,33 @@ def test_6dof_goal_at_the_far_edge_whose_top_shows_past_it_is_on_the_table() -> 
     assert res.unmatched == [] and sorted(m.word for m in res.objects) == ["apple", "orange"]
 
 
+def test_a_region_that_bleeds_past_the_far_edge_keeps_its_pick_on_the_object() -> None:
+    """A pen at the table's far edge, its region spilling 20 rows into the void past it (no depth there, as
+    where a sensor drops the rim of a top): the pick stays on the pen, not 6 cm out over the edge."""
+    cam, size = world_camera("6dof", 256), world_table("6dof")
+
+    def pen(x: float, y: float) -> SceneObject:
+        return build_object("pen", 0, np.random.default_rng(0), size_jitter=0.0, x=x, y=y, theta=0.1)
+
+    real = render_scene([pen(0.05, size[1] / 2 - 0.02)], cam, table_size=size)
+    goal = render_scene([pen(0.0, 0.0)], cam, table_size=size)
+    kwargs = dict(mode="6dof", real_depth=real.depth, goal_depth=relative_depth(goal.depth_clean),
+                  intrinsics=real.intrinsics)
+    clean = oracle(real, erode=1)
+    bled = oracle(real, erode=1)
+    up = np.zeros((25, 1), np.uint8)
+    up[1:21] = 1  # each pixel takes the region of the 20 rows below it: the region grows away from the camera
+    bled["pen"]["region"] = cv2.dilate(clean["pen"]["region"].astype(np.uint8), up, anchor=(0, 0)).astype(bool)
+    spill = bled["pen"]["region"] & ~clean["pen"]["region"]
+    assert (real.depth[spill] == 0).mean() > 0.6  # most of it past the edge
+    picks = []
+    for rep in (clean, bled):
+        (m,) = match(oracle(goal, erode=1), rep, **kwargs).objects
+        picks.append((real.camera.table_from_camera @ np.append(m.pick.position, 1.0))[:2])
+    assert np.linalg.norm(picks[1] - picks[0]) < 0.025  # 6.5 cm when the void was cast as the pen's far rim
+    assert abs(picks[0][1] - real.objects[0].y) < 0.01
+
+
 def test_3dof_goal_over_a_drop_is_off_table_and_does_not_take_the_pairing(dining_pair) -> None:
     """With metric depth, a goal instance over a drop (the floor 0.5 m below) is no place: the real plate
     pairs with the goal plate on the table; the one over the drop is an extra goal instance, not its goal."""
@@ -559,12 +587,27 @@ def test_3dof_goal_over_a_drop_is_off_table_and_does_not_take_the_pairing(dining
     (m,) = [m for m in res.objects if m.word == "plate"]
     assert np.hypot(*(np.array(m.place_pixel) - [cols.mean(), rows.mean()])) < 1.0
     # Without the plate on the table, the real plate has nowhere to go; it stays, and the fork, whose goal lies
-    # 78% on the real plate, would come down on its rim: its place is taken (paca.matching.order).
+    # 78% on the real plate, would come down on its rim. Allowed no shift, its place is taken
+    # (paca.matching.order); allowed the tolerance, it goes as far onto the plate as it lies within it.
     g["plate"] = second
-    res = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics)
+    rigid = MatchConfig(order=OrderConfig(nudge_of_tolerance=0.0))
+    res = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics, config=rigid)
     assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "real", OFF_TABLE),
                                                                   ("fork", "real", PLACE_TAKEN)]
     assert {m.word for m in res.objects} == {"knife", "spoon"}
+    unshifted = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics,
+                      config=MatchConfig(order=OrderConfig(nudge_of_tolerance=0.0, clash_share=1.0)))
+    res = match(g, r, mode="3dof", real_depth=depth, intrinsics=real.intrinsics)
+    assert [(u.word, u.side, u.reason) for u in res.unmatched] == [("plate", "real", OFF_TABLE)]
+    (fork,) = [m for m in res.objects if m.word == "fork"]
+    (goal_fork,) = [m for m in unshifted.objects if m.word == "fork"]
+    shift = np.subtract(fork.place.position, goal_fork.place.position)
+    assert 0.003 <= np.linalg.norm(shift) <= 0.02 and fork.delta["theta"] == goal_fork.delta["theta"]
+    plate_xy = real.camera.camera_from_table @ np.array([real.objects[0].x, real.objects[0].y, 0.0, 1.0])
+    assert real.objects[0].word == "plate"
+    before = np.linalg.norm(np.subtract(goal_fork.place.position, plate_xy[:3])[:2])
+    after = np.linalg.norm(np.subtract(fork.place.position, plate_xy[:3])[:2])
+    assert after < before  # onto the plate, not off its rim into the knife's way
 
 
 def test_6dof_depth_missing_and_affine_goal(oblique_pair) -> None:

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from paca.matching import NOT_SEEN, PLACE_TAKEN, SHARED_PICK, match
+from paca.matching import NOT_SEEN, PLACE_TAKEN, SHARED_PICK, MatchConfig, OrderConfig, match
 from paca.matching.tolerance import Tolerance
 from paca.rearrange import in_place, is_done
 from paca.scenes import Primitive, SceneObject, build_object, render_scene, top_down_camera
@@ -89,6 +89,35 @@ def test_a_swap_goes_through_a_free_spot_clear_of_everything():
                     goal.objects[[g.word for g in goal.objects].index(o.word)] for o in real.objects))
     again = plan(after, goal, track=res.track)
     assert [(m.word, m.staged) for m in again.objects if m.step] == [(staged.word, False)]
+
+
+def test_a_swap_with_no_free_spot_moves_neither_onto_the_other():
+    real = table(obj("apple", -0.1, 0.0), obj("orange", 0.1, 0.0))
+    goal = table(obj("apple", 0.1, 0.0), obj("orange", -0.1, 0.0))
+    res = plan(real, goal, config=MatchConfig(order=OrderConfig(free_radii_m=())))
+    assert sorted((u.word, u.reason) for u in res.unmatched) == [("apple", PLACE_TAKEN), ("orange", PLACE_TAKEN)]
+    assert [m.word for m in res.objects if m.step] == []  # neither is carried onto the other, nor half a swap
+
+
+def test_a_place_a_little_on_another_object_is_shifted_off_it_within_the_tolerance():
+    real = table(obj("apple", -0.15, 0.1), obj("orange", 0.15, 0.1), obj("mug", 0.0, -0.1))
+    mug = real.objects[2]
+    # The goal draws the apple touching the mug, which stays: 1 cm into it.
+    touching = mug.radius + obj("apple", 0, 0).radius - 0.01
+    goal = table(obj("apple", touching, -0.1), obj("orange", 0.15, 0.1), obj("mug", 0.0, -0.1))
+    rigid = plan(real, goal, config=MatchConfig(order=OrderConfig(nudge_of_tolerance=0.0, clash_share=1.0)))
+    res = plan(real, goal)
+    assert not res.unmatched
+    (apple,) = [m for m in res.objects if m.word == "apple"]
+    (drawn,) = [m for m in rigid.objects if m.word == "apple"]
+    shift = np.subtract(apple.place.position, drawn.place.position)
+    assert 0.009 <= np.linalg.norm(shift) <= Tolerance().translation_m  # off the mug, no farther than needed
+    to_mug = np.subtract(real.camera.camera_from_table @ np.array([mug.x, mug.y, 0.0, 1.0]), 1.0)[:3]
+    assert np.dot(shift, np.asarray(drawn.place.position) - to_mug) > 0  # away from the mug
+    assert in_place(apple, Tolerance()) is False and apple.step == 1
+    far = table(obj("apple", mug.radius - 0.01, -0.1), obj("orange", 0.15, 0.1), obj("mug", 0.0, -0.1))
+    (u,) = plan(real, far).unmatched  # half into the mug: no shift within the tolerance clears it
+    assert (u.word, u.reason) == ("apple", PLACE_TAKEN)
 
 
 def test_fruit_on_a_plate_moves_first_or_rides_along():

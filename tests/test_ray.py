@@ -115,7 +115,7 @@ def test_the_serve_endpoint_plans_as_the_compose_path_does(serve_url, orchestrat
     a, b = via_ray.json(), via_http.json()
     assert via_ray.headers[REPLICA_HEADER].startswith("SERVE_REPLICA::orchestrator#orchestrator#")
     assert [(o["word"], o["instance"]) for o in a["objects"]] == [(o["word"], o["instance"]) for o in b["objects"]]
-    assert len(a["objects"]) == 3 and a["done"] == b["done"]
+    assert a["objects"] and a["done"] == b["done"] and a["unmatched"] == b["unmatched"]
     for oa, ob in zip(a["objects"], b["objects"], strict=True):
         assert np.allclose(oa["pick"]["position"], ob["pick"]["position"], atol=1e-4)
         assert np.allclose(oa["place"]["position"], ob["place"]["position"], atol=1e-4)

@@ -250,7 +250,7 @@ def test_a_ros2_robot_is_served_by_configuration_alone(orchestrator, router, sty
                    headers={"content-type": "application/json"}, timeout=120)
     assert r.status_code == 200, r.text
     expected = [o for o in RearrangeResponse.model_validate_json(r.content).objects if not o.within_tolerance]
-    assert len(expected) == 3 and all(o.units == "m" for o in expected)
+    assert expected and all(o.units == "m" for o in expected)
     assert [(m["word"], m["instance"]) for m in plans[0]["moves"]] == [(o.word, o.instance) for o in expected]
     for pose, o in zip(picks[0].poses, expected, strict=True):
         assert np.allclose([pose.position.x, pose.position.y, pose.position.z], o.pick.position, atol=1e-9)

@@ -53,18 +53,10 @@ class TableGeometry:
             pts = spatial.lift_mask(inst.mask, self.depth, self.k, inst.origin)
             return int(np.count_nonzero(pts @ n + offset >= -drop)) / max(inst.area, 1)
         pts = spatial.lift_mask(inst.mask, depth, self.k, inst.origin)
-        base = pts - np.outer(pts @ n + offset, n)
-        base = base[base[:, 2] > 0]
-        h, w = self.depth.shape
-        u, v = spatial.project(base, self.k)
-        ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
-        inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        inside, _, held = spatial.grounded(pts, self.depth, self.k, self.plane, drop)
         if not inside.any():
             return 1.0  # nothing to judge by: too little depth is depth_missing's to report
-        ui, vi = ui[inside], vi[inside]
-        z = self.depth[vi, ui]
-        seen = spatial.backproject(ui.astype(np.float64), vi.astype(np.float64), z, self.k)
-        return int(np.count_nonzero((z > 0) & (seen @ n + offset >= -drop))) / len(z)
+        return int(np.count_nonzero(held)) / int(np.count_nonzero(inside))
 
 
 def _planar_to_metric(fit: PlanarFit, inst: Instance, geo: TableGeometry, points: np.ndarray) -> np.ndarray:

@@ -7,15 +7,19 @@ takes it off again (two objects swapping places deadlock so); fruit carried on a
 plate's pick first. With the metric top view of every real object (its footprint on the table), this
 phase runs after the pairing:
 
-1. **Places.** A move whose footprint at its place overlaps another object where that object will be
-   (its place if it moves, where it stands if not) is reported `place_taken` instead, unless the other
-   is a flat support larger than it that it lies within (fruit on a plate, a pen on a book): that is the
-   goal putting it there. Of two moves contesting a place, the better fit keeps it.
+1. **Places.** A move whose footprint at its place comes within a few millimetres of another object
+   where that object will be (its place if it moves, where it stands if not) is shifted off it by the
+   least that clears every object, within the tolerance (so the next look finds it in place); two moves
+   that meet are pushed apart. With no such shift, a move more than a sliver on the other is reported
+   `place_taken` instead. A flat support larger than the mover that it lies within (fruit on a plate, a
+   pen on a book) is the goal putting it there, no overlap. Of two moves contesting a place, the better
+   fit keeps it. An arm puts down what it carries where the plan says: a plate set a tenth onto a banana
+   rests tilted on it.
 2. **Order.** A move whose place lies on an object still to move goes after that object's move, and so
    does one going onto a support that moves; an object standing on another that moves goes first (if it
    has no move itself, the support's move says it `carries` it). A cycle (two objects swapping places)
    sends one of its moves to the nearest free spot of the table instead (`staged`): the next look takes
-   it on to its goal.
+   it on to its goal. With no free spot, both are reported.
 3. **Steps.** Moves are numbered 1, 2, ... in that order (`ObjectMatch.step`), and `objects` holds
    them so, the entries already in place last (step 0).
 
@@ -52,6 +56,9 @@ NOT_OBJECTS = (reasons.SHARED_PICK, reasons.SPLIT_INSTANCE)  # real entries that
 @dataclass(frozen=True)
 class OrderConfig:
     clash_share: float = 0.15  # of the smaller footprint: two objects this much in one place are stacked
+    place_gap_m: float = 0.006  # a place nearer another object than this is shifted off it, if the shift is small
+    nudge_of_tolerance: float = 1.0  # by at most this share of the translation tolerance
+    max_shift_searches: int = 6  # clashes per plan that look for a shift; later ones are judged as they are
     block_share: float = 0.05  # a place this much on an object still to move waits for it
     support_share: float = 0.8  # of the upper footprint within the lower one: it lies on it
     support_height_m: float = 0.03  # a support is flat: its top at most this high
@@ -60,6 +67,7 @@ class OrderConfig:
     free_radii_m: tuple[float, ...] = tuple(0.03 + 0.02 * k for k in range(14))  # 3 to 29 cm from where it is
     free_directions: int = 16
     table_drop_m: float = 0.03  # a free spot's cells must show the table (or an object) no lower than this
+    unread_share: float = 0.05  # and at most this share of them no depth (dead spots; past the table, many)
     height_change_m: float = 0.008  # a top this much higher or lower (and 20% of the height) than first seen
     height_change_share: float = 0.2
     rest_slack_m: float = 0.006  # a rise within this of a support's height is the support
@@ -84,19 +92,18 @@ class _Geo:
         pts = self.lift(cells)
         return self.flat(pts @ t[:3, :3].T + t[:3, 3])
 
-    def on_table(self, cells: np.ndarray, drop: float) -> bool:
-        """Every cell lies where the real view shows the table or an object on it (not past its edge)."""
-        pts = self.lift(cells)
-        u, v = spatial.project(pts, self.k)
-        h, w = self.depth.shape
-        ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
-        if not ((ui >= 0) & (ui < w) & (vi >= 0) & (vi < h) & (pts[:, 2] > 0)).all():
-            return False
-        z = self.depth[vi, ui]
-        if not (z > 0).all():
-            return False
-        seen = spatial.backproject(ui.astype(np.float64), vi.astype(np.float64), z, self.k)
-        return bool((seen @ self.plane.normal + self.plane.offset >= -drop).all())
+    def table_view(self, cells: np.ndarray, drop: float) -> tuple[float, float]:
+        """Of the cells: the share out of the real view or seen below the table (past its edge), and the
+        share without a depth reading (a sensor's dead spots and edges, or the void past the table)."""
+        inside, read, held = spatial.grounded(self.lift(cells), self.depth, self.k, self.plane, drop)
+        n = max(len(cells), 1)
+        return float(np.count_nonzero(~inside | (read & ~held)) / n), float(np.count_nonzero(inside & ~read) / n)
+
+    def on_table(self, cells: np.ndarray, drop: float, unread: float) -> bool:
+        """Every cell lies where the real view shows the table (or an object on it), or at most `unread` of
+        them where it has no reading."""
+        off, blind = self.table_view(cells, drop)
+        return off == 0.0 and blind <= unread
 
 
 def _keys(cells: np.ndarray) -> np.ndarray:
@@ -167,10 +174,14 @@ def arrange(result: MatchResult, stands: Mapping[tuple[str, int], Footprint | No
         if obj is not None:
             obj.place_cells = geo.moved(obj.cells, m.transform)
             obj.place = _keys(obj.place_cells)
-    _places(result, objects, cfg)
+    while True:  # a swap with no free spot is reported, and what would have gone where it stands is checked again
+        _places(result, objects, geo, cfg, cfg.nudge_of_tolerance * tolerance.translation_m)
+        reported = len(result.unmatched)
+        order = _order(result, objects, geo, cfg)
+        if len(result.unmatched) == reported:
+            break
     moving = [o.entry for o in objects.values() if o.moves and o.entry is not None] + \
         [m for m in moving if (m.word, m.instance) not in objects and m in result.objects]
-    order = _order(result, objects, geo, cfg)
     _number(result, sorted(moving, key=lambda m: order.get((m.word, m.instance), len(order))))
 
 
@@ -184,36 +195,118 @@ def _number(result: MatchResult, moving: list[ObjectMatch]) -> None:
     result.objects = moving + rest
 
 
-def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> None:
-    """Report moves whose place lands on another object; the better fit keeps a contested place."""
+def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
+            nudge_m: float) -> None:
+    """Shift or report moves whose place lands on another object; the better fit keeps a contested place."""
+    kept: set[tuple[tuple[str, int], tuple[str, int]]] = set()  # overlaps too small to report, with no shift
+    searches = cfg.max_shift_searches  # a table of blobs (an untrained model's) clashes everywhere: bounded work
     while True:
         taken = None
         movers = sorted((o for o in objects.values() if o.moves), key=lambda o: (-o.entry.fitness, o.entry.cost))
         for i, a in enumerate(movers):
             for b in objects.values():
-                if b is a:
+                if b is a or (a.key, b.key) in kept:
                     continue
                 if b.moves and movers.index(b) > i:
                     continue  # the worse fit of the two is the one reported
-                there = b.final()
-                if _overlap(a.place, there) <= cfg.clash_share:
-                    continue
-                if _supports(b, a, a.place, there, cfg) or (b.moves and _supports(a, b, there, a.place, cfg)):
-                    continue
-                taken = (a, b)
-                break
+                if _clashes(a, a.place, b, cfg):
+                    taken = (a, b)
+                    break
             if taken:
                 break
         if taken is None:
             return
         a, b = taken
+        if searches > 0:
+            searches -= 1
+            if _nudge([a], objects, geo, cfg, nudge_m) or (b.moves and (_nudge([b], objects, geo, cfg, nudge_m) or
+                                                                     _nudge([a, b], objects, geo, cfg, nudge_m))):
+                continue
+        share = _overlap(a.place, b.final())
+        if share <= cfg.clash_share:
+            kept.add((a.key, b.key))
+            continue
         where = "will stand" if b.moves else "stands"
         result.unmatched.append(Unmatched(a.key[0], "real", a.key[1], reasons.PLACE_TAKEN, (
-            f"its place is on {b.key[0]}#{b.key[1]}, where that {where} ({_overlap(a.place, b.final()):.0%} of "
+            f"its place is on {b.key[0]}#{b.key[1]}, where that {where} ({share:.0%} of "
             "the smaller footprint): the goal puts two objects in one place")))
         result.objects = [m for m in result.objects if m is not a.entry]
         a.place = a.place_cells = None
         a.entry = None
+
+
+def _grown(keys: np.ndarray, by_m: float) -> np.ndarray:
+    """Cell keys within `by_m` of any of `keys`."""
+    r = math.ceil(by_m / QUANTUM_M - 1e-9)
+    steps = [dx * _SCALE + dy for dx in range(-r, r + 1) for dy in range(-r, r + 1) if dx * dx + dy * dy <= r * r]
+    return np.unique((keys[:, None] + np.asarray(steps, dtype=np.int64)[None, :]).ravel())
+
+
+def _clashes(a: _Object, place: np.ndarray, b: _Object, cfg: OrderConfig, there: np.ndarray | None = None) -> bool:
+    """`a` at `place` comes within the gap of `b` where `b` will be (`there`, else its final spot), and
+    neither is the other's flat support."""
+    there = b.final() if there is None else there
+    small, large = (place, there) if len(place) <= len(there) else (there, place)
+    if not np.intersect1d(_grown(small, cfg.place_gap_m), large, assume_unique=True).size:
+        return False
+    return not (_supports(b, a, place, there, cfg) or (b.moves and _supports(a, b, there, place, cfg)))
+
+
+def _nudge(movers: list[_Object], objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
+           limit_m: float) -> bool:
+    """Shift the places of `movers` (one, or two pushed apart, each its share of the push) by the least,
+    within `limit_m` each, that clears every other object; False if no such shift."""
+    # no nearer the table's edge than the places themselves
+    limits = [np.maximum(geo.table_view(o.place_cells, cfg.table_drop_m), (0.0, cfg.unread_share)) + 0.02
+              for o in movers]
+    splits = (1.0,) if len(movers) == 1 else (0.5, 0.25, 0.75)
+    others = [b for b in objects.values() if all(b is not o for o in movers)]
+    # every other object's cells and the gap around them, sorted: most candidates clear them all at once
+    near = _grown(np.unique(np.concatenate([b.final() for b in others])), cfg.place_gap_m) if others else \
+        np.empty(0, np.int64)
+
+    def clear(o: _Object, k: np.ndarray) -> bool:
+        if len(near):
+            at = np.searchsorted(near, k)
+            if not (near[np.minimum(at, len(near) - 1)] == k).any():
+                return True
+        return not any(_clashes(o, k, b, cfg) for b in others)
+
+    for r in np.arange(QUANTUM_M, len(movers) * limit_m + 1e-9, QUANTUM_M):
+        for a in np.linspace(0, 2 * np.pi, cfg.free_directions, endpoint=False):
+            d = r * np.array([math.cos(a), math.sin(a)])
+            for share in splits:
+                shifts = [share * d, (share - 1.0) * d][:len(movers)]
+                if any(np.linalg.norm(x) > limit_m + 1e-9 for x in shifts):
+                    continue
+                cells = [o.place_cells + x for o, x in zip(movers, shifts, strict=True)]
+                keys = {o.key: _keys(c) for o, c in zip(movers, cells, strict=True)}
+                if not all(clear(o, keys[o.key]) for o in movers) or (
+                        len(movers) == 2 and _clashes(movers[0], keys[movers[0].key], movers[1], cfg,
+                                                      keys[movers[1].key])):
+                    continue
+                if any((np.asarray(geo.table_view(c, cfg.table_drop_m)) > lim).any()
+                       for c, lim in zip(cells, limits, strict=True)):
+                    continue
+                for o, x, c in zip(movers, shifts, cells, strict=True):
+                    _shift_place(o, x, c, keys[o.key], geo)
+                return True
+    return False
+
+
+def _shift_place(obj: _Object, d: np.ndarray, cells: np.ndarray, keys: np.ndarray, geo: _Geo) -> None:
+    m = obj.entry
+    shift = d[0] * geo.e1 + d[1] * geo.e2
+    m.transform = m.transform.copy()
+    m.transform[:3, 3] += shift
+    place = np.asarray(m.place.position, dtype=np.float64) + shift
+    m.place = Pose(place, np.asarray(m.place.orientation, dtype=np.float64))
+    rot_table = np.stack([geo.e1, geo.e2, geo.plane.normal])
+    turn = m.delta.get("theta", 0.0)  # the turn stays the one judged (a track's is its average)
+    m.delta = table_delta(m.transform, np.asarray(m.pick.position, dtype=np.float64), place, geo.plane.normal,
+                          rot_table)
+    m.delta["theta"] = turn
+    obj.place_cells, obj.place = cells, keys
 
 
 def _order(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo,
@@ -273,7 +366,7 @@ def _stage(result: MatchResult, obj: _Object, objects: dict[tuple[str, int], _Ob
             cells = obj.cells + d
             if tree is not None and np.isfinite(tree.query(cells, distance_upper_bound=cfg.free_clearance_m)[0]).any():
                 continue
-            if not geo.on_table(cells, cfg.table_drop_m):
+            if not geo.on_table(cells, cfg.table_drop_m, cfg.unread_share):
                 continue
             t = np.eye(4)
             t[:3, 3] = d[0] * geo.e1 + d[1] * geo.e2
@@ -287,7 +380,7 @@ def _stage(result: MatchResult, obj: _Object, objects: dict[tuple[str, int], _Ob
             return True
     result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reasons.PLACE_TAKEN, (
         "its place is taken by an object whose own place is this one's, and no free spot of the table within "
-        f"{cfg.free_radii_m[-1] * 100:.0f} cm can take it meanwhile")))
+        f"{max(cfg.free_radii_m, default=0.0) * 100:.0f} cm can take it meanwhile")))
     result.objects = [e for e in result.objects if e is not m]
     obj.place = obj.place_cells = None
     obj.entry = None

@@ -347,6 +347,38 @@ def _cast_on_top(mask: np.ndarray, k: Intrinsics, plane: TablePlane, height: flo
 
 
 TABLE_CLEARANCE = 0.003  # m: lifted points lower than this (or a quarter of the top) above the table are table
+GROUND_DROP = 0.03  # m below the table plane that a view still counts as the table (or an object on it)
+CAST_GAPS_PX = 6  # a rim pixel cast onto a top stands over readings, or over a gap in them this wide at most
+
+
+def grounded(points: np.ndarray, depth: np.ndarray, k: Intrinsics, plane: TablePlane,
+             drop: float = GROUND_DROP, gaps_px: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per point: whether the foot of it on the table plane falls in the view (`inside`), has a depth reading
+    there (`read`), and whether that shows the table or an object on it (`held`: no lower than `drop` under
+    the plane). With `gaps_px`, a foot in a gap of the readings up to about that wide (a sensor's dead spot,
+    an edge it drops) counts as held: the void past the table's edge is wider."""
+    n, offset = plane.normal, plane.offset
+    base = points - np.outer(points @ n + offset, n)
+    ahead = base[:, 2] > 0
+    u, v = project(np.where(ahead[:, None], base, 1.0), k)
+    h, w = depth.shape
+    ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+    inside = ahead & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    z = np.zeros(len(points))
+    z[inside] = depth[vi[inside], ui[inside]]
+    seen = backproject(ui.astype(np.float64), vi.astype(np.float64), z, k)
+    read = inside & (z > 0)
+    held = read & (seen @ n + offset >= -drop)
+    gap = inside & ~read
+    if gaps_px > 0 and gap.any():
+        pad = 2 * gaps_px
+        v0, v1 = max(int(vi[gap].min()) - pad, 0), min(int(vi[gap].max()) + pad + 1, h)
+        u0, u1 = max(int(ui[gap].min()) - pad, 0), min(int(ui[gap].max()) + pad + 1, w)
+        window = (depth[v0:v1, u0:u1] > 0).astype(np.uint8)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * gaps_px + 1, 2 * gaps_px + 1))
+        closed = cv2.morphologyEx(window, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
+        held[gap] = closed[vi[gap] - v0, ui[gap] - u0]
+    return inside, read, held
 
 
 def _dropped_at_top(inst: Instance, depth: np.ndarray, heights: np.ndarray, top: float) -> np.ndarray:
@@ -416,6 +448,9 @@ def footprint(
         centre = flat.mean(axis=0)  # the camera's foot is the plane's in-plane origin: the camera is at 0
         away = centre / max(float(np.linalg.norm(centre)), 1e-9)
         cast = cast[(np.stack([cast @ e1, cast @ e2], axis=1) - centre) @ away > 0]
+        # An object at the table's far edge has the void behind it in its region: no depth there either,
+        # but nothing under it to be a rim of.
+        cast = cast[grounded(cast, depth, k, plane, gaps_px=CAST_GAPS_PX)[2]]
     (m_region, m_core, m_cast), lo, cell = _footprints([dense, core, cast], plane, cell)
     if fill:  # sparse lifted points (far pixels cover more table) leave holes, more on the far side
         m_region = ndimage.binary_fill_holes(m_region | m_cast)
