@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from paca.matching import NOT_SEEN, PLACE_TAKEN, SHARED_PICK, MatchConfig, OrderConfig, match
+from paca.matching.order import _SCALE, QUANTUM_M, _grown, _Shifts
 from paca.matching.tolerance import Tolerance
 from paca.rearrange import in_place, is_done
 from paca.scenes import Primitive, SceneObject, build_object, render_scene, top_down_camera
@@ -94,7 +95,7 @@ def test_a_swap_goes_through_a_free_spot_clear_of_everything():
 def test_a_swap_with_no_free_spot_moves_neither_onto_the_other():
     real = table(obj("apple", -0.1, 0.0), obj("orange", 0.1, 0.0))
     goal = table(obj("apple", 0.1, 0.0), obj("orange", -0.1, 0.0))
-    res = plan(real, goal, config=MatchConfig(order=OrderConfig(free_radii_m=())))
+    res = plan(real, goal, config=MatchConfig(order=OrderConfig(free_reach_m=0.0)))
     assert sorted((u.word, u.reason) for u in res.unmatched) == [("apple", PLACE_TAKEN), ("orange", PLACE_TAKEN)]
     assert [m.word for m in res.objects if m.step] == []  # neither is carried onto the other, nor half a swap
 
@@ -118,6 +119,26 @@ def test_a_place_a_little_on_another_object_is_shifted_off_it_within_the_toleran
     far = table(obj("apple", mug.radius - 0.01, -0.1), obj("orange", 0.15, 0.1), obj("mug", 0.0, -0.1))
     (u,) = plan(real, far).unmatched  # half into the mug: no shift within the tolerance clears it
     assert (u.word, u.reason) == ("apple", PLACE_TAKEN)
+
+
+def test_every_shift_of_a_footprint_counts_what_it_lands_on_as_cell_by_cell():
+    # The shift search counts every shift at once by FFT correlation; it must equal counting set by set.
+    rng = np.random.default_rng(3)
+    cells = lambda n, at: np.unique(rng.integers(-6, 7, (n, 2)) + at, axis=0)  # noqa: E731
+    as_keys = lambda ij: np.unique(ij[:, 0] * _SCALE + ij[:, 1])  # noqa: E731
+    mover, other = as_keys(cells(60, (-400, 1000))), as_keys(cells(80, (-392, 1003)))
+    shifts = _Shifts(mover, reach=8)
+    counted, grown = shifts.count(shifts.image(other)), shifts.count(shifts.image(other, grow=2))
+    near = _grown(other, 2 * QUANTUM_M)
+    for dx, dy in zip(shifts.dx.ravel(), shifts.dy.ravel(), strict=True):
+        moved = mover + dx * _SCALE + dy
+        assert counted[dx + 8, dy + 8] == len(np.intersect1d(moved, other)), (dx, dy)
+        assert grown[dx + 8, dy + 8] == len(np.intersect1d(moved, near)), (dx, dy)
+    ok = counted == 0
+    assert ok.any() and not ok.all()
+    dx, dy = shifts.nearest(ok, 8)
+    assert ok[dx + 8, dy + 8] and math.hypot(dx, dy) == min(
+        math.hypot(a, b) for a, b in zip(shifts.dx[ok], shifts.dy[ok], strict=True) if (a, b) != (0, 0))
 
 
 def test_fruit_on_a_plate_moves_first_or_rides_along():

@@ -39,7 +39,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy import ndimage, signal
 
 from paca.matching import reasons, spatial
 from paca.matching.instances import Footprint
@@ -64,8 +64,7 @@ class OrderConfig:
     support_height_m: float = 0.03  # a support is flat: its top at most this high
     support_area: float = 1.5  # and at least this many times the area of what lies on it
     free_clearance_m: float = 0.01  # a free spot keeps this far from every object
-    free_radii_m: tuple[float, ...] = tuple(0.03 + 0.02 * k for k in range(14))  # 3 to 29 cm from where it is
-    free_directions: int = 16
+    free_reach_m: float = 0.29  # a free spot lies at most this far from where the object stands
     table_drop_m: float = 0.03  # a free spot's cells must show the table (or an object) no lower than this
     unread_share: float = 0.05  # and at most this share of them no depth (dead spots; past the table, many)
     height_change_m: float = 0.008  # a top this much higher or lower (and 20% of the height) than first seen
@@ -92,23 +91,82 @@ class _Geo:
         pts = self.lift(cells)
         return self.flat(pts @ t[:3, :3].T + t[:3, 3])
 
-    def table_view(self, cells: np.ndarray, drop: float) -> tuple[float, float]:
-        """Of the cells: the share out of the real view or seen below the table (past its edge), and the
-        share without a depth reading (a sensor's dead spots and edges, or the void past the table)."""
-        inside, read, held = spatial.grounded(self.lift(cells), self.depth, self.k, self.plane, drop)
-        n = max(len(cells), 1)
-        return float(np.count_nonzero(~inside | (read & ~held)) / n), float(np.count_nonzero(inside & ~read) / n)
-
-    def on_table(self, cells: np.ndarray, drop: float, unread: float) -> bool:
-        """Every cell lies where the real view shows the table (or an object on it), or at most `unread` of
-        them where it has no reading."""
-        off, blind = self.table_view(cells, drop)
-        return off == 0.0 and blind <= unread
+    def table_shares(self, shifts: _Shifts, drop: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per shift of `shifts`' cells: the share of them out of the real view or seen below the table (past
+        its edge), and the share without a depth reading (a sensor's dead spots and edges, or the void past
+        the table)."""
+        inside, read, held = spatial.grounded(self.lift(shifts.centres()), self.depth, self.k, self.plane, drop)
+        shape = shifts.window_shape
+        off, blind = (~inside | (read & ~held)).reshape(shape), (inside & ~read).reshape(shape)
+        return shifts.count(off) / shifts.n, shifts.count(blind) / shifts.n
 
 
 def _keys(cells: np.ndarray) -> np.ndarray:
     q = np.floor(np.asarray(cells) / QUANTUM_M).astype(np.int64)
     return np.unique(q[:, 0] * _SCALE + q[:, 1])
+
+
+def _ij(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    iy = (keys + _SCALE // 2) % _SCALE - _SCALE // 2
+    return (keys - iy) // _SCALE, iy
+
+
+def _disk(r: int) -> np.ndarray:
+    d = np.arange(-r, r + 1)
+    return d[:, None] ** 2 + d[None, :] ** 2 <= r * r
+
+
+class _Shifts:
+    """Every shift of one set of cells by up to `reach` cells in each axis, tested at once.
+
+    The cells are an image in a window `reach` wider on each side; what else is in the window is counted
+    under each shift by one FFT correlation (configuration-space obstacles, as Kavraki computed them in
+    1995), so the cost is one window's, not one per candidate: an untrained model's blobs are a metre wide.
+    """
+
+    def __init__(self, keys: np.ndarray, reach: int) -> None:
+        ix, iy = _ij(keys)
+        self.reach, self.n = reach, max(len(keys), 1)
+        self.x0, self.y0 = int(ix.min()) - reach, int(iy.min()) - reach
+        self.mask = np.zeros((int(ix.max() - ix.min()) + 1, int(iy.max() - iy.min()) + 1))
+        self.mask[ix - ix.min(), iy - iy.min()] = 1.0
+        self.window_shape = (self.mask.shape[0] + 2 * reach, self.mask.shape[1] + 2 * reach)
+        d = np.arange(-reach, reach + 1)
+        self.dx, self.dy = np.meshgrid(d, d, indexing="ij")  # the shift of each entry of a count
+
+    def image(self, keys: np.ndarray, grow: int = 0) -> np.ndarray:
+        """`keys` (and the cells within `grow` of them) as an image of the window."""
+        ix, iy = _ij(keys)
+        h, w = self.window_shape
+        x, y = ix - self.x0 + grow, iy - self.y0 + grow
+        keep = (x >= 0) & (x < h + 2 * grow) & (y >= 0) & (y < w + 2 * grow)
+        img = np.zeros((h + 2 * grow, w + 2 * grow), bool)
+        img[x[keep], y[keep]] = True
+        if grow:
+            img = ndimage.binary_dilation(img, _disk(grow))[grow:-grow, grow:-grow]
+        return img
+
+    def count(self, image: np.ndarray) -> np.ndarray:
+        """Per shift, how many of the shifted cells fall on `image`'s."""
+        if not image.any():
+            return np.zeros(self.dx.shape)
+        return np.rint(signal.correlate(image.astype(np.float64), self.mask, mode="valid"))
+
+    def centres(self) -> np.ndarray:
+        """The window's cell centres, (e1, e2) metres, in the order of `window_shape`."""
+        h, w = self.window_shape
+        gx, gy = np.meshgrid(np.arange(h) + self.x0 + 0.5, np.arange(w) + self.y0 + 0.5, indexing="ij")
+        return np.stack([gx.ravel(), gy.ravel()], axis=1) * QUANTUM_M
+
+    def nearest(self, ok: np.ndarray, most: float) -> tuple[int, int] | None:
+        """The shortest shift (in cells, none longer than `most`) where `ok`; the null shift never."""
+        norm = np.hypot(self.dx, self.dy)
+        ok = ok & (norm <= most + 1e-9) & (norm > 0)
+        if not ok.any():
+            return None
+        at = np.flatnonzero(ok)
+        best = at[np.lexsort((np.arctan2(self.dy.flat[at], self.dx.flat[at]), norm.flat[at]))[0]]
+        return int(self.dx.flat[best]), int(self.dy.flat[best])
 
 
 @dataclass
@@ -252,50 +310,82 @@ def _clashes(a: _Object, place: np.ndarray, b: _Object, cfg: OrderConfig, there:
     return not (_supports(b, a, place, there, cfg) or (b.moves and _supports(a, b, there, place, cfg)))
 
 
+def _free(obj: _Object, others: list[_Object], geo: _Geo, cfg: OrderConfig, reach: int) -> tuple[_Shifts, np.ndarray]:
+    """Per shift of `obj`'s place up to `reach` cells: clear of every other object (`_clashes`), and no
+    nearer the table's edge or the view's dead spots than the place itself."""
+    shifts = _Shifts(obj.place, reach)
+    ok = np.ones(shifts.dx.shape, bool)
+    gap = math.ceil(cfg.place_gap_m / QUANTUM_M - 1e-9)
+    n = len(obj.place)
+    for b in others:
+        there = b.final()
+        near = shifts.count(shifts.image(there, gap)) > 0
+        if not near.any():
+            continue
+        shared = shifts.count(shifts.image(there))
+        held = _supports_by(b, len(there), n, shared, cfg)  # b is the flat support under obj
+        if b.moves:
+            held |= _supports_by(obj, n, len(there), shared, cfg)
+        ok &= ~near | held
+    off, blind = geo.table_shares(shifts, cfg.table_drop_m)
+    r = shifts.reach
+    ok &= (off <= off[r, r] + 0.02) & (blind <= max(blind[r, r], cfg.unread_share) + 0.02)
+    return shifts, ok
+
+
+def _supports_by(lower: _Object, n_lower: int, n_upper: int, shared: np.ndarray, cfg: OrderConfig) -> np.ndarray:
+    """`_supports` per shift, from the cells the two share under each."""
+    if lower.footprint.height > cfg.support_height_m or n_lower < cfg.support_area * n_upper:
+        return np.zeros(shared.shape, bool)
+    return shared / max(n_upper, 1) >= cfg.support_share
+
+
 def _nudge(movers: list[_Object], objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
            limit_m: float) -> bool:
     """Shift the places of `movers` (one, or two pushed apart, each its share of the push) by the least,
     within `limit_m` each, that clears every other object; False if no such shift."""
-    # no nearer the table's edge than the places themselves
-    limits = [np.maximum(geo.table_view(o.place_cells, cfg.table_drop_m), (0.0, cfg.unread_share)) + 0.02
-              for o in movers]
-    splits = (1.0,) if len(movers) == 1 else (0.5, 0.25, 0.75)
+    reach = int(limit_m / QUANTUM_M + 1e-9)
+    if reach < 1:
+        return False
     others = [b for b in objects.values() if all(b is not o for o in movers)]
-    # every other object's cells and the gap around them, sorted: most candidates clear them all at once
-    near = _grown(np.unique(np.concatenate([b.final() for b in others])), cfg.place_gap_m) if others else \
-        np.empty(0, np.int64)
+    free = [_free(o, others, geo, cfg, reach) for o in movers]
+    if len(movers) == 1:
+        shift = free[0][0].nearest(free[0][1], reach)
+        if shift is None:
+            return False
+        _shift_place(movers[0], np.asarray(shift), geo)
+        return True
+    a, b = movers
+    # a against b for every push between them (a's shift less b's), up to both shifts' reach
+    pair = _Shifts(a.place, 2 * reach)
+    gap = math.ceil(cfg.place_gap_m / QUANTUM_M - 1e-9)
+    shared = pair.count(pair.image(b.place))
+    apart = (pair.count(pair.image(b.place, gap)) == 0) | _supports_by(b, len(b.place), len(a.place), shared, cfg) \
+        | _supports_by(a, len(a.place), len(b.place), shared, cfg)
+    best = None
+    for rank, share in enumerate((0.5, 0.25, 0.75)):
+        sa = np.rint(share * np.stack([pair.dx, pair.dy], axis=-1)).astype(int)
+        sb = sa - np.stack([pair.dx, pair.dy], axis=-1)
+        fits = (np.hypot(*np.moveaxis(sa, -1, 0)) <= reach + 1e-9) & (np.hypot(*np.moveaxis(sb, -1, 0)) <= reach + 1e-9)
+        ia, ib = np.clip(sa + reach, 0, 2 * reach), np.clip(sb + reach, 0, 2 * reach)
+        ok = apart & fits & free[0][1][ia[..., 0], ia[..., 1]] & free[1][1][ib[..., 0], ib[..., 1]]
+        push = pair.nearest(ok, 2 * reach)
+        if push is not None:
+            key = (math.hypot(*push), rank)
+            if best is None or key < best[0]:
+                i, j = push[0] + 2 * reach, push[1] + 2 * reach
+                best = (key, sa[i, j], sb[i, j])
+    if best is None:
+        return False
+    _shift_place(a, best[1], geo)
+    _shift_place(b, best[2], geo)
+    return True
 
-    def clear(o: _Object, k: np.ndarray) -> bool:
-        if len(near):
-            at = np.searchsorted(near, k)
-            if not (near[np.minimum(at, len(near) - 1)] == k).any():
-                return True
-        return not any(_clashes(o, k, b, cfg) for b in others)
 
-    for r in np.arange(QUANTUM_M, len(movers) * limit_m + 1e-9, QUANTUM_M):
-        for a in np.linspace(0, 2 * np.pi, cfg.free_directions, endpoint=False):
-            d = r * np.array([math.cos(a), math.sin(a)])
-            for share in splits:
-                shifts = [share * d, (share - 1.0) * d][:len(movers)]
-                if any(np.linalg.norm(x) > limit_m + 1e-9 for x in shifts):
-                    continue
-                cells = [o.place_cells + x for o, x in zip(movers, shifts, strict=True)]
-                keys = {o.key: _keys(c) for o, c in zip(movers, cells, strict=True)}
-                if not all(clear(o, keys[o.key]) for o in movers) or (
-                        len(movers) == 2 and _clashes(movers[0], keys[movers[0].key], movers[1], cfg,
-                                                      keys[movers[1].key])):
-                    continue
-                if any((np.asarray(geo.table_view(c, cfg.table_drop_m)) > lim).any()
-                       for c, lim in zip(cells, limits, strict=True)):
-                    continue
-                for o, x, c in zip(movers, shifts, cells, strict=True):
-                    _shift_place(o, x, c, keys[o.key], geo)
-                return True
-    return False
-
-
-def _shift_place(obj: _Object, d: np.ndarray, cells: np.ndarray, keys: np.ndarray, geo: _Geo) -> None:
+def _shift_place(obj: _Object, cells_by: np.ndarray, geo: _Geo) -> None:
+    """Move `obj`'s place by whole cells, `cells_by` (e1, e2)."""
     m = obj.entry
+    d = np.asarray(cells_by, dtype=np.float64) * QUANTUM_M
     shift = d[0] * geo.e1 + d[1] * geo.e2
     m.transform = m.transform.copy()
     m.transform[:3, 3] += shift
@@ -306,7 +396,8 @@ def _shift_place(obj: _Object, d: np.ndarray, cells: np.ndarray, keys: np.ndarra
     m.delta = table_delta(m.transform, np.asarray(m.pick.position, dtype=np.float64), place, geo.plane.normal,
                           rot_table)
     m.delta["theta"] = turn
-    obj.place_cells, obj.place = cells, keys
+    obj.place_cells = obj.place_cells + d
+    obj.place = obj.place + int(cells_by[0]) * _SCALE + int(cells_by[1])
 
 
 def _order(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo,
@@ -356,18 +447,18 @@ def _stage(result: MatchResult, obj: _Object, objects: dict[tuple[str, int], _Ob
            cfg: OrderConfig) -> bool:
     """Send `obj`'s move to the nearest free spot instead (its goal next look); False if there is none."""
     m = obj.entry
-    others = [o for o in objects.values() if o is not obj]
-    taken = [spatial.footprint_cells(o.footprint) for o in others] + \
-        [o.place_cells for o in others if o.place_cells is not None]
-    tree = cKDTree(np.concatenate(taken)) if taken else None
-    for r in cfg.free_radii_m:
-        for a in np.linspace(0, 2 * np.pi, cfg.free_directions, endpoint=False):
-            d = r * np.array([math.cos(a), math.sin(a)])
-            cells = obj.cells + d
-            if tree is not None and np.isfinite(tree.query(cells, distance_upper_bound=cfg.free_clearance_m)[0]).any():
-                continue
-            if not geo.on_table(cells, cfg.table_drop_m, cfg.unread_share):
-                continue
+    reach = int(cfg.free_reach_m / QUANTUM_M + 1e-9)
+    if reach >= 1:
+        shifts = _Shifts(obj.now, reach)
+        clear = math.ceil(cfg.free_clearance_m / QUANTUM_M - 1e-9)
+        taken = np.zeros(shifts.window_shape, bool)
+        for o in objects.values():
+            if o is not obj:
+                taken |= shifts.image(o.now if o.place is None else np.concatenate([o.now, o.place]), clear)
+        off, blind = geo.table_shares(shifts, cfg.table_drop_m)
+        shift = shifts.nearest((shifts.count(taken) == 0) & (off == 0) & (blind <= cfg.unread_share), reach)
+        if shift is not None:
+            d = np.asarray(shift, dtype=np.float64) * QUANTUM_M
             t = np.eye(4)
             t[:3, 3] = d[0] * geo.e1 + d[1] * geo.e2
             pick = np.asarray(m.pick.position, dtype=np.float64)
@@ -376,11 +467,11 @@ def _stage(result: MatchResult, obj: _Object, objects: dict[tuple[str, int], _Ob
             m.transform, m.staged = t, True
             m.place = Pose(place, np.asarray(m.pick.orientation, dtype=np.float64))
             m.delta = table_delta(t, pick, place, geo.plane.normal, rot_table)  # place_pixel stays the goal's
-            obj.place_cells, obj.place = cells, _keys(cells)
+            obj.place_cells, obj.place = obj.cells + d, obj.now + shift[0] * _SCALE + shift[1]
             return True
     result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reasons.PLACE_TAKEN, (
         "its place is taken by an object whose own place is this one's, and no free spot of the table within "
-        f"{max(cfg.free_radii_m, default=0.0) * 100:.0f} cm can take it meanwhile")))
+        f"{cfg.free_reach_m * 100:.0f} cm can take it meanwhile")))
     result.objects = [e for e in result.objects if e is not m]
     obj.place = obj.place_cells = None
     obj.entry = None
