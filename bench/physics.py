@@ -165,7 +165,7 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                     result = robot.run(900)
                     if events:
                         for p in result.plans:
-                            moving = [(o.word, o.instance, o.step, o.staged, o.disturbed) for o in p.objects
+                            moving = [(o.word, o.instance, o.step, o.staged, o.disturbed, o.overlaps) for o in p.objects
                                       if not o.within_tolerance]
                             still = [(o.word, o.instance) for o in p.objects if o.within_tolerance]
                             print(f"    plan {p.iteration}: moves {moving}, in place {still}, unmatched "

@@ -64,17 +64,20 @@ NOT_BLOCKING = (NO_REAL_INSTANCE, SHARED_PICK, SPLIT_INSTANCE)
 GOAL_FAULTS = (NO_GOAL_INSTANCE, OFF_TABLE, DEPTH_UNALIGNED, WORD_NOT_IN_GOAL, PLACE_TAKEN)
 
 
-def goal_score(unmatched: Sequence, objects: int) -> tuple[int, int]:
-    """Lower is better: real objects the goal gives no place, then goal instances no real object takes.
+def goal_score(unmatched: Sequence, objects: int, plans: Sequence = ()) -> tuple[int, int, int]:
+    """Lower is better: real objects the goal gives no place, then places kept a little on another object
+    (`overlaps` of the plan's entries, `plans`), then goal instances no real object takes.
 
-    Text-to-image models leave objects out, draw them twice, or put them past the table's edge; another
-    seed usually draws a goal the robot can reach. `unmatched` holds entries with `side` and `reason`
-    (the matcher's or the HTTP model's); a match refused outright is worse than any result.
+    Text-to-image models leave objects out, draw them twice, put them past the table's edge, or draw two
+    touching where an arm would set one partly on the other; another seed usually draws a goal the robot
+    can reach. `unmatched` holds entries with `side` and `reason` (the matcher's or the HTTP model's); a
+    match refused outright is worse than any result.
     """
     if any(u.reason == MATCH_REFUSED for u in unmatched):
-        return (objects + 1, 0)
+        return (objects + 1, 0, 0)
     faults = sum(u.side == "real" and u.reason in GOAL_FAULTS for u in unmatched)
-    return (faults, sum(u.reason == NO_REAL_INSTANCE for u in unmatched))
+    return (faults, sum(bool(getattr(p, "overlaps", "")) for p in plans),
+            sum(u.reason == NO_REAL_INSTANCE for u in unmatched))
 
 
 def check_goal_attempts(value: int) -> None:
@@ -95,23 +98,23 @@ class GoalSearch:
         self.seed, self.attempts, self.objects = seed, attempts, objects
         self.generated = 0
         self.best: Any = None
-        self.best_score: tuple[int, int] | None = None
+        self.best_score: tuple[int, int, int] | None = None
         self.warnings: list[str] = []
 
     @property
     def next_seed(self) -> int:
         return (self.seed + self.generated) % 2**63
 
-    def offer(self, seed: int, candidate: Any, unmatched: Sequence) -> bool:
-        """Score one generated goal by its match's `unmatched`; True when no further goal is wanted."""
+    def offer(self, seed: int, candidate: Any, unmatched: Sequence, plans: Sequence = ()) -> bool:
+        """Score one generated goal by its match's `unmatched` and entries; True when no further goal is wanted."""
         self.generated += 1
-        score = goal_score(unmatched, self.objects)
+        score = goal_score(unmatched, self.objects, plans)
         if self.best_score is None or score < self.best_score:
             self.best, self.best_score = candidate, score
-        if self.best_score == (0, 0) or self.generated >= self.attempts:
+        if self.best_score == (0, 0, 0) or self.generated >= self.attempts:
             return True
-        self.warnings.append(f"goal from seed {seed} leaves {score[0]} object(s) without a place and draws "
-                             f"{score[1]} extra; generating one from seed {self.next_seed}")
+        self.warnings.append(f"goal from seed {seed} leaves {score[0]} object(s) without a place, sets {score[1]} "
+                             f"partly on another and draws {score[2]} extra; generating one from seed {self.next_seed}")
         return False
 
 
@@ -203,7 +206,7 @@ def rearrange(models: Models, prompt: str, rgb: np.ndarray, *, objects: list[str
             g = first.pop() if first else generate_goal(models, prompt, objects, seed=search.next_seed, **goal_args)
             timings["generate"] += sum(g.timings.values())
             m = matched(g)
-            finished = search.offer(g.seed, (g, m), m.unmatched)
+            finished = search.offer(g.seed, (g, m), m.unmatched, m.objects)
         goal, result = search.best
         warnings = search.warnings
     within = [in_place(m, tolerance) for m in result.objects]

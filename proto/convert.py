@@ -353,6 +353,7 @@ def object_plan(o: ObjectPlanOut) -> pb.ObjectPlan:
         theta=o.delta.get("theta", 0.0), fitness=o.fitness, rmse=math.inf if o.rmse is None else o.rmse,
         within_tolerance=o.within_tolerance, units=o.units, readings=o.readings, step=o.step, staged=o.staged,
         carries=[pb.ObjectRef(word=c.word, instance=c.instance) for c in o.carries], disturbed=o.disturbed,
+        overlaps=o.overlaps,
     )
 
 

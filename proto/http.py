@@ -245,6 +245,9 @@ class ObjectMatchOut(BaseModel):
     disturbed: str = Field("", description=(
         "why it is not in place whatever its pose: it tipped over or rests on another object since the task's "
         "first look (empty: nothing)"))
+    overlaps: str = Field("", description=(
+        "its place lies a little on another object (more than 2% and at most 15% of the smaller footprint) and "
+        "no shift within the tolerance clears it: the arm sets it down partly on that object (empty: nothing)"))
 
 
 class UnmatchedOut(BaseModel):

@@ -199,7 +199,7 @@ class Task(_message.Message):
     def __init__(self, task_id: _Optional[str] = ..., prompt: _Optional[str] = ..., objects: _Optional[_Iterable[str]] = ..., mode: _Optional[_Union[Mode, str]] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class ObjectPlan(_message.Message):
-    __slots__ = ("word", "instance", "goal_instance", "pick", "place", "transform", "dx", "dy", "dz", "theta", "fitness", "rmse", "within_tolerance", "units", "readings", "step", "staged", "carries", "disturbed")
+    __slots__ = ("word", "instance", "goal_instance", "pick", "place", "transform", "dx", "dy", "dz", "theta", "fitness", "rmse", "within_tolerance", "units", "readings", "step", "staged", "carries", "disturbed", "overlaps")
     WORD_FIELD_NUMBER: _ClassVar[int]
     INSTANCE_FIELD_NUMBER: _ClassVar[int]
     GOAL_INSTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -219,6 +219,7 @@ class ObjectPlan(_message.Message):
     STAGED_FIELD_NUMBER: _ClassVar[int]
     CARRIES_FIELD_NUMBER: _ClassVar[int]
     DISTURBED_FIELD_NUMBER: _ClassVar[int]
+    OVERLAPS_FIELD_NUMBER: _ClassVar[int]
     word: str
     instance: int
     goal_instance: int
@@ -238,7 +239,8 @@ class ObjectPlan(_message.Message):
     staged: bool
     carries: _containers.RepeatedCompositeFieldContainer[ObjectRef]
     disturbed: str
-    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., goal_instance: _Optional[int] = ..., pick: _Optional[_Union[Pose, _Mapping]] = ..., place: _Optional[_Union[Pose, _Mapping]] = ..., transform: _Optional[_Iterable[float]] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., dz: _Optional[float] = ..., theta: _Optional[float] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., within_tolerance: _Optional[bool] = ..., units: _Optional[str] = ..., readings: _Optional[int] = ..., step: _Optional[int] = ..., staged: _Optional[bool] = ..., carries: _Optional[_Iterable[_Union[ObjectRef, _Mapping]]] = ..., disturbed: _Optional[str] = ...) -> None: ...
+    overlaps: str
+    def __init__(self, word: _Optional[str] = ..., instance: _Optional[int] = ..., goal_instance: _Optional[int] = ..., pick: _Optional[_Union[Pose, _Mapping]] = ..., place: _Optional[_Union[Pose, _Mapping]] = ..., transform: _Optional[_Iterable[float]] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., dz: _Optional[float] = ..., theta: _Optional[float] = ..., fitness: _Optional[float] = ..., rmse: _Optional[float] = ..., within_tolerance: _Optional[bool] = ..., units: _Optional[str] = ..., readings: _Optional[int] = ..., step: _Optional[int] = ..., staged: _Optional[bool] = ..., carries: _Optional[_Iterable[_Union[ObjectRef, _Mapping]]] = ..., disturbed: _Optional[str] = ..., overlaps: _Optional[str] = ...) -> None: ...
 
 class Unmatched(_message.Message):
     __slots__ = ("word", "instance", "side", "reason", "detail")

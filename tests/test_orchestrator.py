@@ -11,7 +11,7 @@ from paca import codec
 from paca.models import ModelSpec
 from paca.rearrange import goal_score
 from paca.scenes import make_scene, oblique_camera, top_down_camera
-from proto.http import UnmatchedOut
+from proto.http import ObjectPlanOut, UnmatchedOut
 from services.attention.app import create_app as attention_app
 from services.attention.settings import AttentionSettings
 from services.common.engine import Engine
@@ -161,8 +161,9 @@ def test_a_new_goal_is_the_best_of_its_seeds(orch):
     alone = [httpx.post(orch + "/v1/rearrange", json=body | dict(seed=11 + k, goal_attempts=1), timeout=120).json()
              for k in range(3)]
     assert [p["goals_generated"] for p in alone] == [1, 1, 1] and [p["goal"]["seed"] for p in alone] == [11, 12, 13]
-    scores = [goal_score([UnmatchedOut(**u) for u in p["unmatched"]], 3) for p in alone]
-    tried = next((k + 1 for k, sc in enumerate(scores) if sc == (0, 0)), 3)
+    scores = [goal_score([UnmatchedOut(**u) for u in p["unmatched"]], 3, [ObjectPlanOut(**o) for o in p["objects"]])
+              for p in alone]
+    tried = next((k + 1 for k, sc in enumerate(scores) if sc == (0, 0, 0)), 3)
     best = min(range(tried), key=lambda k: scores[k])
     r = httpx.post(orch + "/v1/rearrange", json=body | dict(goal_attempts=3), timeout=120)
     assert r.status_code == 200, r.text

@@ -116,6 +116,12 @@ def test_a_place_a_little_on_another_object_is_shifted_off_it_within_the_toleran
     to_mug = np.subtract(real.camera.camera_from_table @ np.array([mug.x, mug.y, 0.0, 1.0]), 1.0)[:3]
     assert np.dot(shift, np.asarray(drawn.place.position) - to_mug) > 0  # away from the mug
     assert in_place(apple, Tolerance()) is False and apple.step == 1
+    assert not apple.overlaps
+    # Without the shift, 3 cm into the mug: kept (7%, under the report share), and said so.
+    into = table(obj("apple", touching - 0.02, -0.1), obj("orange", 0.15, 0.1), obj("mug", 0.0, -0.1))
+    (kept,) = [m for m in plan(real, into, config=MatchConfig(order=OrderConfig(nudge_of_tolerance=0.0))).objects
+               if m.word == "apple"]
+    assert "7% of the smaller footprint on mug#0" in kept.overlaps and kept.step == 1, kept.overlaps
     far = table(obj("apple", mug.radius - 0.01, -0.1), obj("orange", 0.15, 0.1), obj("mug", 0.0, -0.1))
     (u,) = plan(real, far).unmatched  # half into the mug: no shift within the tolerance clears it
     assert (u.word, u.reason) == ("apple", PLACE_TAKEN)

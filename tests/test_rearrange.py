@@ -1,4 +1,5 @@
 import math
+from types import SimpleNamespace
 
 import pytest
 
@@ -51,10 +52,14 @@ def test_goal_score_counts_what_the_goal_gets_wrong():
     own faults (no depth under an object) do not count against the goal."""
     u = [Unmatched("apple", "real", 0, OFF_TABLE), Unmatched("plate", "real", 0, NO_GOAL_INSTANCE),
          Unmatched("orange", "goal", 1, NO_REAL_INSTANCE), Unmatched("cup", "real", 0, DEPTH_MISSING)]
-    assert goal_score(u, 4) == (2, 1)
-    assert goal_score(u[2:], 4) == (0, 1) < goal_score(u[:1], 4) == (1, 0)
-    assert goal_score([], 4) == (0, 0)
-    assert goal_score(refused(["apple", "plate"], "3dof", "no table left").unmatched, 2) == (3, 0)
+    assert goal_score(u, 4) == (2, 0, 1)
+    assert goal_score(u[2:], 4) == (0, 0, 1) < goal_score(u[:1], 4) == (1, 0, 0)
+    assert goal_score([], 4) == (0, 0, 0)
+    assert goal_score(refused(["apple", "plate"], "3dof", "no table left").unmatched, 2) == (3, 0, 0)
+    # A place kept a little on another object counts after a missing place, before an extra instance.
+    leaning = [SimpleNamespace(overlaps="its place is 9% of the smaller footprint on plate#0"),
+               SimpleNamespace(overlaps="")]
+    assert goal_score(u[2:3], 4) < goal_score([], 4, leaning) == (0, 1, 0) < goal_score(u[:1], 4)
 
 
 def test_a_new_goal_is_the_best_of_its_seeds(tiny):
@@ -64,13 +69,13 @@ def test_a_new_goal_is_the_best_of_its_seeds(tiny):
     kw = dict(depth=scene.depth, intrinsics=scene.intrinsics, steps=4, seed=5)
     alone = [rearrange(tiny, "apple, orange, plate", scene.rgb, **(kw | {"seed": 5 + k}), goal_attempts=1)
              for k in range(3)]
-    scores = [goal_score(p.match.unmatched, 3) for p in alone]
+    scores = [goal_score(p.match.unmatched, 3, p.match.objects) for p in alone]
     assert [p.goal.seed for p in alone] == [5, 6, 7]
-    tried = next((k + 1 for k, s in enumerate(scores) if s == (0, 0)), 3)
+    tried = next((k + 1 for k, s in enumerate(scores) if s == (0, 0, 0)), 3)
     best = min(range(tried), key=lambda k: scores[k])
     plan = rearrange(tiny, "apple, orange, plate", scene.rgb, **kw, goal_attempts=3)
     assert plan.goal.seed == 5 + best
-    assert goal_score(plan.match.unmatched, 3) == scores[best]
+    assert goal_score(plan.match.unmatched, 3, plan.match.objects) == scores[best]
     with pytest.raises(InputError) as err:
         rearrange(tiny, "apple", scene.rgb, goal_attempts=0)
     assert err.value.field == "goal_attempts"
@@ -84,15 +89,15 @@ def test_goal_search_keeps_the_first_best_goal_and_stops_at_a_perfect_one_or_the
 
     search = GoalSearch(seed=5, attempts=4, objects=2)
     assert search.next_seed == 5
-    assert not search.offer(5, "a", [u(NO_GOAL_INSTANCE), u(OFF_TABLE)])  # (2, 0): go on
+    assert not search.offer(5, "a", [u(NO_GOAL_INSTANCE), u(OFF_TABLE)])  # (2, 0, 0): go on
     assert search.next_seed == 6 and search.best == "a"
-    assert not search.offer(6, "b", [u(NO_GOAL_INSTANCE)])  # (1, 0): better
-    assert not search.offer(7, "c", [u(OFF_TABLE)])  # (1, 0): as good, the first is kept
-    assert search.best == "b" and search.best_score == (1, 0)
-    assert search.offer(8, "d", [u(NO_REAL_INSTANCE, "goal")])  # (0, 1): better, and the fourth: stop
+    assert not search.offer(6, "b", [u(NO_GOAL_INSTANCE)])  # (1, 0, 0): better
+    assert not search.offer(7, "c", [u(OFF_TABLE)])  # (1, 0, 0): as good, the first is kept
+    assert search.best == "b" and search.best_score == (1, 0, 0)
+    assert search.offer(8, "d", [u(NO_REAL_INSTANCE, "goal")])  # (0, 0, 1): better, and the fourth: stop
     assert search.best == "d" and search.generated == 4
-    assert search.warnings[0] == ("goal from seed 5 leaves 2 object(s) without a place and draws 0 extra; "
-                                  "generating one from seed 6")
+    assert search.warnings[0] == ("goal from seed 5 leaves 2 object(s) without a place, sets 0 partly on another "
+                                  "and draws 0 extra; generating one from seed 6")
     assert len(search.warnings) == 3  # none for the last goal: no other was generated after it
     done = GoalSearch(seed=2**63 - 1, attempts=3, objects=1)
     assert done.offer(done.next_seed, "x", []) and done.best == "x" and done.generated == 1

@@ -11,7 +11,8 @@ phase runs after the pairing:
    where that object will be (its place if it moves, where it stands if not) is shifted off it by the
    least that clears every object, within the tolerance (so the next look finds it in place); two moves
    that meet are pushed apart. With no such shift, a move more than a sliver on the other is reported
-   `place_taken` instead. A flat support larger than the mover that it lies within (fruit on a plate, a
+   `place_taken` instead; one between a sliver and that says it `overlaps` the other (a goal search
+   prefers a goal without). A flat support larger than the mover that it lies within (fruit on a plate, a
    pen on a book) is the goal putting it there, no overlap. Of two moves contesting a place, the better
    fit keeps it. An arm puts down what it carries where the plan says: a plate set a tenth onto a banana
    rests tilted on it.
@@ -56,6 +57,7 @@ NOT_OBJECTS = (reasons.SHARED_PICK, reasons.SPLIT_INSTANCE)  # real entries that
 @dataclass(frozen=True)
 class OrderConfig:
     clash_share: float = 0.15  # of the smaller footprint: two objects this much in one place are stacked
+    note_share: float = 0.02  # a place kept more than this on another object says so (`overlaps`)
     place_gap_m: float = 0.006  # a place nearer another object than this is shifted off it, if the shift is small
     nudge_of_tolerance: float = 1.0  # by at most this share of the translation tolerance
     max_shift_searches: int = 6  # clashes per plan that look for a shift; later ones are judged as they are
@@ -238,6 +240,7 @@ def arrange(result: MatchResult, stands: Mapping[tuple[str, int], Footprint | No
         order = _order(result, objects, geo, cfg)
         if len(result.unmatched) == reported:
             break
+    _overlaps(objects, cfg)
     moving = [o.entry for o in objects.values() if o.moves and o.entry is not None] + \
         [m for m in moving if (m.word, m.instance) not in objects and m in result.objects]
     _number(result, sorted(moving, key=lambda m: order.get((m.word, m.instance), len(order))))
@@ -291,6 +294,19 @@ def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _
         result.objects = [m for m in result.objects if m is not a.entry]
         a.place = a.place_cells = None
         a.entry = None
+
+
+def _overlaps(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> None:
+    """Note on each move whose place was kept on another object more than a sliver of it."""
+    for a in objects.values():
+        if not a.moves or a.entry is None:
+            continue
+        for b in objects.values():
+            share = 0.0 if b is a else _overlap(a.place, b.final())
+            if share > cfg.note_share and _clashes(a, a.place, b, cfg):
+                a.entry.overlaps = (f"its place is {share:.0%} of the smaller footprint on {b.key[0]}#{b.key[1]}, "
+                                    "and no shift within the tolerance clears it: it is set down partly on it")
+                break
 
 
 def _grown(keys: np.ndarray, by_m: float) -> np.ndarray:

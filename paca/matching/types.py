@@ -63,8 +63,9 @@ class ObjectMatch:
     `step` is the move's place in the order an arm carries the plan out (1, 2, ...; 0 when it is in place),
     `staged` that its place is a free spot on the way to its goal (a swap: the next look takes it on),
     `carries` the objects standing on it that ride along, `disturbed` why it is not in place whatever its
-    pose (it tipped over, or rests on another object), and `height` its top above the table (metres, with
-    depth): paca.matching.order.
+    pose (it tipped over, or rests on another object), `overlaps` that its place lies a little on another
+    object and no shift within the tolerance clears it (the arm sets it down partly on it), and `height`
+    its top above the table (metres, with depth): paca.matching.order.
     """
 
     word: str
@@ -86,6 +87,7 @@ class ObjectMatch:
     staged: bool = False
     carries: list[tuple[str, int]] = field(default_factory=list)
     disturbed: str = ""
+    overlaps: str = ""
     height: float | None = None
 
     def to_dict(self) -> dict:
@@ -110,6 +112,7 @@ class ObjectMatch:
             "staged": bool(self.staged),
             "carries": [{"word": w, "instance": int(i)} for w, i in self.carries],
             "disturbed": self.disturbed,
+            "overlaps": self.overlaps,
         }
 
 

@@ -237,7 +237,8 @@ class _Planning:
                                    image=gen.image, representations=_reps(gen.objects), depth=gen.depth,
                                    line_map=gen.line_map, framing=gen.framing)
             plan = await self.match_goal(candidate, inv)
-            if search.offer(candidate.seed, (candidate, plan, gen.warnings), plan[1]):
+            entries = plan[0].objects if plan[0] else ()
+            if search.offer(candidate.seed, (candidate, plan, gen.warnings), plan[1], entries):
                 break
             gen = await self.timed("generate", clients.generator.generate(
                 gen_req.model_copy(update={"seed": search.next_seed}), rid))
