@@ -165,8 +165,9 @@ def robots_part(tasks: int, steps: int, iterations: int, base_port: int, modes: 
                     result = robot.run(900)
                     if events:
                         for p in result.plans:
-                            moving = [(o.word, o.instance, o.step, o.staged, o.disturbed, o.overlaps) for o in p.objects
-                                      if not o.within_tolerance]
+                            moving = [(o.word, o.instance, o.step, o.staged, round(o.dx, 3),
+                                       round(o.dy, 3), round(o.theta, 2), o.disturbed, o.overlaps)
+                                      for o in p.objects if not o.within_tolerance]
                             still = [(o.word, o.instance) for o in p.objects if o.within_tolerance]
                             print(f"    plan {p.iteration}: moves {moving}, in place {still}, unmatched "
                                   f"{[(u.word, u.instance, u.reason, u.detail) for u in p.unmatched]}", flush=True)
