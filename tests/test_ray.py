@@ -175,14 +175,15 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
             while not stop.is_set():
                 statuses.append(client.post(serve_url + "/matcher/v1/match", json=body).status_code)
 
-    plans: list[tuple[float, int, str]] = []  # (time, status, body) of plans, whose matching goes through handles
+    plans: list[tuple[float, float, int, str]] = []  # (start, end, status, body): their matching goes through handles
 
     def plan() -> None:
         plan_body = rearrange_body()
         with httpx.Client(timeout=300, headers=AUTH) as client:
             while not stop.is_set():
+                start = time.monotonic()
                 r = client.post(serve_url + "/v1/rearrange", json=plan_body)
-                plans.append((time.monotonic(), r.status_code, r.text))
+                plans.append((start, time.monotonic(), r.status_code, r.text))
 
     workers = [threading.Thread(target=load) for _ in range(2)] + [threading.Thread(target=plan)]
     for w in workers:
@@ -194,7 +195,7 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     deadline = time.monotonic() + 180
     while True:  # Serve's controller starts a new replica in its place
         running = ray.serve.status().applications["matcher"].deployments["matcher"].replica_states.get("RUNNING", 0)
-        if running == 2 and len(statuses) > before + 12 and any(t > killed and c == 200 for t, c, _ in plans):
+        if running == 2 and len(statuses) > before + 12 and any(t > killed and c == 200 for _, t, c, _ in plans):
             break
         assert time.monotonic() < deadline, f"matcher not back to 2 replicas: {running}"
         time.sleep(0.5)
@@ -205,7 +206,11 @@ def test_two_matcher_replicas_both_take_work_and_a_killed_one_is_replaced(serve_
     assert len(failed) <= 2 and all(s in (500, 502, 503) for s in failed), failed  # only those in flight
     assert statuses[-10:] == [200] * 10
     # The orchestrator retries a call whose replica died; one it cannot place is a 503 naming the matcher.
-    assert all(c == 200 or (c == 503 and "matcher" in text) for _, c, text in plans), plans
+    # Now and then Ray leaves a call sent to the dying replica unanswered: the plan in flight at the kill
+    # may then end in the matcher's read timeout, a 504 naming it; no plan after the kill may.
+    assert all(c == 200 or ("matcher" in text and (c == 503 or (c == 504 and start < killed)))
+               for start, _, c, text in plans), plans
+    assert sum(c == 504 for *_, c, _ in plans) <= 1, plans
     # The proxy's router hears of the new replica by long poll, a moment after the controller counts it RUNNING.
     deadline = time.monotonic() + 60
     while len(after := answering(serve_url, body)) < 2 and time.monotonic() < deadline:
