@@ -11,8 +11,8 @@ phase runs after the pairing:
    where that object will be (its place if it moves, where it stands if not) is shifted off it by the
    least that clears every object, within the tolerance (so the next look finds it in place); two moves
    that meet are pushed apart (every shift is tested at once: `_Shifts`). With no such shift, a move
-   more than 15% of the smaller footprint on the other is reported `place_taken` instead; one more
-   than a sliver (2%) says it `overlaps` the other (a goal search prefers a goal without). A flat
+   more than `clash_share` of the smaller footprint on the other is reported `place_taken` instead;
+   one more than `note_share` says it `overlaps` the other (a goal search prefers a goal without). A flat
    support larger than the mover that it lies within (fruit on a plate, a pen on a book) is the goal
    putting it there, no overlap. Of two moves contesting a place, the better
    fit keeps it. An arm puts down what it carries where the plan says: a plate set a tenth onto a banana
