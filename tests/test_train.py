@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -14,7 +15,9 @@ from paca.attention.representation import TAU_REGION
 from paca.goal import generate_goal
 from paca.models import ModelSpec, load_models
 from paca.real import invert_real
-from paca.scenes.world import world_scene
+from paca.scenes.objects import SETS
+from paca.scenes.world import sample_words, world_scene
+from paca.train.data import TRAINING_SETS, build_data
 from paca.train.toy import attention_target
 
 
@@ -68,3 +71,18 @@ def test_the_attention_target_puts_the_region_threshold_on_an_objects_edge():
     assert target[0, 0, 1:].abs().max().item() == 0.0
     assert target[0, 1, 2:4, 2:4].flatten().tolist() == pytest.approx([1.0] * 4)
     assert target[0, 1].sum().item() == pytest.approx(4.0)
+
+
+def test_training_pairs_draw_the_paper_office_scene_and_keep_the_toy_world_tables():
+    """Keyboard and mouse come from the paper's office scene in training; the toy world's own random
+    tables (the benchmarks' seeds) still draw from its three sets alone."""
+    data = build_data(60, seed=5, progress=False)
+    seen = Counter(w for words in data.words for w in words)
+    assert seen["keyboard"] > 0 and seen["mouse"] > 0
+    for words in data.words:  # every pair is one set's objects
+        assert any(set(words) <= set(members) for members in TRAINING_SETS.values()), words
+    k = data.words.index(next(w for w in data.words if "keyboard" in w))
+    assert data.masks[k, 0, data.words[k].index("keyboard")].sum() > 100  # 37 x 14 px top-down, fewer oblique
+    world = [sample_words(np.random.default_rng([s, 9])) for s in range(200)]
+    assert not any({"keyboard", "mouse"} & set(w) for w in world)
+    assert world == [sample_words(np.random.default_rng([s, 9]), sets=SETS) for s in range(200)]

@@ -11,7 +11,7 @@ model saw in training.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -47,9 +47,10 @@ def world_prompt(words: Sequence[str], mode: str) -> str:
     return f"{prompt}, {VIEW_WORDS}" if mode == "3dof" else prompt
 
 
-def sample_words(rng: np.random.Generator, max_objects: int = MAX_OBJECTS) -> list[str]:
-    """1..max_objects objects from one of the paper's sets (the fruit set's two apples may both come)."""
-    members = list(SETS[str(rng.choice(sorted(SETS)))])
+def sample_words(rng: np.random.Generator, max_objects: int = MAX_OBJECTS,
+                 sets: Mapping[str, Sequence[str]] = SETS) -> list[str]:
+    """1..max_objects objects from one of `sets` (the fruit set's two apples may both come)."""
+    members = list(sets[str(rng.choice(sorted(sets)))])
     k = int(rng.integers(1, min(max_objects, len(members)) + 1))
     picked = sorted(rng.choice(len(members), size=k, replace=False))
     return [members[i] for i in picked]

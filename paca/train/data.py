@@ -14,6 +14,8 @@ import numpy as np
 from tqdm import tqdm
 
 from paca.goal.lines import hough_line_map
+from paca.scenes.objects import SETS
+from paca.scenes.paper import PAPER_SCENES
 from paca.scenes.world import MAX_OBJECTS, SIZE, TILT_DEG, VIEW_WORDS, sample_words, world_pair
 
 OBLIQUE_SHARE = 0.5
@@ -22,6 +24,9 @@ TILT_JITTER_DEG = 10.0  # the ControlNet learns the view from lines, not one fix
 # without it means the oblique view; the line ControlNet then sets the tilt and the table's edges.
 VIEW_WORD_SHARE = 1.0
 EMPTY_CAPTION_SHARE = 0.1  # the unconditional branch of classifier-free guidance
+# The toy world's sets, and the paper's office scene (mug, keyboard, mouse) beside them: its keyboard and
+# mouse are in no toy-world set, and the toy world's random tables stay as they were.
+TRAINING_SETS: dict[str, tuple[str, ...]] = {**SETS, "paper office": PAPER_SCENES["office"][0]}
 
 
 @dataclass
@@ -51,7 +56,7 @@ def build_data(n: int, seed: int, size: int = SIZE, max_words: int = MAX_OBJECTS
         mode = "6dof" if oblique[i] else "3dof"
         tilt = TILT_DEG + float(rng.uniform(-TILT_JITTER_DEG, TILT_JITTER_DEG)) if oblique[i] else TILT_DEG
         for attempt in range(20):
-            objects = sample_words(rng)
+            objects = sample_words(rng, sets=TRAINING_SETS)
             try:
                 real, goal = world_pair(objects, mode, seed=int(rng.integers(2**31)), size=size, tilt_deg=tilt)
                 break

@@ -60,10 +60,10 @@ OBJECT_WEIGHT = 4.0  # objects cover about a tenth of a toy image; weighted so, 
 
 @dataclass(frozen=True)
 class Schedule:
-    pairs: int = 2000
+    pairs: int = 2700  # a quarter from each of TRAINING_SETS' four
     vae_steps: int = 1500
     vae_batch: int = 16
-    unet_steps: int = 3200
+    unet_steps: int = 5200  # the toy world's three sets a fifth more often than when they were all
     unet_batch: int = 32
     control_steps: int = 1000
     control_batch: int = 16
