@@ -24,7 +24,7 @@ test: setup lint
 demo: setup
 	$(BIN)/paca demo --out out/demo
 
-# Trains the embedded `toy` model from scratch into models/toy (35 to 45 minutes on two CPU cores).
+# Trains the embedded `toy` model from scratch into models/toy (about 80 minutes on two CPU cores).
 train-toy: setup
 	$(BIN)/paca train-toy --out models/toy
 

@@ -276,10 +276,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="3dof by default, where the toy model ends the most tasks in place")
     d.add_argument("--size", type=int, default=64, help="image side (the toy model's is 64)")
     d.add_argument("--steps", type=int, default=50)
-    # Goals are samples and the toy model misses some (seed 0's task ends INCOMPLETE): the default is a
-    # seed whose task ends DONE in both modes (3-DoF after 2 plans, 6-DoF after 6); bench/toy.py counts
-    # how often tasks end in place.
-    d.add_argument("--seed", type=int, default=3, help="scene and goal seed")
+    # Goals are samples and the toy model misses some (seed 3's 3-DoF task hunts an apple to INCOMPLETE):
+    # the default is a seed whose task ends DONE in both modes on the physics arm (3-DoF after 2 plans,
+    # 6-DoF after 4); bench/physics.py counts how often tasks end in place.
+    d.add_argument("--seed", type=int, default=0, help="scene and goal seed")
     d.add_argument("--iterations", type=int, default=10,
                    help="re-observations before the bridge gives up (its own default, PACA_MAX_ITERATIONS)")
     d.add_argument("--timeout", type=float, default=600.0, help="seconds the robot waits for its task to end")
