@@ -12,9 +12,9 @@ A scene holds three objects. At the toy world's 64 px the top-down camera (0.45 
 margin; a fourth piece of cutlery beside the plate often does not, and the `toy` model was trained on
 one to three objects of the toy world's sets, so four would ask it for tables it has never drawn
 (`paca.scenes.world.MAX_OBJECTS`). For the same reason fruit never has two oranges (its training set
-has one). Keyboard and mouse are toy-world objects (shapes and colours) in none of
-the toy world's sets: the toy model learns them from this office scene itself, a fourth set of its
-training (`paca.train.data.TRAINING_SETS`), and the toy world's random tables stay as they were.
+has one). Keyboard and mouse are toy-world objects (shapes and colours) in none of the toy world's
+sets: the toy model learns them from this office scene itself, a fourth set of its training
+(`paca.train.data.TRAINING_SETS`), and the toy world's random tables stay as they were.
 
 The reading (`read_instances`) is what an independent judge sees in an image: each pixel to the nearest
 colour of the scene's palette (as `colour_segmentation`, but words whose shades overlap, the cutlery's
