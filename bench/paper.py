@@ -20,7 +20,11 @@
    Goal instances are paired with the objects by least total distance per word. Objects tipped over or
    off the table fail the trial.
 
-Trials whose goal the reading is unsure of are counted apart. Failures are sorted by cause.
+Trials whose goal the reading is unsure of are counted apart. Failures are sorted by cause. Each of our
+rows comes twice: over every pair or trial, and over those whose goal the reading finds whole (every
+object of the scene drawn once), the paper's matching condition: its pairs were goals "containing the same
+objects". `--goal-attempts N` lets PACA generate up to N goals per plan and keep the best by its own
+reading (`paca.rearrange.GoalSearch`, the services' default is 3); the paper, and the default here, is one.
 
     python bench/paper.py                           # 150 pairs per scene, 10 layouts per scene and view
     python bench/paper.py --pairs 5 --trials 2 --steps 8 --skip judge
@@ -158,7 +162,7 @@ def score_pair(scene, body_ids: np.ndarray, bodies: list[int], goal_rgb: np.ndar
     """One pair: objects matched right, and a cause for each one that was not (None when unsure)."""
     reading = read_instances(goal_rgb, expected_counts(scene), scene.camera)
     if reading.unsure:
-        return {"unsure": True, "objects": len(scene.objects), "right": 0, "causes": []}
+        return {"unsure": True, "whole": False, "objects": len(scene.objects), "right": 0, "causes": []}
     real = np.full(body_ids.shape, -1, int)
     for k, b in enumerate(bodies):
         real[body_ids == b] = k
@@ -184,14 +188,15 @@ def score_pair(scene, body_ids: np.ndarray, bodies: list[int], goal_rgb: np.ndar
         depth = any(w == obj.word and r in DEPTH_REASONS for w, r in unmatched)
         fallback = "depth" if depth else why.get(k, "region on the wrong object")
         causes.append(_goal_cause(reading, obj.word) or fallback)
-    return {"unsure": False, "objects": len(scene.objects), "right": len(right), "causes": causes}
+    return {"unsure": False, "whole": reading.counts_agree, "objects": len(scene.objects), "right": len(right),
+            "causes": causes}
 
 
 def matching_part(url: str, n: int, steps: int, modes: tuple[str, ...], goal_attempts: int) -> dict:
     out: dict = {}
     for mode in modes:
         for name in SCENES:
-            row = {"pairs": 0, "unsure": 0, "shares": [], "objects": 0, "right": 0, "causes": Counter()}
+            row = {"pairs": 0, "unsure": 0, "shares": [], "whole": [], "objects": 0, "right": 0, "causes": Counter()}
             for i in range(n):
                 scene = paper_scene(name, mode, SEEDS["matching"] + i)
                 frame, bodies = _engine_frame(scene)
@@ -211,17 +216,21 @@ def matching_part(url: str, n: int, steps: int, modes: tuple[str, ...], goal_att
                     row["unsure"] += 1
                     continue
                 row["shares"].append(s["right"] / s["objects"])
+                if s["whole"]:
+                    row["whole"].append((s["right"], s["objects"]))
                 row["objects"] += s["objects"]
                 row["right"] += s["right"]
                 row["causes"].update(s["causes"])
             out[(mode, name)] = row
-            print(f"matching {mode} {name}: {_share(row)} of objects matched right over "
-                  f"{len(row['shares'])} pairs ({row['unsure']} unsure); causes {dict(row['causes'])}", flush=True)
+            whole = _share([k / n for k, n in row["whole"]])
+            print(f"matching {mode} {name}: {_share(row['shares'])} of objects matched right over "
+                  f"{len(row['shares'])} pairs ({row['unsure']} unsure), {whole} over the {len(row['whole'])} "
+                  f"whole goals; causes {dict(row['causes'])}", flush=True)
     return out
 
 
-def _share(row: dict) -> str:
-    return f"{statistics.fmean(row['shares']):.1%}" if row["shares"] else "n/a"
+def _share(shares: list[float]) -> str:
+    return f"{statistics.fmean(shares):.1%}" if shares else "n/a"
 
 
 # -- 2. execution -------------------------------------------------------------------------------------
@@ -286,7 +295,7 @@ def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ..
     with serve_all(base_port, steps, LOOKS) as router:
         for mode in modes:
             for name in SCENES:
-                row = {"trials": 0, "unsure": 0, "one": 0, "loop": 0, "one_causes": Counter(),
+                row = {"trials": 0, "unsure": 0, "whole": 0, "one": 0, "loop": 0, "one_causes": Counter(),
                        "loop_causes": Counter(), "s": 0.0}
                 t0 = time.perf_counter()
                 for i in range(trials):
@@ -313,6 +322,7 @@ def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ..
                     if reading.unsure:
                         row["unsure"] += 1
                         continue
+                    row["whole"] += int(reading.counts_agree)  # only these can succeed (judge_table)
                     for key, at in (("one", 1), ("loop", LOOKS)):
                         look = looks[min(at, len(looks) - 1)]
                         ok, why = judge_table(look, reading, mode)
@@ -337,8 +347,15 @@ def _pct(k: int, n: int) -> str:
     return f"{k / n:.1%} [{lo:.0%}, {hi:.0%}] ({k}/{n})" if n else "n/a (0)"
 
 
-def tables(judge: dict | None, matching: dict | None, execution: dict | None, modes: tuple[str, ...]) -> list[str]:
-    """The comparison as markdown lines: the paper's rows, then ours with interval and count."""
+def tables(judge: dict | None, matching: dict | None, execution: dict | None, modes: tuple[str, ...],
+           goals: int = 1) -> list[str]:
+    """The comparison as markdown lines: the paper's rows, then ours with interval and count.
+
+    Beside each of our rows, the same figure over the goals the judge reads whole (every object of the
+    scene drawn once): the paper's matching pairs were goals "containing the same objects", so that row
+    is its condition, and it tells the matcher's and the arm's share of a failure from the generator's.
+    `goals` is how many goals PACA generated per plan to choose from (`--goal-attempts`).
+    """
     lines: list[str] = []
     head = "| row | " + " | ".join(SCENES) + " | mean |"
     sep = "|---" * (len(SCENES) + 2) + "|"
@@ -358,18 +375,24 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
             shares = [x for r in rows for x in r["shares"]]
             cells = [_matching_cell(r) for r in rows]
             mean = f"{statistics.fmean(shares):.1%} ({len(shares)} pairs)" if shares else "n/a"
-            lines.append(f"| ours, toy on the physics arm, {mode} | " + " | ".join(cells) + f" | {mean} |")
+            lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
+                         + f" | {mean} |")
+            whole = [k / n for r in rows for k, n in r["whole"]]
+            cells = [_whole_cell(r["whole"]) for r in rows]
+            mean = f"{statistics.fmean(whole):.1%} ({len(whole)} pairs)" if whole else "n/a"
+            lines.append(f"| ours, {mode}, goals read whole | " + " | ".join(cells) + f" | {mean} |")
     if execution:
         lines += ["", head, sep]
         for mode in modes:
             paper = PAPER[f"execution {mode[0]}-DoF"]
             lines.append(f"| paper: {mode} | " + " | ".join(f"{v:.2f}%" for v in paper) + " |")
+            rows = [execution[(mode, s)] for s in SCENES]
             for key, label in (("one", "one pass"), ("loop", f"within {LOOKS} looks")):
-                rows = [execution[(mode, s)] for s in SCENES]
-                k = sum(r[key] for r in rows)
-                n = sum(r["trials"] - r["unsure"] for r in rows)
-                cells = [_pct(r[key], r["trials"] - r["unsure"]) for r in rows]
-                lines.append(f"| ours, {mode}, {label} | " + " | ".join(cells) + f" | {_pct(k, n)} |")
+                for of, what in (("sure", _goals(goals)), ("whole", "goals read whole")):
+                    ns = [r["trials"] - r["unsure"] if of == "sure" else r["whole"] for r in rows]
+                    cells = [_pct(r[key], n) for r, n in zip(rows, ns, strict=True)]
+                    lines.append(f"| ours, {mode}, {label}, {what} | " + " | ".join(cells)
+                                 + f" | {_pct(sum(r[key] for r in rows), sum(ns))} |")
     causes = Counter()
     for part in (matching or {}), (execution or {}):
         for key, r in part.items():
@@ -381,6 +404,17 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
         for (table, mode, cause), count in sorted(causes.items(), key=lambda kv: (kv[0][0], kv[0][1], -kv[1])):
             lines.append(f"| {table} | {mode} | {cause} | {count} |")
     return lines
+
+
+def _goals(n: int) -> str:
+    return "1 goal per plan" if n == 1 else f"best of {n} goals per plan"
+
+
+def _whole_cell(pairs: list[tuple[int, int]]) -> str:
+    if not pairs:
+        return "n/a (0 pairs)"
+    lo, hi = wilson(sum(k for k, _ in pairs), sum(n for _, n in pairs))
+    return f"{statistics.fmean(k / n for k, n in pairs):.1%} [{lo:.0%}, {hi:.0%}] ({len(pairs)} pairs)"
 
 
 def _matching_cell(r: dict) -> str:
@@ -397,7 +431,8 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=10, help="execution layouts per scene and view")
     ap.add_argument("--judge-scenes", type=int, default=30, help="engine renders per scene and view for the judge")
     ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--goal-attempts", type=int, default=1, help="goals per matching pair (the paper: one)")
+    ap.add_argument("--goal-attempts", type=int, default=1,
+                    help="goals PACA generates per plan, keeping the best by its own reading (the paper: one)")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: judge, matching, execution")
     ap.add_argument("--events", action="store_true")
@@ -407,7 +442,7 @@ def main() -> None:
     modes = tuple(m for m in MODES if m in args.modes.split(","))
     skip = set(filter(None, args.skip.split(",")))
     os.environ["PACA_MODEL"] = args.model
-    os.environ.setdefault("PACA_GOAL_ATTEMPTS", str(args.goal_attempts))
+    os.environ["PACA_GOAL_ATTEMPTS"] = str(args.goal_attempts)  # the robots' plans too: one setting for both
     judge = judge_part(args.judge_scenes, modes) if "judge" not in skip else None
     matching = execution = None
     if "matching" not in skip:
@@ -416,7 +451,7 @@ def main() -> None:
                                      args.goal_attempts)
     if "execution" not in skip:
         execution = execution_part(args.trials, args.steps, args.base_port + 20, modes, args.events)
-    lines = tables(judge, matching, execution, modes)
+    lines = tables(judge, matching, execution, modes, args.goal_attempts)
     print("\n".join(lines) if args.markdown else "\n".join(x for x in lines if not x.startswith("|---")))
 
 

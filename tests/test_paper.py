@@ -93,4 +93,20 @@ def test_one_served_pair_gives_a_well_formed_row(monkeypatch):
         assert sum(r["causes"].values()) == r["objects"] - r["right"]
     lines = paper.tables(None, rows, None, ("3dof",))
     assert any(line.startswith("| paper: matching, PACA | 83.75%") for line in lines)
-    assert any(line.startswith("| ours, toy on the physics arm, 3dof |") for line in lines)
+    assert any(line.startswith("| ours, toy on the physics arm, 3dof, 1 goal per plan |") for line in lines)
+    whole = [line for line in lines if line.startswith("| ours, 3dof, goals read whole |")]
+    assert len(whole) == 1 and whole[0].count("|") == len(PAPER_SCENES) + 3
+
+
+def test_rows_over_whole_goals_count_only_the_pairs_and_trials_whose_goal_holds_every_object():
+    matching = {("3dof", s): {"pairs": 2, "unsure": 0, "shares": [1.0, 1 / 3], "whole": [(3, 3)], "objects": 6,
+                              "right": 4, "causes": {}} for s in PAPER_SCENES}
+    execution = {("3dof", s): {"trials": 4, "unsure": 1, "whole": 2, "one": 1, "loop": 2, "one_causes": {},
+                               "loop_causes": {}} for s in PAPER_SCENES}
+    lines = paper.tables(None, matching, execution, ("3dof",), goals=3)
+    row = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in lines if line.startswith("| ours")}
+    assert row["ours, toy on the physics arm, 3dof, best of 3 goals per plan"][-1] == "66.7% (6 pairs) |"
+    assert row["ours, 3dof, goals read whole"][0].startswith("100.0% [44%, 100%] (1 pairs)")
+    assert row["ours, 3dof, one pass, best of 3 goals per plan"][0].startswith("33.3% [6%, 79%] (1/3)")
+    assert row["ours, 3dof, one pass, goals read whole"][0].startswith("50.0% [9%, 91%] (1/2)")
+    assert row["ours, 3dof, within 3 looks, goals read whole"][-1] == "100.0% [61%, 100%] (6/6) |"
