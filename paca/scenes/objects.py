@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -68,12 +69,11 @@ class SceneObject:
     @property
     def radius(self) -> float:
         """Footprint radius about the object origin, used to keep objects apart."""
-        pts = np.concatenate([p.corners() for p in self.primitives])
-        return float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
+        return _outline(self.primitives)[1]
 
     def footprint_corners(self) -> np.ndarray:
         """Its primitives' footprint corners on the table, (N, 2) table-frame metres."""
-        pts = np.concatenate([p.corners()[:, :2] for p in self.primitives])
+        pts = _outline(self.primitives)[0][:, :2]
         c, s = math.cos(self.theta), math.sin(self.theta)
         return pts @ np.array([[c, s], [-s, c]]) + [self.x, self.y]
 
@@ -101,6 +101,18 @@ class SceneObject:
             self.symmetric,
             dict(self.extra),
         )
+
+
+@lru_cache(maxsize=4096)
+def _outline(primitives: tuple[Primitive, ...]) -> tuple[np.ndarray, float]:
+    """The primitives' corners in the object frame (read-only) and the footprint radius about its origin.
+
+    A random layout tries thousands of poses of one shape (`moved` keeps its primitives), and each try
+    asked for both afresh: a crowded dining table spent seconds on them.
+    """
+    pts = np.concatenate([p.corners() for p in primitives])
+    pts.setflags(write=False)
+    return pts, float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
 
 
 def planar_matrix(x: float, y: float, theta: float) -> np.ndarray:

@@ -125,12 +125,13 @@ def _on_table(obj: SceneObject, table_size: tuple[float, float]) -> bool:
     return bool(np.all(np.abs(corners) <= half))
 
 
+_RING = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+_RING_COS, _RING_SIN = np.cos(_RING), np.sin(_RING)
+
+
 def _in_view(camera: Camera, obj: SceneObject, margin_px: float) -> bool:
-    ring = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     r = obj.radius
-    pts = [
-        np.stack([obj.x + r * np.cos(ring), obj.y + r * np.sin(ring), np.full(12, z)], axis=1) for z in (0.0, obj.top)
-    ]
+    pts = [np.stack([obj.x + r * _RING_COS, obj.y + r * _RING_SIN, np.full(12, z)], axis=1) for z in (0.0, obj.top)]
     proj = camera.project(np.concatenate(pts))
     return bool(
         np.all(proj[:, 2] > 0)
