@@ -25,6 +25,8 @@ rows comes twice: over every pair or trial, and over those whose goal the readin
 object of the scene drawn once), the paper's matching condition: its pairs were goals "containing the same
 objects". `--goal-attempts N` lets PACA generate up to N goals per plan and keep the best by its own
 reading (`paca.rearrange.GoalSearch`, the services' default is 3); the paper, and the default here, is one.
+The mean column is the scenes' mean, as the paper's average is, then every pair or trial pooled: they
+differ where scenes have different counts (pairs the judge is unsure of are left out).
 
     python bench/paper.py                           # 150 pairs per scene, 10 layouts per scene and view
     python bench/paper.py --pairs 5 --trials 2 --steps 8 --skip judge
@@ -374,12 +376,12 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
             rows = [matching[(mode, s)] for s in SCENES]
             shares = [x for r in rows for x in r["shares"]]
             cells = [_matching_cell(r) for r in rows]
-            mean = f"{statistics.fmean(shares):.1%} ({len(shares)} pairs)" if shares else "n/a"
+            mean = _mean_cell([r["shares"] for r in rows], _pooled(shares))
             lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
                          + f" | {mean} |")
             whole = [k / n for r in rows for k, n in r["whole"]]
             cells = [_whole_cell(r["whole"]) for r in rows]
-            mean = f"{statistics.fmean(whole):.1%} ({len(whole)} pairs)" if whole else "n/a"
+            mean = _mean_cell([[k / n for k, n in r["whole"]] for r in rows], _pooled(whole))
             lines.append(f"| ours, {mode}, goals read whole | " + " | ".join(cells) + f" | {mean} |")
     if execution:
         lines += ["", head, sep]
@@ -391,8 +393,9 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
                 for of, what in (("sure", _goals(goals)), ("whole", "goals read whole")):
                     ns = [r["trials"] - r["unsure"] if of == "sure" else r["whole"] for r in rows]
                     cells = [_pct(r[key], n) for r, n in zip(rows, ns, strict=True)]
-                    lines.append(f"| ours, {mode}, {label}, {what} | " + " | ".join(cells)
-                                 + f" | {_pct(sum(r[key] for r in rows), sum(ns))} |")
+                    mean = _mean_cell([[1.0] * r[key] + [0.0] * (n - r[key]) for r, n in zip(rows, ns, strict=True)],
+                                      _pct(sum(r[key] for r in rows), sum(ns)))
+                    lines.append(f"| ours, {mode}, {label}, {what} | " + " | ".join(cells) + f" | {mean} |")
     causes = Counter()
     for part in (matching or {}), (execution or {}):
         for key, r in part.items():
@@ -404,6 +407,19 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
         for (table, mode, cause), count in sorted(causes.items(), key=lambda kv: (kv[0][0], kv[0][1], -kv[1])):
             lines.append(f"| {table} | {mode} | {cause} | {count} |")
     return lines
+
+
+def _mean_cell(per_scene: list[list[float]], pooled: str) -> str:
+    """The scenes' mean, as the paper averages its columns, then `pooled`: every pair or trial as one."""
+    means = [statistics.fmean(x) for x in per_scene if x]
+    if not means:
+        return "n/a"
+    some = "" if len(means) == len(per_scene) else f" ({len(means)} scenes)"
+    return f"{statistics.fmean(means):.1%}{some}; pooled {pooled}"
+
+
+def _pooled(shares: list[float]) -> str:
+    return f"{statistics.fmean(shares):.1%} ({len(shares)} pairs)" if shares else "n/a"
 
 
 def _goals(n: int) -> str:

@@ -103,10 +103,13 @@ def test_rows_over_whole_goals_count_only_the_pairs_and_trials_whose_goal_holds_
                               "right": 4, "causes": {}} for s in PAPER_SCENES}
     execution = {("3dof", s): {"trials": 4, "unsure": 1, "whole": 2, "one": 1, "loop": 2, "one_causes": {},
                                "loop_causes": {}} for s in PAPER_SCENES}
+    execution[("3dof", "fruit")].update(unsure=3, whole=1, loop=1)  # one sure trial, a success
     lines = paper.tables(None, matching, execution, ("3dof",), goals=3)
     row = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in lines if line.startswith("| ours")}
-    assert row["ours, toy on the physics arm, 3dof, best of 3 goals per plan"][-1] == "66.7% (6 pairs) |"
+    assert row["ours, toy on the physics arm, 3dof, best of 3 goals per plan"][-1] == "66.7%; pooled 66.7% (6 pairs) |"
     assert row["ours, 3dof, goals read whole"][0].startswith("100.0% [44%, 100%] (1 pairs)")
     assert row["ours, 3dof, one pass, best of 3 goals per plan"][0].startswith("33.3% [6%, 79%] (1/3)")
     assert row["ours, 3dof, one pass, goals read whole"][0].startswith("50.0% [9%, 91%] (1/2)")
-    assert row["ours, 3dof, within 3 looks, goals read whole"][-1] == "100.0% [61%, 100%] (6/6) |"
+    # The mean is the scenes' mean, as the paper averages its columns; pooling weighs fruit's one trial less.
+    assert row["ours, 3dof, one pass, best of 3 goals per plan"][-1] == "55.6%; pooled 42.9% [16%, 75%] (3/7) |"
+    assert row["ours, 3dof, within 3 looks, goals read whole"][-1] == "100.0%; pooled 100.0% [57%, 100%] (5/5) |"
