@@ -376,12 +376,12 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
             rows = [matching[(mode, s)] for s in SCENES]
             shares = [x for r in rows for x in r["shares"]]
             cells = [_matching_cell(r) for r in rows]
-            mean = _mean_cell([r["shares"] for r in rows], _pooled(shares))
+            mean = _mean_cell([_mean(r["shares"]) for r in rows], _pooled(shares))
             lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
                          + f" | {mean} |")
             whole = [k / n for r in rows for k, n in r["whole"]]
             cells = [_whole_cell(r["whole"]) for r in rows]
-            mean = _mean_cell([[k / n for k, n in r["whole"]] for r in rows], _pooled(whole))
+            mean = _mean_cell([_mean([k / n for k, n in r["whole"]]) for r in rows], _pooled(whole))
             lines.append(f"| ours, {mode}, goals read whole | " + " | ".join(cells) + f" | {mean} |")
     if execution:
         lines += ["", head, sep]
@@ -390,11 +390,11 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
             lines.append(f"| paper: {mode} | " + " | ".join(f"{v:.2f}%" for v in paper) + " |")
             rows = [execution[(mode, s)] for s in SCENES]
             for key, label in (("one", "one pass"), ("loop", f"within {LOOKS} looks")):
-                for of, what in (("sure", _goals(goals)), ("whole", "goals read whole")):
-                    ns = [r["trials"] - r["unsure"] if of == "sure" else r["whole"] for r in rows]
+                sure = [r["trials"] - r["unsure"] for r in rows]
+                for what, ns in ((_goals(goals), sure), ("goals read whole", [r["whole"] for r in rows])):
                     cells = [_pct(r[key], n) for r, n in zip(rows, ns, strict=True)]
-                    mean = _mean_cell([[1.0] * r[key] + [0.0] * (n - r[key]) for r, n in zip(rows, ns, strict=True)],
-                                      _pct(sum(r[key] for r in rows), sum(ns)))
+                    means = [r[key] / n if n else None for r, n in zip(rows, ns, strict=True)]
+                    mean = _mean_cell(means, _pct(sum(r[key] for r in rows), sum(ns)))
                     lines.append(f"| ours, {mode}, {label}, {what} | " + " | ".join(cells) + f" | {mean} |")
     causes = Counter()
     for part in (matching or {}), (execution or {}):
@@ -409,9 +409,14 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
     return lines
 
 
-def _mean_cell(per_scene: list[list[float]], pooled: str) -> str:
-    """The scenes' mean, as the paper averages its columns, then `pooled`: every pair or trial as one."""
-    means = [statistics.fmean(x) for x in per_scene if x]
+def _mean(values: list[float]) -> float | None:
+    return statistics.fmean(values) if values else None
+
+
+def _mean_cell(per_scene: list[float | None], pooled: str) -> str:
+    """The scenes' mean (None: a scene with nothing to count), as the paper averages its columns, then
+    `pooled`: every pair or trial as one."""
+    means = [m for m in per_scene if m is not None]
     if not means:
         return "n/a"
     some = "" if len(means) == len(per_scene) else f" ({len(means)} scenes)"
@@ -419,25 +424,30 @@ def _mean_cell(per_scene: list[list[float]], pooled: str) -> str:
 
 
 def _pooled(shares: list[float]) -> str:
-    return f"{statistics.fmean(shares):.1%} ({len(shares)} pairs)" if shares else "n/a"
+    return f"{_share(shares)} ({len(shares)} pairs)" if shares else "n/a"
 
 
 def _goals(n: int) -> str:
     return "1 goal per plan" if n == 1 else f"best of {n} goals per plan"
 
 
+def _share_cell(shares: list[float], right: int, objects: int, counted: str) -> str:
+    """A mean share per pair, the Wilson interval of its objects, and what was counted."""
+    lo, hi = wilson(right, objects)
+    return f"{_share(shares)} [{lo:.0%}, {hi:.0%}] ({counted})"
+
+
 def _whole_cell(pairs: list[tuple[int, int]]) -> str:
     if not pairs:
         return "n/a (0 pairs)"
-    lo, hi = wilson(sum(k for k, _ in pairs), sum(n for _, n in pairs))
-    return f"{statistics.fmean(k / n for k, n in pairs):.1%} [{lo:.0%}, {hi:.0%}] ({len(pairs)} pairs)"
+    return _share_cell([k / n for k, n in pairs], sum(k for k, _ in pairs), sum(n for _, n in pairs),
+                       f"{len(pairs)} pairs")
 
 
 def _matching_cell(r: dict) -> str:
     if not r["shares"]:
         return f"n/a ({r['unsure']} unsure)"
-    lo, hi = wilson(r["right"], r["objects"])
-    return f"{statistics.fmean(r['shares']):.1%} [{lo:.0%}, {hi:.0%}] ({len(r['shares'])} pairs, {r['unsure']} unsure)"
+    return _share_cell(r["shares"], r["right"], r["objects"], f"{len(r['shares'])} pairs, {r['unsure']} unsure")
 
 
 def main() -> None:
