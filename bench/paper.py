@@ -374,14 +374,12 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
             lines.append(f"| paper: {label} | " + " | ".join(f"{v:.2f}%" for v in PAPER[label]) + " |")
         for mode in modes:
             rows = [matching[(mode, s)] for s in SCENES]
-            shares = [x for r in rows for x in r["shares"]]
             cells = [_matching_cell(r) for r in rows]
-            mean = _mean_cell([_mean(r["shares"]) for r in rows], _pooled(shares))
+            mean = _shares_mean([r["shares"] for r in rows])
             lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
                          + f" | {mean} |")
-            whole = [k / n for r in rows for k, n in r["whole"]]
             cells = [_whole_cell(r["whole"]) for r in rows]
-            mean = _mean_cell([_mean([k / n for k, n in r["whole"]]) for r in rows], _pooled(whole))
+            mean = _shares_mean([[k / n for k, n in r["whole"]] for r in rows])
             lines.append(f"| ours, {mode}, goals read whole | " + " | ".join(cells) + f" | {mean} |")
     if execution:
         lines += ["", head, sep]
@@ -423,8 +421,10 @@ def _mean_cell(per_scene: list[float | None], pooled: str) -> str:
     return f"{statistics.fmean(means):.1%}{some}; pooled {pooled}"
 
 
-def _pooled(shares: list[float]) -> str:
-    return f"{_share(shares)} ({len(shares)} pairs)" if shares else "n/a"
+def _shares_mean(per_scene: list[list[float]]) -> str:
+    """The mean cell of a matching row from each scene's per-pair shares."""
+    pooled = [x for shares in per_scene for x in shares]
+    return _mean_cell([_mean(shares) for shares in per_scene], f"{_share(pooled)} ({len(pooled)} pairs)")
 
 
 def _goals(n: int) -> str:
