@@ -19,6 +19,7 @@ from paca.matching.symmetry import (
     TWOFOLD,
     at_detail,
     fold_turn,
+    footprint_order,
     pair_symmetry,
     symmetry_order,
 )
@@ -306,3 +307,44 @@ def test_the_match_judges_every_instance_at_the_region_scale() -> None:
     assert len(details) == 4 and set(details) == {0.25}
     res = match(oracle(goal), oracle(real), region_scale=2.0)  # a model working finer than the frame: the frame's
     assert {i.detail for side in res.instances.values() for insts in side.values() for i in insts} == {1.0}
+
+
+def test_a_top_down_mouse_whose_outline_reads_round_is_turned_by_its_footprint() -> None:
+    """At 64 px a mouse (10 x 6 cm, 12 x 7 px) fits its squash-free self under any turn; its footprint lifted
+    through the real depth does not (sqrt(l2/l1) about 0.6), so in 3-DoF the turn is asked, modulo a half turn."""
+    cam = top_down_camera(64, height=0.45)
+    pose = (0.02, 0.0, 0.3)
+    assert _order("mouse", cam, pose) == CONTINUOUS  # the outline alone: round
+    real, goal, _ = make_goal_pair(["mouse"], camera=cam, seed=2, poses=[pose], noise=True,
+                                   moves=[PlanarMove(0.003, 0.0, math.radians(60.0))])
+    depth = dict(real_depth=real.depth, intrinsics=real.intrinsics)
+    m = match(oracle(goal, 0), oracle(real, 0), mode="3dof", **depth).objects[0]
+    assert m.symmetry == TWOFOLD, m.symmetry
+    assert abs(math.degrees(fold_turn(m.delta["theta"] - math.radians(60.0), TWOFOLD))) < 15.0, m.delta
+    assert not within_tolerance(m.delta, m.units, TOL, m.symmetry)
+    plain = match(oracle(goal, 0), oracle(real, 0), mode="3dof").objects[0]  # in pixels: no footprint to tell by
+    assert plain.symmetry == CONTINUOUS and plain.delta["theta"] == 0.0
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_round_objects_seen_from_above_stay_round_with_depth(seed) -> None:
+    """Plate, apple, orange, cup and mug: their footprints are round too (0.74 or more), so none is asked to turn."""
+    cam = top_down_camera(64, height=0.45)
+    poses = [(-0.16, -0.16, 0.4), (0.16, -0.16, 1.0), (-0.16, 0.14, -2.0), (0.15, 0.15, 0.5), (0.0, 0.0, 2.5)]
+    moves = [PlanarMove(0.03, 0.02, math.radians(a)) for a in (70.0, -130.0, 35.0, 100.0, -60.0)]
+    real, goal, _ = make_goal_pair(["plate", "apple", "orange", "cup", "mug"], camera=cam, seed=seed, poses=poses,
+                                   moves=moves, noise=True)
+    res = match(oracle(goal), oracle(real), mode="3dof", real_depth=real.depth, intrinsics=real.intrinsics)
+    assert not res.unmatched and len(res.objects) == 5
+    for m in res.objects:
+        assert m.symmetry == CONTINUOUS and abs(m.delta["theta"]) < 1e-9, (m.word, m.symmetry, m.delta)
+
+
+def test_footprint_order_rules_out_round_only_where_the_real_outline_reads_round() -> None:
+    assert footprint_order(CONTINUOUS, CONTINUOUS, 0.6) == TWOFOLD
+    assert footprint_order(CONTINUOUS, NONE, 0.6) == TWOFOLD
+    assert footprint_order(CONTINUOUS, CONTINUOUS, 0.9) == CONTINUOUS
+    assert footprint_order(CONTINUOUS, CONTINUOUS, 0.2) == CONTINUOUS  # a blob over a pen: no turn in its outline
+    assert footprint_order(CONTINUOUS, TWOFOLD, None) == CONTINUOUS  # no depth: the outlines' reading stands
+    assert footprint_order(TWOFOLD, CONTINUOUS, 0.1) == CONTINUOUS  # a pen whose goal blob holds no turn
+    assert footprint_order(NONE, NONE, 0.6) == NONE

@@ -19,7 +19,7 @@ from paca.matching.config import MatchConfig
 from paca.matching.instances import Footprint, Instance, principal_axes
 from paca.matching.planar import PlanarFit, fit_planar, rigid_fit_2d
 from paca.matching.poses import PIXEL_TABLE, grasp_frame, quaternion_from_matrix, table_delta
-from paca.matching.symmetry import NONE, fold_turn, pair_symmetry
+from paca.matching.symmetry import NONE, fold_turn, footprint_order, pair_symmetry
 from paca.matching.types import Intrinsics, ObjectMatch, Pose, Unmatched
 
 
@@ -149,7 +149,8 @@ def _top_grasp(grasp: Grasp, geo: TableGeometry, cfg: MatchConfig, fallback: np.
 
 def fit_3dof(r: Instance, g: Instance, cost: float, geo: TableGeometry | None, cfg: MatchConfig,
                 grasp: Grasp) -> ObjectMatch:
-    order = pair_symmetry(r.symmetry, g.symmetry)
+    fp = grasp.footprint  # seen from above, it tells a mouse from a disc where its outline cannot
+    order = footprint_order(r.symmetry, g.symmetry, None if fp is None else fp.shape.elongation)
     fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points, symmetry=order)
     axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
     if geo is None:

@@ -29,6 +29,20 @@ several frame pixels wide, so at the frame's pixels a drawn cup never fits itsel
 `detail` (the model's working pixels per frame pixel, `paca.framing.Framing.scale`) shrinks the outline
 back to the resolution it was drawn at before it is judged, where the tolerance above was measured; at
 1 (a frame the model sees at its own size or larger) nothing changes.
+
+Below the outline's resolution a top-down view's depth still tells: lifted onto the table, the real
+object's pick footprint (`paca.matching.spatial.footprint`) is its top seen from above, free of the
+squash the continuous test undoes, so an elongated one is not round (`footprint_order`). Measured with
+`python bench/symmetry.py --footprints` (40 random toy-world and paper tables per view and depth, 64 px,
+each object's exact region, clean and noisy depth), sqrt(l2/l1) of the footprint seen from above is
+0.74-0.99 for every round object (plate, apple, orange, cup, mug) and 0.55-0.63 for a mouse, whose outline
+reads round on 4 of 12 tables; 0.7 parts them. Seen obliquely (6-DoF) they do not part (a cup 0.62, a
+plate 0.73, a mouse up to 0.74), so the rule is 3-DoF's, whose views are top-down. With the toy model's
+own regions on the physics engine's frames the mouse reads round every time (16 of 16, footprint
+0.58-0.61; round objects 0.85 or more). A footprint under 0.45 (pens, forks, knives, staplers: 0.1-0.4)
+behind an outline that reads round is a region drawn as a blob over a bar: its outline holds no turn to
+read, and asking one made the physics arm chase noise (`bench/RESULTS.md`), so those keep the outline's
+reading.
 """
 
 from __future__ import annotations
@@ -39,6 +53,8 @@ import cv2
 import numpy as np
 
 SYMMETRY_TOLERANCE = 0.05  # share of the outline's area more than `slack` pixels from its turned self
+FOOTPRINT_ROUND = 0.7  # a top-down pick footprint's sqrt(l2/l1) below which the object is not round
+FOOTPRINT_THIN = 0.45  # and above which its round outline is the object's, not a blob over a bar (module doc)
 ROUND_ELONGATION = 0.5  # sqrt(l2/l1) below which an outline is elongated, never round (perspective: 0.63-0.95)
 CONTINUOUS_TURNS_DEG = (45.0, 90.0, 135.0)
 NONE, CONTINUOUS, TWOFOLD = 1, 0, 2
@@ -104,6 +120,21 @@ def pair_symmetry(a: int, b: int) -> int:
     if CONTINUOUS in (a, b):
         return CONTINUOUS
     return TWOFOLD if TWOFOLD in (a, b) else NONE
+
+
+def footprint_order(real: int, goal: int, footprint_elongation: float | None) -> int:
+    """The pair's order (`pair_symmetry`), but twofold where the real outline reads round and the real
+    object's footprint seen from above is elongated (module doc).
+
+    The goal, drawn of the same object at the same detail, reads round for the same reason, so the pair is
+    twofold whatever the goal's outline says (a squashed disc fits itself under a half turn too). Where the
+    real outline already shows an axis and only the goal's reads round, the goal's blob holds no turn to
+    read, and the pair stays round as before.
+    """
+    if real == CONTINUOUS and footprint_elongation is not None and \
+            FOOTPRINT_THIN <= footprint_elongation < FOOTPRINT_ROUND:
+        return TWOFOLD
+    return pair_symmetry(real, goal)
 
 
 def fold_turn(theta: float, order: int) -> float:
