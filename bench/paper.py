@@ -102,11 +102,11 @@ def _engine_frame(scene):
 
 
 # -- 0. the judge -------------------------------------------------------------------------------------
-def judge_part(n: int, modes: tuple[str, ...]) -> dict:
+def judge_part(n: int, modes: tuple[str, ...], scenes: tuple[str, ...] = SCENES) -> dict:
     """The reading on engine renders against the engine's own segmentation."""
     out: dict = {}
     for mode in modes:
-        for name in SCENES:
+        for name in scenes:
             row = {"objects": 0, "found": 0, "centre_mm": [], "axis_deg": [], "verdicts": Counter()}
             for i in range(n):
                 scene = paper_scene(name, mode, SEEDS["judge"] + i)
@@ -194,10 +194,11 @@ def score_pair(scene, body_ids: np.ndarray, bodies: list[int], goal_rgb: np.ndar
             "causes": causes}
 
 
-def matching_part(url: str, n: int, steps: int, modes: tuple[str, ...], goal_attempts: int) -> dict:
+def matching_part(url: str, n: int, steps: int, modes: tuple[str, ...], goal_attempts: int,
+                  scenes: tuple[str, ...] = SCENES) -> dict:
     out: dict = {}
     for mode in modes:
-        for name in SCENES:
+        for name in scenes:
             row = {"pairs": 0, "unsure": 0, "shares": [], "whole": [], "objects": 0, "right": 0, "causes": Counter()}
             for i in range(n):
                 scene = paper_scene(name, mode, SEEDS["matching"] + i)
@@ -262,10 +263,12 @@ def judge_table(look: Look, reading: Reading, mode: str) -> tuple[bool, str | No
             if readings[i][1] is not None and blobs[j].axis is not None:
                 turns.append(math.degrees(abs(fold_turn(readings[i][1] - blobs[j].axis, TWOFOLD))))
     if mode == "3dof":
-        ok = all(np.linalg.norm(d) <= POSITION_M for d in offsets) and all(t <= ROTATION_DEG for t in turns)
-    else:
-        mean = np.mean(offsets, axis=0)
-        ok = all(np.linalg.norm(d - mean) <= RELATIVE_M for d in offsets)
+        if not all(np.linalg.norm(d) <= POSITION_M for d in offsets):
+            return False, "placed off its goal"
+        # every centre in place: the turn alone failed it (a mouse's, say, that its outline reads round)
+        return (True, None) if all(t <= ROTATION_DEG for t in turns) else (False, "turned off its goal")
+    mean = np.mean(offsets, axis=0)
+    ok = all(np.linalg.norm(d - mean) <= RELATIVE_M for d in offsets)
     return ok, None if ok else "placed off its goal"
 
 
@@ -288,7 +291,8 @@ def _cause(look: Look, before: dict, resp_unmatched: list, fallback: str | None)
 COUNTS = ("picks", "took_nothing", "took_wrong", "dropped", "knocked", "unreachable")
 
 
-def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ...], events: bool) -> dict:
+def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ...], events: bool,
+                   scenes: tuple[str, ...] = SCENES) -> dict:
     from apps.sim.physics.camera import WristCamera
     from apps.sim.physics.robot import PhysicsBody
     from apps.sim.robot import SimRobot
@@ -296,7 +300,7 @@ def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ..
     out: dict = {}
     with serve_all(base_port, steps, LOOKS) as router:
         for mode in modes:
-            for name in SCENES:
+            for name in scenes:
                 row = {"trials": 0, "unsure": 0, "whole": 0, "one": 0, "loop": 0, "one_causes": Counter(),
                        "loop_causes": Counter(), "s": 0.0}
                 t0 = time.perf_counter()
@@ -350,17 +354,18 @@ def _pct(k: int, n: int) -> str:
 
 
 def tables(judge: dict | None, matching: dict | None, execution: dict | None, modes: tuple[str, ...],
-           goals: int = 1) -> list[str]:
+           goals: int = 1, scenes: tuple[str, ...] = SCENES) -> list[str]:
     """The comparison as markdown lines: the paper's rows, then ours with interval and count.
 
     Beside each of our rows, the same figure over the goals the judge reads whole (every object of the
     scene drawn once): the paper's matching pairs were goals "containing the same objects", so that row
     is its condition, and it tells the matcher's and the arm's share of a failure from the generator's.
-    `goals` is how many goals PACA generated per plan to choose from (`--goal-attempts`).
+    `goals` is how many goals PACA generated per plan to choose from (`--goal-attempts`); `scenes` the
+    columns (`--scenes`), the paper's rows and means cut to them.
     """
     lines: list[str] = []
-    head = "| row | " + " | ".join(SCENES) + " | mean |"
-    sep = "|---" * (len(SCENES) + 2) + "|"
+    head = "| row | " + " | ".join(scenes) + " | mean |"
+    sep = "|---" * (len(scenes) + 2) + "|"
     if judge:
         lines += ["", "| judge on engine renders | view | objects found | centre error, median / max (mm) | "
                   "axis error, median / max (deg) | counts read |", "|---|---|---|---|---|---|"]
@@ -371,9 +376,9 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
     if matching:
         lines += ["", head, sep]
         for label in ("matching, DALL-E-Bot", "matching, PACA"):
-            lines.append(f"| paper: {label} | " + " | ".join(f"{v:.2f}%" for v in PAPER[label]) + " |")
+            lines.append(f"| paper: {label} | " + _paper_cells(label, scenes) + " |")
         for mode in modes:
-            rows = [matching[(mode, s)] for s in SCENES]
+            rows = [matching[(mode, s)] for s in scenes]
             cells = [_matching_cell(r) for r in rows]
             mean = _shares_mean([r["shares"] for r in rows])
             lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
@@ -384,9 +389,8 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
     if execution:
         lines += ["", head, sep]
         for mode in modes:
-            paper = PAPER[f"execution {mode[0]}-DoF"]
-            lines.append(f"| paper: {mode} | " + " | ".join(f"{v:.2f}%" for v in paper) + " |")
-            rows = [execution[(mode, s)] for s in SCENES]
+            lines.append(f"| paper: {mode} | " + _paper_cells(f"execution {mode[0]}-DoF", scenes) + " |")
+            rows = [execution[(mode, s)] for s in scenes]
             for key, label in (("one", "one pass"), ("loop", f"within {LOOKS} looks")):
                 sure = [r["trials"] - r["unsure"] for r in rows]
                 for what, ns in ((_goals(goals), sure), ("goals read whole", [r["whole"] for r in rows])):
@@ -405,6 +409,13 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
         for (table, mode, cause), count in sorted(causes.items(), key=lambda kv: (kv[0][0], kv[0][1], -kv[1])):
             lines.append(f"| {table} | {mode} | {cause} | {count} |")
     return lines
+
+
+def _paper_cells(label: str, scenes: tuple[str, ...]) -> str:
+    """The paper's figures for `scenes` and their mean (the paper's own where all three are shown)."""
+    values = [PAPER[label][SCENES.index(s)] for s in scenes]
+    mean = PAPER[label][-1] if len(scenes) == len(SCENES) else statistics.fmean(values)
+    return " | ".join(f"{v:.2f}%" for v in [*values, mean])
 
 
 def _mean(values: list[float]) -> float | None:
@@ -460,24 +471,28 @@ def main() -> None:
     ap.add_argument("--goal-attempts", type=int, default=1,
                     help="goals PACA generates per plan, keeping the best by its own reading (the paper: one)")
     ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--scenes", default=",".join(SCENES), help="comma-separated paper scenes")
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: judge, matching, execution")
     ap.add_argument("--events", action="store_true")
     ap.add_argument("--base-port", type=int, default=18800)
     ap.add_argument("--markdown", action="store_true")
     args = ap.parse_args()
     modes = tuple(m for m in MODES if m in args.modes.split(","))
+    scenes = tuple(s for s in SCENES if s in args.scenes.split(","))
+    if not scenes:
+        ap.error(f"--scenes names none of {', '.join(SCENES)}")
     skip = set(filter(None, args.skip.split(",")))
     os.environ["PACA_MODEL"] = args.model
     os.environ["PACA_GOAL_ATTEMPTS"] = str(args.goal_attempts)  # the robots' plans too: one setting for both
-    judge = judge_part(args.judge_scenes, modes) if "judge" not in skip else None
+    judge = judge_part(args.judge_scenes, modes, scenes) if "judge" not in skip else None
     matching = execution = None
     if "matching" not in skip:
         with serve_all(args.base_port, args.steps, 0):
             matching = matching_part(f"http://127.0.0.1:{args.base_port + 3}", args.pairs, args.steps, modes,
-                                     args.goal_attempts)
+                                     args.goal_attempts, scenes)
     if "execution" not in skip:
-        execution = execution_part(args.trials, args.steps, args.base_port + 20, modes, args.events)
-    lines = tables(judge, matching, execution, modes, args.goal_attempts)
+        execution = execution_part(args.trials, args.steps, args.base_port + 20, modes, args.events, scenes)
+    lines = tables(judge, matching, execution, modes, args.goal_attempts, scenes)
     print("\n".join(lines) if args.markdown else "\n".join(x for x in lines if not x.startswith("|---")))
 
 

@@ -113,3 +113,34 @@ def test_rows_over_whole_goals_count_only_the_pairs_and_trials_whose_goal_holds_
     # The mean is the scenes' mean, as the paper averages its columns; pooling weighs fruit's one trial less.
     assert row["ours, 3dof, one pass, best of 3 goals per plan"][-1] == "55.6%; pooled 42.9% [16%, 75%] (3/7) |"
     assert row["ours, 3dof, within 3 looks, goals read whole"][-1] == "100.0%; pooled 100.0% [57%, 100%] (5/5) |"
+
+
+def test_the_judge_tells_a_table_in_place_from_one_placed_or_turned_off_its_goal():
+    """3-DoF: the goal's reading against the engine's own table; a keyboard shifted 6 cm is placed off, one
+    turned 60 degrees (its centre kept) is turned off: the two causes the paper's criterion counts apart."""
+    goal = paper_scene("office", "3dof", SEED)
+    with PhysicsWorld.from_scene(goal) as world:
+        reading = read_instances(world.render(goal.camera).rgb, expected_counts(goal), goal.camera)
+        states = world.states()
+    assert reading.counts_agree, reading.verdict
+    assert reading.blobs["keyboard"][0].axis is not None  # a turn the judge reads
+    keyboard = goal.find("keyboard", 0)
+
+    def look(dx: float, dtheta: float):
+        objs = list(goal.objects)
+        o = objs[keyboard]
+        objs[keyboard] = o.moved(o.x + dx, o.y, o.theta + dtheta)
+        return paper.Look(goal.camera, objs, states)
+
+    assert paper.judge_table(look(0.0, 0.0), reading, "3dof") == (True, None)
+    assert paper.judge_table(look(0.06, 0.0), reading, "3dof") == (False, "placed off its goal")
+    assert paper.judge_table(look(0.0, np.radians(60.0)), reading, "3dof") == (False, "turned off its goal")
+    assert paper.judge_table(look(0.0, np.radians(60.0)), reading, "6dof") == (True, None)  # positions only
+
+
+def test_tables_cut_to_the_scenes_asked_for():
+    rows = {("3dof", "office"): {"pairs": 1, "unsure": 0, "shares": [1.0], "whole": [(3, 3)], "objects": 3,
+                                 "right": 3, "causes": {}}}
+    lines = paper.tables(None, rows, None, ("3dof",), scenes=("office",))
+    assert "| row | office | mean |" in lines
+    assert "| paper: matching, PACA | 87.78% | 87.78% |" in lines
