@@ -348,3 +348,24 @@ def test_footprint_order_rules_out_round_only_where_the_real_outline_reads_round
     assert footprint_order(CONTINUOUS, TWOFOLD, None) == CONTINUOUS  # no depth: the outlines' reading stands
     assert footprint_order(TWOFOLD, CONTINUOUS, 0.1) == CONTINUOUS  # a pen whose goal blob holds no turn
     assert footprint_order(NONE, NONE, 0.6) == NONE
+
+
+def test_a_region_that_cuts_its_object_gives_no_footprint_to_turn_by() -> None:
+    """A plate's region shifted half off it: its footprint is a lens of the plate (elongated), and the
+    ring around the region stands on the plate, so `cut_by_region` says so; the whole region does not."""
+    from paca.matching import spatial
+    from paca.matching.config import MatchConfig
+    from paca.matching.fit import TableGeometry
+    from paca.matching.types import Intrinsics
+
+    scene = make_scene(["plate"], camera=top_down_camera(64, height=0.45), seed=3, poses=[(0.0, 0.0, 0.0)],
+                       noise=True)
+    mask = scene.masks["plate"][0]
+    k = Intrinsics(*scene.intrinsics)
+    geo = TableGeometry(k, scene.depth, ~mask, MatchConfig())
+    whole = describe("plate", 0, mask, np.zeros_like(mask))
+    lens = describe("plate", 0, np.roll(mask, 12, axis=1), np.zeros_like(mask))
+    assert not spatial.cut_by_region(whole, scene.depth, k, geo.plane)
+    assert spatial.cut_by_region(lens, scene.depth, k, geo.plane)
+    fp = spatial.footprint(lens, scene.depth, k, geo.plane, fill=True)
+    assert fp is not None and fp.shape.elongation < 0.7  # what the rule would have read as a mouse

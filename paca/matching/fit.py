@@ -149,8 +149,10 @@ def _top_grasp(grasp: Grasp, geo: TableGeometry, cfg: MatchConfig, fallback: np.
 
 def fit_3dof(r: Instance, g: Instance, cost: float, geo: TableGeometry | None, cfg: MatchConfig,
                 grasp: Grasp) -> ObjectMatch:
-    fp = grasp.footprint  # seen from above, it tells a mouse from a disc where its outline cannot
-    order = footprint_order(r.symmetry, g.symmetry, None if fp is None else fp.shape.elongation)
+    # Seen from above, a footprint tells a mouse from a disc where its outline cannot, if it is the whole object.
+    fp = grasp.footprint
+    whole = fp is not None and geo is not None and not spatial.cut_by_region(r, geo.depth, geo.k, geo.plane)
+    order = footprint_order(r.symmetry, g.symmetry, fp.shape.elongation if whole else None)
     fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points, symmetry=order)
     axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
     if geo is None:

@@ -473,6 +473,21 @@ def footprint_cells(fp: Footprint) -> np.ndarray:
     return fp.origin + np.stack([cols + c0, rows + r0], axis=1) * fp.cell
 
 
+def cut_by_region(inst: Instance, depth: np.ndarray, k: Intrinsics, plane: TablePlane, ring_px: int = 2,
+                  share: float = 0.2) -> bool:
+    """Whether the surface under the instance's region goes on past its edge: more than `share` of the
+    readings in a ring `ring_px` wide around it stand above the table. The footprint of a region that cuts
+    its object so is a part of the object (a lens of a plate), no shape of it."""
+    (v0, u0), (h, w) = inst.origin, inst.mask.shape
+    top, left = max(v0 - ring_px, 0), max(u0 - ring_px, 0)
+    bottom, right = min(v0 + h + ring_px, depth.shape[0]), min(u0 + w + ring_px, depth.shape[1])
+    win = np.zeros((bottom - top, right - left), np.uint8)
+    win[v0 - top:v0 - top + h, u0 - left:u0 - left + w] = inst.mask
+    ring = cv2.dilate(win, np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool) & ~win.astype(bool)
+    pts = lift_mask(ring, depth, k, (top, left))
+    return bool(len(pts)) and float(np.mean(pts @ plane.normal + plane.offset > TABLE_CLEARANCE)) > share
+
+
 def clear_point(fp: Footprint, others: list[np.ndarray], clearance: float) -> np.ndarray:
     """Where on the footprint a top-down gripper closes without reaching another object: its centre when
     every other object's footprint cell (`others`, (e1, e2) points) is `clearance` or more away, else the

@@ -39,10 +39,10 @@ each object's exact region, clean and noisy depth), sqrt(l2/l1) of the footprint
 reads round on 4 of 12 tables; 0.7 parts them. Seen obliquely (6-DoF) they do not part (a cup 0.62, a
 plate 0.73, a mouse up to 0.74), so the rule is 3-DoF's, whose views are top-down. With the toy model's
 own regions on the physics engine's frames the mouse reads round every time (16 of 16, footprint
-0.58-0.61; round objects 0.85 or more). A footprint under 0.45 (pens, forks, knives, staplers: 0.1-0.4)
+0.58-0.61; round objects 0.85 or more). A footprint under 0.45 (pens, forks, knives, staplers: 0.05-0.42)
 behind an outline that reads round is a region drawn as a blob over a bar: its outline holds no turn to
 read, and asking one made the physics arm chase noise (`bench/RESULTS.md`), so those keep the outline's
-reading.
+reading, as does a region that cuts its object (`paca.matching.spatial.cut_by_region`: a lens of a plate).
 """
 
 from __future__ import annotations
