@@ -185,3 +185,34 @@ def test_a_shared_pick_names_the_entry_by_its_tracked_number() -> None:
     assert named in {f"{m.word}#{m.instance}" for m in again.objects}, (named, again.objects)
     moved_apple = next(m for m in again.objects if m.word == "apple" and math.dist(m.pick_pixel, (52, 6)) < 1.5)
     assert shared.word == "orange" and named == f"apple#{moved_apple.instance}", (shared, named)
+
+
+def test_a_pairing_stands_when_look_alike_apples_read_larger_or_smaller_the_next_look() -> None:
+    """The goal wants a small apple low left and a larger one up right. The small one is moved to its
+    place and reads larger there (r 6.5 against 5), the other, not moved yet, smaller: paired afresh by
+    size the two would swap places; with the task's track the placed apple keeps its place."""
+    goal = {"apple": _rep(_disc(12, 52, 5.0), _disc(52, 10, 6.0))}
+    first = match(goal, {"apple": _rep(_disc(12, 14, 5.0), _disc(50, 40, 6.0))})
+    small = next(m for m in first.objects if math.dist(m.pick_pixel, (12, 14)) < 1.0)
+    assert math.dist(small.place_pixel, (12, 52)) < 1.0  # size pairs them on the first look
+    real = {"apple": _rep(_disc(12, 52, 6.5), _disc(50, 40, 5.0))}
+    again = match(goal, real, track=first.track, moved={("apple", small.instance)})
+    placed = next(m for m in again.objects if math.dist(m.pick_pixel, (12, 52)) < 1.0)
+    other = next(m for m in again.objects if math.dist(m.pick_pixel, (50, 40)) < 1.0)
+    assert placed.instance == small.instance and math.dist(placed.place_pixel, (12, 52)) < 1.0
+    assert math.dist(other.place_pixel, (52, 10)) < 1.0
+    fresh = match(goal, real)  # without the track, size alone swaps them
+    swapped = next(m for m in fresh.objects if math.dist(m.pick_pixel, (12, 52)) < 1.0)
+    assert math.dist(swapped.place_pixel, (52, 10)) < 1.0
+
+
+def test_a_pairing_gives_way_where_the_shapes_now_differ_by_more_than_the_bonus() -> None:
+    """Read at 8 px across where the first look saw 3 (an area ratio of 7), the placed instance is no longer
+    what the first look paired: the kept pairing is a preference, not a lock."""
+    goal = {"apple": _rep(_disc(12, 52, 3.0), _disc(52, 10, 8.0))}
+    first = match(goal, {"apple": _rep(_disc(12, 14, 3.0), _disc(50, 40, 8.0))})
+    small = next(m for m in first.objects if math.dist(m.pick_pixel, (12, 14)) < 1.0)
+    real = {"apple": _rep(_disc(12, 52, 8.0), _disc(50, 40, 3.0))}
+    again = match(goal, real, track=first.track, moved={("apple", small.instance)})
+    placed = next(m for m in again.objects if math.dist(m.pick_pixel, (12, 52)) < 1.0)
+    assert math.dist(placed.place_pixel, (52, 10)) < 1.0

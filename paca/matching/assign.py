@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -22,6 +23,7 @@ HEIGHT_FLOOR = 0.01  # metres added to both heights: depth noise on a 1 cm tall 
 # A real instance whose region overlaps a goal instance's this much (IoU; same camera) is in place there.
 IN_PLACE_IOU = 0.5
 IN_PLACE_BONUS = 1.0  # more than the shape terms of two look-alike instances differ by
+KEEP_BONUS = 1.0  # the same, for the pairing the previous look of a task made (see `assign`)
 
 
 def _shape_cost(a: Instance, b: Instance, scale: float = 1.0, core: bool = True) -> float:
@@ -96,12 +98,18 @@ def in_place_bonus(real: Instance, goal: Instance) -> float:
 
 
 def assign(
-    real: list[Instance], goal: list[Instance], shape: tuple[int, int], travel_weight: float = 0.05
+    real: list[Instance], goal: list[Instance], shape: tuple[int, int], travel_weight: float = 0.05,
+    keep: Collection[tuple[int, int]] = (),
 ) -> tuple[list[tuple[int, int, float]], list[int], list[int]]:
     """Minimum-cost one-to-one pairs (real, goal, cost), then the unpaired real and goal indices.
 
     The cost is `descriptor_cost`, less `in_place_bonus` where the goal has more instances than the
-    table (so it can be negative for an object in place).
+    table (so it can be negative for an object in place), less `KEEP_BONUS` for the (real, goal) pairs
+    in `keep`: the previous look's pairing (`paca.matching.track.kept_pairs`). Why: two look-alike
+    apples read a little larger or smaller from look to look, and paired afresh by shape each look,
+    the pairing flipped, sending each apple to the other's place and back (a fruit table of the
+    paper's scene swapped its apples on every one of four plans); what the first look paired stands
+    unless the shapes now differ by more than the bonus.
     """
     if not real or not goal:
         return [], list(range(len(real))), list(range(len(goal)))
@@ -109,6 +117,8 @@ def assign(
     surplus = len(goal) > len(real)
     cost = np.array([[descriptor_cost(r, g, diagonal, travel_weight) - (in_place_bonus(r, g) if surplus else 0.0)
                       for g in goal] for r in real])
+    for i, j in keep:
+        cost[i, j] -= KEEP_BONUS
     rows, cols = linear_sum_assignment(cost)
     pairs = [(int(i), int(j), float(cost[i, j])) for i, j in zip(rows, cols, strict=True)]
     used_r, used_g = set(rows.tolist()), set(cols.tolist())

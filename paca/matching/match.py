@@ -28,7 +28,7 @@ from paca.matching.moves import one_move_per_object, words_not_seen
 from paca.matching.order import arrange
 from paca.matching.poses import quaternion_from_matrix
 from paca.matching.tolerance import Tolerance
-from paca.matching.track import Tracks, follow
+from paca.matching.track import Tracks, follow, kept_pairs
 from paca.matching.types import DepthAlignment, MatchResult, Pose, Unmatched
 
 Instances = dict[str, list[Instance]]  # word -> its instances on one side
@@ -94,7 +94,7 @@ def match(
             result.unmatched += one_sided(word, reals, goals)
             continue
         pairs = assign_instances(word, reals[word], goals[word], geometry, aligned_goal, inputs.shape, min_area,
-                                 cfg, result)
+                                 cfg, result, track)
         fit_pairs(pairs, mode, geometry, aligned_goal, stands, cells, cfg, result)
     result.unmatched += capped
     standing = [(inst, stands.get((inst.word, inst.index))) for insts in reals.values() for inst in insts]
@@ -230,7 +230,7 @@ def one_sided(word: str, reals: Instances, goals: Instances) -> list[Unmatched]:
 
 def assign_instances(word: str, reals: list[Instance], goals: list[Instance], geometry: TableGeometry | None,
                      goal_depth: np.ndarray | None, shape: tuple[int, int], min_area: int, cfg: MatchConfig,
-                     result: MatchResult) -> list[tuple[Instance, Instance, float]]:
+                     result: MatchResult, track: Tracks | None = None) -> list[tuple[Instance, Instance, float]]:
     """Assign one word's real instances to its goal instances (`paca.matching.assign`) and report every
     instance left without a partner, with why; (real, goal, cost) per pair.
 
@@ -244,7 +244,8 @@ def assign_instances(word: str, reals: list[Instance], goals: list[Instance], ge
     held = {g.index: 1.0 if geometry is None else geometry.support(g, goal_depth, cfg.support_drop) for g in goals}
     off = [g for g in goals if held[g.index] < cfg.support_share]
     placeable = [g for g in goals if held[g.index] >= cfg.support_share]
-    pairs, lone_real, lone_goal = assign(reals, placeable, shape, cfg.travel_weight)
+    pairs, lone_real, lone_goal = assign(reals, placeable, shape, cfg.travel_weight,
+                                         kept_pairs(reals, placeable, track, cfg.track))
     for i in lone_real:
         if off:
             g = off.pop(0)

@@ -51,6 +51,9 @@ class TrackConfig:
     keep_unseen: int = 2  # looks a track is kept without being seen (an object occluded for a look)
 
 
+KEPT_GOAL_PX = 1.0  # a goal instance this close to a track's last place is the one it was paired with
+
+
 def _gap_px(a: Instance, b: Instance) -> float:
     """Pixels between two regions of one frame (0 when they touch)."""
     (av, au), (bv, bu) = a.origin, b.origin
@@ -77,6 +80,24 @@ def _pairs(insts: list[Instance], tracks: list[Track], gate: float) -> dict[int,
                 cost[i, k] = d
     rows, cols = linear_sum_assignment(cost)
     return {int(r): tracks[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e9}
+
+
+def kept_pairs(insts: list[Instance], goals: list[Instance], previous: Tracks | None,
+               config: TrackConfig | None = None) -> list[tuple[int, int]]:
+    """(real, goal) list positions the previous look paired: each instance's track, and the goal instance
+    standing where that track's place was (the goal is kept, so it is found again to the pixel)."""
+    if previous is None or not insts or not goals:
+        return []
+    cfg = config or TrackConfig()
+    word = insts[0].word
+    gate = cfg.gate * math.hypot(*insts[0].frame)
+    tracks = [t for t in previous.objects if t.word == word and t.place_pixel is not None]
+    kept = []
+    for i, t in _pairs(insts, tracks, gate).items():
+        near = min(range(len(goals)), key=lambda j: math.dist(goals[j].centroid, t.place_pixel))
+        if math.dist(goals[near].centroid, t.place_pixel) <= KEPT_GOAL_PX:
+            kept.append((i, near))
+    return kept
 
 
 def _frame(result: MatchResult, units: str) -> tuple[np.ndarray, np.ndarray]:
