@@ -67,10 +67,11 @@ def _gap_px(a: Instance, b: Instance) -> float:
     return max(float(window[a.mask].min()) - 1.0, 0.0)
 
 
-def _pairs(insts: list[Instance], tracks: list[Track], gate: float) -> dict[int, Track]:
-    """Each instance's track: the nearest to where the track expects it, one each, within `gate` pixels."""
+def _pairs(insts: list[Instance], tracks: list[Track], cfg: TrackConfig) -> dict[int, Track]:
+    """Each instance's track: the nearest to where the track expects it, one each, within the gate."""
     if not insts or not tracks:
         return {}
+    gate = cfg.gate * math.hypot(*insts[0].frame)
     cost = np.full((len(insts), len(tracks)), 1e9)
     for i, inst in enumerate(insts):
         for k, t in enumerate(tracks):
@@ -88,12 +89,13 @@ def kept_pairs(insts: list[Instance], goals: list[Instance], previous: Tracks | 
     standing where that track's place was (the goal is kept, so it is found again to the pixel)."""
     if previous is None or not insts or not goals:
         return []
-    cfg = config or TrackConfig()
     word = insts[0].word
-    gate = cfg.gate * math.hypot(*insts[0].frame)
-    tracks = [t for t in previous.objects if t.word == word and t.place_pixel is not None]
+    # the pairing `follow` makes of the same instances and tracks, so a kept pair is the track's own
+    paired = _pairs(insts, [t for t in previous.objects if t.word == word], config or TrackConfig())
     kept = []
-    for i, t in _pairs(insts, tracks, gate).items():
+    for i, t in paired.items():
+        if t.place_pixel is None:
+            continue
         near = min(range(len(goals)), key=lambda j: math.dist(goals[j].centroid, t.place_pixel))
         if math.dist(goals[near].centroid, t.place_pixel) <= KEPT_GOAL_PX:
             kept.append((i, near))
@@ -175,7 +177,6 @@ def follow(result: MatchResult, previous: Tracks | None, moved: Collection[tuple
     entries: dict[tuple[str, int], ObjectMatch | Unmatched] = {(m.word, m.instance): m for m in result.objects}
     entries |= {(u.word, u.instance): u for u in result.unmatched if u.side == "real" and u.instance is not None}
     frame = next((i.frame for lst in insts.values() for i in lst), (1, 1))
-    gate = cfg.gate * math.hypot(*frame)
     split_gap = max(cfg.min_split_gap_px, cfg.split_gap * min(frame))
     old = previous.objects if previous else []
     out = Tracks(looks=look)
@@ -184,7 +185,7 @@ def follow(result: MatchResult, previous: Tracks | None, moved: Collection[tuple
     fresh: list[tuple[str, int, Instance]] = []
     for word, lst in insts.items():
         tracks = [t for t in old if t.word == word]
-        paired = _pairs(lst, tracks, gate) if previous else {}
+        paired = _pairs(lst, tracks, cfg) if previous else {}
         next_id = max((t.id for t in tracks), default=-1) + 1
         for i, inst in enumerate(lst):
             t = paired.get(i)
