@@ -215,3 +215,18 @@ def test_every_plan_numbers_its_moves_in_the_order_it_lists_them(mode):
         assert all(m.step == 0 for m in res.objects[len(moving):])
         for m in res.objects:  # steps travel in every view
             assert m.to_dict()["step"] == m.step and m.to_dict()["staged"] == m.staged
+
+
+def test_a_cycle_no_free_spot_breaks_is_broken_by_staging_another_of_its_objects():
+    """The plate waits for the apple on it, the apple for the orange's spot, the orange for the plate's. Sent
+    to a free spot, the plate still carries the apple, so the cycle stands: the matcher staged it again and
+    again, past every deadline. Another of the cycle goes to a free spot instead."""
+    plate = obj("plate", 0.0, 0.0)
+    height = max(p.centre[2] + p.size[2] / 2 for p in plate.primitives)
+    real = table(plate, obj("apple", 0.0, 0.0, lift=height), obj("orange", 0.16, 0.0))
+    goal = table(obj("plate", -0.16, 0.14), obj("apple", 0.16, 0.0), obj("orange", 0.0, 0.0))
+    res = plan(real, goal)
+    moving = sorted((m for m in res.objects if m.step), key=lambda m: m.step)
+    assert not [u for u in res.unmatched if u.reason == PLACE_TAKEN]
+    assert len(moving) == 3 and sum(m.staged for m in moving) >= 1
+    assert [m.word for m in moving].index("apple") < [m.word for m in moving].index("plate")  # off it first

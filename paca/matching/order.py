@@ -289,12 +289,8 @@ def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _
             kept.add((a.key, b.key))
             continue
         where = "will stand" if b.moves else "stands"
-        result.unmatched.append(Unmatched(a.key[0], "real", a.key[1], reasons.PLACE_TAKEN, (
-            f"its place is on {b.key[0]}#{b.key[1]}, where that {where} ({share:.0%} of "
-            "the smaller footprint): the goal puts two objects in one place")))
-        result.objects = [m for m in result.objects if m is not a.entry]
-        a.place = a.place_cells = None
-        a.entry = None
+        _drop(result, a, (f"its place is on {b.key[0]}#{b.key[1]}, where that {where} ({share:.0%} of "
+                          "the smaller footprint): the goal puts two objects in one place"))
 
 
 def _overlaps(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> None:
@@ -420,6 +416,7 @@ def _shift_place(obj: _Object, cells_by: np.ndarray, geo: _Geo) -> None:
 def _order(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo,
            cfg: OrderConfig) -> dict[tuple[str, int], int]:
     """Moves in an order the arm can carry out; a swap goes through a free spot. Returns each move's rank."""
+    staged: set[tuple[str, int]] = set()
     while True:
         graph: dict[tuple[str, int], set[tuple[str, int]]] = {o.key: set() for o in objects.values() if o.moves}
         for a in objects.values():
@@ -439,8 +436,19 @@ def _order(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _G
             ranked = list(graphlib.TopologicalSorter(graph).static_order())
         except graphlib.CycleError as exc:
             cycle = exc.args[1]
-            if not _stage(result, objects[cycle[0]], objects, geo, cfg):
-                return {}
+            fresh = [key for key in cycle if key not in staged]
+            if not fresh:
+                # A free spot cannot break a cycle that one object standing on another makes: staging them
+                # again and again hung the matcher past every deadline.
+                _drop(result, objects[cycle[0]], (
+                    f"it and {', '.join(f'{w}#{i}' for w, i in cycle[1:-1])} each wait for another to move "
+                    "first, also with every one of them sent to a free spot"))
+            elif _stage(objects[fresh[0]], objects, geo, cfg):
+                staged.add(fresh[0])
+            else:
+                _drop(result, objects[fresh[0]], (
+                    "its place is taken by an object whose own place is this one's, and no free spot of the "
+                    f"table within {cfg.free_reach_m * 100:.0f} cm can take it meanwhile"))
             continue
         first = {m.word: i for i, m in enumerate(result.objects)}  # ties keep the matcher's order
         ranked.sort(key=lambda key: (_depth(key, graph), first.get(key[0], 0), key[1]))
@@ -460,8 +468,7 @@ def _depth(key: tuple[str, int], graph: Mapping[tuple[str, int], set[tuple[str, 
     return walk(key)
 
 
-def _stage(result: MatchResult, obj: _Object, objects: dict[tuple[str, int], _Object], geo: _Geo,
-           cfg: OrderConfig) -> bool:
+def _stage(obj: _Object, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig) -> bool:
     """Send `obj`'s move to the nearest free spot instead (its goal next look); False if there is none."""
     m = obj.entry
     reach = int(cfg.free_reach_m / QUANTUM_M + 1e-9)
@@ -486,13 +493,15 @@ def _stage(result: MatchResult, obj: _Object, objects: dict[tuple[str, int], _Ob
             m.delta = table_delta(t, pick, place, geo.plane.normal, rot_table)  # place_pixel stays the goal's
             obj.place_cells, obj.place = obj.cells + d, obj.now + shift[0] * _SCALE + shift[1]
             return True
-    result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reasons.PLACE_TAKEN, (
-        "its place is taken by an object whose own place is this one's, and no free spot of the table within "
-        f"{cfg.free_reach_m * 100:.0f} cm can take it meanwhile")))
-    result.objects = [e for e in result.objects if e is not m]
+    return False
+
+
+def _drop(result: MatchResult, obj: _Object, detail: str) -> None:
+    """`obj`'s move leaves the plan, reported as place_taken: it stays where it stands."""
+    result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reasons.PLACE_TAKEN, detail))
+    result.objects = [m for m in result.objects if m is not obj.entry]
     obj.place = obj.place_cells = None
     obj.entry = None
-    return True
 
 
 def _disturbed(result: MatchResult, objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> None:
