@@ -167,6 +167,25 @@ def test_the_wrist_camera_stands_at_the_toy_worlds_camera_pose_with_a_realsense_
         body.close()
 
 
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_a_small_frame_has_the_realsenses_depth_holes_not_wider_ones(mode):
+    """A 64 px frame is the D405's frame resized: its holes are a sensor pixel wide at edges, not a frame pixel."""
+    body = PhysicsBody(world_scene(["apple", "orange", "plate"], mode, 3), mode, "suction",
+                       camera=WristCamera(64, 64))
+    try:
+        look = body.observe(1)
+        frame = body.world.render(look.camera)
+        assert look.depth.shape == (64, 64) and body._look[2].shape == (480, 480)
+        objects = np.isin(frame.body_ids, body.world.bodies)
+        valid = (look.depth > 0) & (frame.depth > 0)
+        assert np.median(np.abs(look.depth - frame.depth)[valid]) < 0.004  # the frame's own rays, with noise
+        holes = (look.depth[objects] == 0).mean()
+        on_frame_pixels = (WristCamera().noise.apply(frame.depth, np.random.default_rng(1))[objects] == 0).mean()
+        assert holes < 0.08 and on_frame_pixels > 2 * holes, (holes, on_frame_pixels)
+    finally:
+        body.close()
+
+
 def test_a_physics_robot_runs_its_task_through_the_bridge_and_films_it(tmp_path):
     """The real stack (the toy model at 10 steps: rough plans, carried out all the same) over zenoh."""
     import imageio.v2 as imageio

@@ -14,8 +14,9 @@ third); the flange is tilted that much at the observation pose, which costs the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 import pybullet as pb
 from scipy.spatial.transform import Rotation
@@ -54,6 +55,27 @@ class WristCamera:
         square = world_camera("3dof")  # the toy world's 60-degree camera; only its intrinsics are kept
         wide = widened(square, self.width, self.height)
         return Camera(wide.width, wide.height, wide.fx, wide.fy, wide.cx, wide.cy, flange @ self.flange_from_camera)
+
+    def sensor(self, camera: Camera) -> Camera:
+        """`camera` at the D405's own pixel pitch, for a frame smaller than the D405's.
+
+        Such a frame is the sensor's frame resized: its depth holes are the D405's (a sensor pixel or two
+        at each edge), not a frame pixel or two. At 64 px, noise drawn on the frame's own pixels left 29%
+        of the object pixels of ten top-down fruit tables without depth; drawn on the sensor's, 5%.
+        """
+        scale = min(D405_FRAME) / min(camera.width, camera.height)
+        if self.noise is None or scale <= 1.0:  # clean depth has no holes to size
+            return camera
+        wide = replace(self, width=round(camera.width * scale), height=round(camera.height * scale))
+        return wide.at(self.flange_for(camera.table_from_camera))
+
+    def read_depth(self, sensor_depth: np.ndarray, camera: Camera, rng: np.random.Generator) -> np.ndarray:
+        """The frame's depth from the sensor's clean depth (`sensor`'s): its noise, then the reading nearest
+        each frame pixel's centre, so no depth is invented across an edge."""
+        depth = sensor_depth if self.noise is None else self.noise.apply(sensor_depth, rng)
+        if depth.shape == (camera.height, camera.width):
+            return depth
+        return cv2.resize(depth, (camera.width, camera.height), interpolation=cv2.INTER_NEAREST_EXACT)
 
     def flange_for(self, camera_pose: np.ndarray) -> np.ndarray:
         """Where the flange must be for the camera to stand at `camera_pose` (table_from_camera)."""

@@ -72,7 +72,7 @@ class PhysicsBody:
         self.observe_q = observe.q
         self.arm.set_joints(self.observe_q)
         self.world.settle()
-        self._look: tuple[Camera, np.ndarray, np.ndarray] | None = None  # camera, colour, clean depth
+        self._look: tuple[Camera, np.ndarray, np.ndarray] | None = None  # camera, colour, the sensor's clean depth
         self.looks: list[float] = []  # per frame sent: how far the camera stood from the observation pose (m)
         self.on_plan: list[Callable[[pb.Plan, Camera], None]] = []  # the video draws the plan's arrows
         self.on_look: list[Callable[[np.ndarray, Camera], None]] = []  # and shows each look
@@ -94,15 +94,15 @@ class PhysicsBody:
         if self._look is None:
             cam = self.camera()
             frame = self.world.render(cam)
-            self._look = (cam, frame.rgb, frame.depth)
+            sensor = self.wrist.sensor(cam)
+            self._look = (cam, frame.rgb, frame.depth if sensor is cam else self.world.render(sensor).depth)
             for hook in self.on_look:
                 hook(frame.rgb, cam)
         cam, rgb, clean = self._look
+        depth = self.wrist.read_depth(clean, cam, np.random.default_rng([self.seed, sequence, 11]))
         if self.world.client is None:
-            return Observation(rgb, clean, cam, None)
+            return Observation(rgb, depth, cam, None)
         self.looks.append(float(np.linalg.norm(cam.position - world_camera(self.mode).position)))
-        depth = clean if self.wrist.noise is None else \
-            self.wrist.noise.apply(clean, np.random.default_rng([self.seed, sequence, 11]))
         return Observation(rgb, depth, cam, rigid_inverse(self.arm.base_pose) @ cam.table_from_camera)
 
     def judged(self) -> Scene:
