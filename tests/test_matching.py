@@ -981,3 +981,23 @@ def test_the_smallest_instance_counts_the_models_pixels() -> None:
         res = match({"apple": {"region": goal}}, {"apple": {"region": speck}}, region_scale=scale)
         assert len(res.objects) == expect, side
         assert len(match({"apple": {"region": goal}}, {"apple": {"region": speck}}).objects) == 1
+
+
+@pytest.mark.parametrize("start", [(50.3, 12.6), (14.7, 50.2)])
+def test_an_object_drawn_twice_its_size_is_placed_on_the_drawings_centre(start) -> None:
+    """A goal orange drawn as a 16 x 7 px ellipse with its core at one end, the real one a 7 px disc: the
+    outlines fit anywhere along the ellipse and the cores pull the disc towards that end, by a different
+    amount from each look's region (a robot chased such a place 7 cm each look). The place is the
+    drawing's centre."""
+    shape = (64, 64)
+    goal = np.zeros(shape, np.uint8)
+    cv2.ellipse(goal, (36, 34), (8, 3), 20, 0, 360, 1, -1)
+    goal = goal.astype(bool)
+    end = (36 + 5 * math.cos(math.radians(20)), 34 + 5 * math.sin(math.radians(20)))
+    sides = {"goal": {"orange": {"region": goal, "core": goal & _disc(shape, end, 2.0)}},
+             "real": {"orange": {"region": _disc(shape, start, 3.5), "core": _disc(shape, start, 1.5)}}}
+    vv, uu = np.nonzero(goal)
+    for ratio, near in ((MatchConfig().size_ratio, True), (1e9, False)):  # the second: outlines fit as alike
+        (m,) = match(sides["goal"], sides["real"], mode="3dof", config=MatchConfig(size_ratio=ratio)).objects
+        placed = m.transform[:2, :2] @ np.asarray(start) + m.transform[:2, 3]
+        assert (np.linalg.norm(placed - [uu.mean(), vv.mean()]) < 0.3) == near, (ratio, placed)

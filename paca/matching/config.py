@@ -26,6 +26,7 @@ class MatchConfig:
     travel_weight: float = 0.05  # assignment cost per frame diagonal of travel (paca.matching.assign)
     core_weight: float = 0.5  # weight of the cores' residual beside the outlines' in a planar fit
     pixel_tolerance: float = 2.0  # pixels within which a planar fit counts a point as matched (its fitness)
+    size_ratio: float = 1.5  # 3-DoF: outline areas further apart than this fit centroid on centroid (fit_planar)
     max_points: int = 2000  # outline points a planar fit uses at most
     table_margin_px: int = 3  # table pixels keep this far from every region (soft mask edges)
     depth_threshold: float = 0.005  # metres: a table pixel within this of the aligned goal depth fits it

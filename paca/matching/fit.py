@@ -153,7 +153,8 @@ def fit_3dof(r: Instance, g: Instance, cost: float, geo: TableGeometry | None, c
     fp = grasp.footprint
     whole = fp is not None and geo is not None and not spatial.cut_by_region(r, geo.depth, geo.k, geo.plane)
     order = footprint_order(r.symmetry, g.symmetry, fp.shape.elongation if whole else None)
-    fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points, symmetry=order)
+    fit = fit_planar(r, g, cfg.core_weight, cfg.pixel_tolerance, cfg.max_points, symmetry=order,
+                     size_ratio=cfg.size_ratio)
     axis_img = np.array([math.cos(r.angle), math.sin(r.angle)])
     if geo is None:
         # Pixel mode: the table is taken as parallel to the image (top-down), normal = -camera z.

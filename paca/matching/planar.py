@@ -127,7 +127,7 @@ def candidate_angles(real_angle: float, goal_angle: float, elongation: float,
 
 def fit_planar(
     real: Instance, goal: Instance, core_weight: float = 0.5, tolerance: float = 2.0, max_points: int = 2000,
-    twin_share: float = 0.0, symmetry: int = NONE,
+    twin_share: float = 0.0, symmetry: int = NONE, size_ratio: float | None = None,
 ) -> PlanarFit:
     """Planar transform real -> goal: centroid + principal axis start, ICP refinement, best of the twins.
 
@@ -136,7 +136,9 @@ def fit_planar(
     `symmetry` is the pair's measured order (paca.matching.symmetry): 0 keeps the fit without a turn
     (among near-equal residuals ICP picks a turn from noise, and a robot told to turn an apple by that
     never sees it "in place"); 2 asks the smaller of a turn and its half-turn twin, about the real
-    centroid, so the place is the same.
+    centroid, so the place is the same. Where one outline's area is over `size_ratio` times the other's,
+    the fit keeps its turn and puts centroid on centroid: a small outline fits a large one anywhere
+    along its edge, and ICP slides it to whichever side its start is nearest.
     """
     src_b, dst_b = (boundary_points(i.mask, max_points, i.origin) for i in (real, goal))
     src_c, dst_c = (boundary_points(i.core_mask, max_points // 2, i.origin) for i in (real, goal))
@@ -167,6 +169,11 @@ def fit_planar(
     elif symmetry == TWOFOLD and abs(math.atan2(math.sin(best.theta), math.cos(best.theta))) > math.pi / 2:
         r, t = -best.rotation, best.translation + 2.0 * best.rotation @ real.centroid
         best = PlanarFit(r, t, math.atan2(r[1, 0], r[0, 0]), scored(r, t), 0.0, 0.0)
+    if size_ratio is not None and max(real.area, goal.area) > size_ratio * min(real.area, goal.area):
+        # An orange drawn twice its size, say: from each look ICP slid the real one to another end of it,
+        # and a robot chased the place 7 cm each look. The drawing says where, not how large.
+        r = best.rotation
+        best = PlanarFit(r, goal.centroid - r @ real.centroid, best.theta, best.score, 0.0, 0.0, best.turn_observed)
     d, _ = cKDTree(dst_b).query(best.apply(src_b))
     inl = d <= tolerance
     best.fitness = float(inl.mean())
