@@ -138,7 +138,7 @@ def fit_planar(
     never sees it "in place"); 2 asks the smaller of a turn and its half-turn twin, about the real
     centroid, so the place is the same. Where one outline's area is over `size_ratio` times the other's,
     the fit keeps its turn and puts centroid on centroid: a small outline fits a large one anywhere
-    along its edge, and ICP slides it to whichever side its start is nearest.
+    within it, and the cores or a ragged edge pull it towards one end, another from each look's region.
     """
     src_b, dst_b = (boundary_points(i.mask, max_points, i.origin) for i in (real, goal))
     src_c, dst_c = (boundary_points(i.core_mask, max_points // 2, i.origin) for i in (real, goal))
@@ -172,8 +172,8 @@ def fit_planar(
     if size_ratio is not None and max(real.area, goal.area) > size_ratio * min(real.area, goal.area):
         # An orange drawn twice its size, say: from each look ICP slid the real one to another end of it,
         # and a robot chased the place 7 cm each look. The drawing says where, not how large.
-        r = best.rotation
-        best = PlanarFit(r, goal.centroid - r @ real.centroid, best.theta, best.score, 0.0, 0.0, best.turn_observed)
+        r, t = best.rotation, goal.centroid - best.rotation @ real.centroid
+        best = PlanarFit(r, t, best.theta, scored(r, t), 0.0, 0.0, best.turn_observed)
     d, _ = cKDTree(dst_b).query(best.apply(src_b))
     inl = d <= tolerance
     best.fitness = float(inl.mean())
