@@ -96,8 +96,8 @@ def kept_pairs(insts: list[Instance], goals: list[Instance], previous: Tracks | 
     for i, t in paired.items():
         if t.place_pixel is None:
             continue
-        near = min(range(len(goals)), key=lambda j: math.dist(goals[j].centroid, t.place_pixel))
-        if math.dist(goals[near].centroid, t.place_pixel) <= KEPT_GOAL_PX:
+        gap, near = min((math.dist(g.centroid, t.place_pixel), j) for j, g in enumerate(goals))
+        if gap <= KEPT_GOAL_PX:
             kept.append((i, near))
     return kept
 
