@@ -46,7 +46,7 @@ import numpy as np
 
 from paca.errors import InputError
 from paca.limits import MODES
-from paca.matching import MatchConfig, area_floor, match, split_instances
+from paca.matching import MatchConfig, area_floor, match, split_instances, whole_moves
 from paca.scenes import (
     SETS,
     DepthNoise,
@@ -311,7 +311,7 @@ def evaluate(
         floor = area_floor(cfg, real.rgb.shape[:2])
         lab_r = {w: component_labels(real, w, rep, floor) for w, rep in rep_r.items()}
         lab_g = {w: component_labels(goal, w, rep, floor) for w, rep in rep_g.items()}
-    by_real = {(m.word, m.instance): m for m in objects}
+    by_real = {(m.word, m.instance): m for m in whole_moves(objects)}  # a swap's two moves as one
     rows = []
     for index, obj in enumerate(real.objects):
         w, i = obj.word, obj.instance

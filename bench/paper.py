@@ -172,8 +172,12 @@ def score_pair(scene, body_ids: np.ndarray, bodies: list[int], goal_rgb: np.ndar
     right: set[int] = set()
     used_goal: set[int] = set()
     why: dict[int, str] = {}
-    for entry in resp["objects"]:
-        k = _label_at(real, _pixel(scene.camera, entry["pick"]["position"]))
+    picks: dict[tuple[str, int], list[float]] = {}  # a swap's object: staged, then on from its free spot
+    for entry in sorted(resp["objects"], key=lambda e: e["step"]):
+        pick = picks.setdefault((entry["word"], entry["instance"]), entry["pick"]["position"])
+        if entry["staged"]:
+            continue  # its place is a free spot: the move on from there says where it goes
+        k = _label_at(real, _pixel(scene.camera, pick))
         g = _label_at(goal, _pixel(scene.camera, entry["place"]["position"]))
         if k < 0 or scene.objects[k].word != entry["word"]:
             continue  # the pick is on no object of its word: the object it meant gets its cause below

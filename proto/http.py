@@ -238,8 +238,9 @@ class ObjectMatchOut(BaseModel):
         "it is in place. A move whose place is on an object still to move comes after it; an object standing on "
         "one that moves comes first"))
     staged: bool = Field(False, description=(
-        "its place is a free spot on the way to its goal, not the goal (two objects swap places): the next look "
-        "takes it on"))
+        "its place is a free spot on the way to its goal, not the goal (two objects swap places): a later entry "
+        "of the same word and instance, its pick where this one puts it down, takes it on to its goal (without "
+        "one, the next look does)"))
     carries: list[ObjectRef] = Field(default_factory=list, description=(
         "objects standing on this one that stay there and ride along when it moves (fruit on a plate)"))
     disturbed: str = Field("", description=(

@@ -205,12 +205,15 @@ def test_hundreds_of_tiny_components_answer_with_the_cap(url, monkeypatch, mode)
     assert r.status_code == 200, r.text
     out = r.json()
     assert len(described) == 2 * MAX_INSTANCES_PER_WORD == 32
-    assert len(out["objects"]) == 16
+    moves: dict[int, list[dict]] = {}  # per object its entries: two for one that swaps through a free spot
+    for m in sorted(out["objects"], key=lambda m: m["step"]):
+        moves.setdefault(m["instance"], []).append(m)
+    assert len(moves) == 16 and len(out["objects"]) == 16 + sum(m["staged"] for m in out["objects"])
     # the first row's squares on both sides (labels run in raster order, and equal areas keep it)
-    assert sorted(m["pick_pixel"][0] for m in out["objects"]) == [7.0 + 16 * i for i in range(16)]
-    assert sorted(m["place_pixel"][0] for m in out["objects"]) == [9.0 + 16 * i for i in range(16)]
+    assert sorted(ms[0]["pick_pixel"][0] for ms in moves.values()) == [7.0 + 16 * i for i in range(16)]
+    assert sorted(ms[-1]["place_pixel"][0] for ms in moves.values()) == [9.0 + 16 * i for i in range(16)]
     if mode == "3dof":  # in 6dof identical squares' footprints differ by their rasters more than by travel
-        assert {m["place_pixel"][0] - m["pick_pixel"][0] for m in out["objects"]} == {2.0}
+        assert {ms[-1]["place_pixel"][0] - ms[0]["pick_pixel"][0] for ms in moves.values()} == {2.0}
     assert out["unmatched"] == [
         {"word": "apple", "side": side, "instance": None, "reason": "too_many_instances",
          "detail": "224 of its 240 components of at least 66 px (225-225 px) are past the cap of 16 per word: "

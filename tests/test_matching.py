@@ -39,6 +39,7 @@ from paca.matching import (
     rotation_about,
     split_instances,
     split_merged,
+    whole_moves,
 )
 from paca.matching.assign import WEIGHTS, assign
 from paca.matching.spatial import MAX_FOOTPRINT_SIDE, _footprints, lift_mask_dense
@@ -837,8 +838,9 @@ def test_6dof_oblique_same_word_by_metric_size() -> None:
         goal_depth=relative_depth(goal.depth_clean, 2.0, 0.3),
         intrinsics=real.intrinsics,
     )
-    assert len(res.objects) == 2 and not res.unmatched
-    for m in res.objects:
+    moves = whole_moves(res.objects)  # they swap places: one goes through a free spot
+    assert len(moves) == 2 and not res.unmatched
+    for m in moves:
         assert scene_instance(real, "apple", m.pick_pixel) == scene_instance(goal, "apple", m.place_pixel)
 
 
@@ -857,8 +859,9 @@ def test_3dof_two_pens_by_length(monkeypatch) -> None:
     lengths = sorted(i.extent[0] for i in rs)
     assert lengths[1] / lengths[0] == pytest.approx(1.15, abs=0.04)
     res = match(rep_g, rep_r, real_depth=real.depth_clean, intrinsics=real.intrinsics)
-    assert len(res.objects) == 2 and not res.unmatched
-    for m in res.objects:
+    moves = whole_moves(res.objects)  # they swap places: one goes through a free spot
+    assert len(moves) == 2 and not res.unmatched
+    for m in moves:
         assert scene_instance(real, "pen", m.pick_pixel) == scene_instance(goal, "pen", m.place_pixel)
     # Without the length term area, elongation and moments swap this pair.
     monkeypatch.setitem(WEIGHTS, "length", 0.0)

@@ -42,6 +42,19 @@ def plan(real, goal, **kw):
     return match(oracle(goal), oracle(real), mode="3dof", real_depth=real.depth, intrinsics=real.intrinsics, **kw)
 
 
+def ends(res, real) -> list[np.ndarray]:
+    """Where each object of `real` ends (table x, y) when the plan's moves are carried out in order."""
+    out = []
+    for o in real.objects:
+        t = np.eye(4)
+        for m in sorted((m for m in res.objects if (m.word, m.instance) == (o.word, o.instance) and m.step),
+                        key=lambda m: m.step):
+            t = m.transform @ t
+        table_t = real.camera.table_from_camera @ t @ real.camera.camera_from_table
+        out.append((table_t @ np.array([o.x, o.y, 0.0, 1.0]))[:2])
+    return out
+
+
 def steps(res) -> list[tuple[str, int]]:
     return [(m.word, m.step) for m in res.objects]
 
@@ -67,14 +80,15 @@ def test_a_place_on_an_object_still_to_move_waits_for_it():
     assert steps(res) == [("orange", 1), ("apple", 2)]
 
 
-def test_a_swap_goes_through_a_free_spot_clear_of_everything():
+def test_a_swap_goes_through_a_free_spot_clear_of_everything_and_on_to_its_goal_in_the_same_plan():
     real = table(obj("apple", -0.1, 0.0), obj("orange", 0.1, 0.0), obj("mug", 0.0, 0.17))
     goal = table(obj("apple", 0.1, 0.0), obj("orange", -0.1, 0.0), obj("mug", 0.0, 0.17))
     res = plan(real, goal)
     assert not res.unmatched
     moving = [m for m in res.objects if m.step]
-    assert [m.step for m in moving] == [1, 2] and [m.staged for m in moving] == [True, False]
-    staged, _ = moving
+    assert [m.step for m in moving] == [1, 2, 3] and [m.staged for m in moving] == [True, False, False]
+    staged, other, on = moving
+    assert (on.word, on.instance) == (staged.word, staged.instance) and other.word != staged.word
     assert staged.delta["theta"] == 0.0 and math.hypot(staged.delta["x"], staged.delta["y"]) >= 0.03
     # The free spot keeps clear of every object where it stands now and where it will stand.
     place = np.asarray(staged.place.position)
@@ -82,14 +96,18 @@ def test_a_swap_goes_through_a_free_spot_clear_of_everything():
     for o in [*real.objects, goal.objects[1]]:
         if o.word != staged.word:
             assert math.hypot(on_table[0] - o.x, on_table[1] - o.y) > o.radius + 0.02, o.word
-    assert not in_place(staged, Tolerance())  # a staged move is not its goal: the next look goes on
-    # The next look, with the staged object at its free spot and the other at its goal, finishes the swap.
-    t = real.camera.table_from_camera @ staged.transform @ real.camera.camera_from_table
-    first = next(o for o in real.objects if o.word == staged.word)
-    after = table(*(first.moved(first.x + t[0, 3], first.y + t[1, 3], first.theta) if o.word == staged.word else
-                    goal.objects[[g.word for g in goal.objects].index(o.word)] for o in real.objects))
+    assert not in_place(staged, Tolerance()) and not in_place(on, Tolerance())
+    # Its second move picks it where the first put it down, after the other has left its goal, and puts it there.
+    assert np.allclose(on.pick.position, staged.place.position, atol=1e-9)
+    start = np.append(staged.pick.position, 1.0)
+    assert np.allclose(on.transform @ staged.transform @ start, np.append(on.place.position, 1.0), atol=1e-6)
+    for o, end in zip(real.objects, ends(res, real), strict=True):
+        aim = next(g for g in goal.objects if g.word == o.word)
+        assert math.hypot(end[0] - aim.x, end[1] - aim.y) < 0.01, o.word
+    # The next look, with both at their goals, finds nothing left to move.
+    after = table(*(goal.objects[[g.word for g in goal.objects].index(o.word)] for o in real.objects))
     again = plan(after, goal, track=res.track)
-    assert [(m.word, m.staged) for m in again.objects if m.step] == [(staged.word, False)]
+    assert not again.unmatched and [m for m in again.objects if m.step] == []
 
 
 def test_a_swap_with_no_free_spot_moves_neither_onto_the_other():
@@ -220,7 +238,8 @@ def test_every_plan_numbers_its_moves_in_the_order_it_lists_them(mode):
 def test_a_cycle_no_free_spot_breaks_is_broken_by_staging_another_of_its_objects():
     """The plate waits for the apple on it, the apple for the orange's spot, the orange for the plate's. Sent
     to a free spot, the plate still carries the apple, so the cycle stands: the matcher staged it again and
-    again, past every deadline. Another of the cycle goes to a free spot instead."""
+    again, past every deadline. Another of the cycle goes to a free spot instead, and the plate, staged first
+    in vain, goes straight to its goal: four moves that leave every object at its goal."""
     plate = obj("plate", 0.0, 0.0)
     height = max(p.centre[2] + p.size[2] / 2 for p in plate.primitives)
     real = table(plate, obj("apple", 0.0, 0.0, lift=height), obj("orange", 0.16, 0.0))
@@ -228,5 +247,24 @@ def test_a_cycle_no_free_spot_breaks_is_broken_by_staging_another_of_its_objects
     res = plan(real, goal)
     moving = sorted((m for m in res.objects if m.step), key=lambda m: m.step)
     assert not [u for u in res.unmatched if u.reason == PLACE_TAKEN]
-    assert len(moving) == 3 and sum(m.staged for m in moving) >= 1
+    assert len(moving) == 4 and [m.word for m in moving if m.staged] == ["orange"]
     assert [m.word for m in moving].index("apple") < [m.word for m in moving].index("plate")  # off it first
+    assert [m.word for m in moving][-1] == "orange"  # on from its free spot once the plate has left
+    for o, end in zip(real.objects, ends(res, real), strict=True):
+        aim = next(g for g in goal.objects if g.word == o.word)
+        assert math.hypot(end[0] - aim.x, end[1] - aim.y) < 0.01, o.word
+
+
+def test_an_object_standing_where_the_plate_goes_and_going_onto_it_steps_aside_and_comes_back_on_it():
+    """The plate waits for the apple standing at its goal, the apple for the plate it goes onto: the apple
+    goes to a free spot, the plate to its goal, the apple on from its spot onto the plate, in one plan."""
+    plate = obj("plate", 0.0, 0.0)
+    height = max(p.centre[2] + p.size[2] / 2 for p in plate.primitives)
+    real = table(plate, obj("apple", 0.17, 0.06))  # on the plate's goal, 6 cm off its own
+    goal = table(obj("plate", 0.17, 0.0), obj("apple", 0.17, 0.0, lift=height))
+    res = plan(real, goal)
+    moving = [m for m in res.objects if m.step]
+    assert not res.unmatched
+    assert [(m.word, m.staged) for m in moving] == [("apple", True), ("plate", False), ("apple", False)]
+    for o, end in zip(real.objects, ends(res, real), strict=True):
+        assert math.hypot(end[0] - 0.17, end[1]) < 0.01, o.word

@@ -72,10 +72,19 @@ def test_a_plan_that_picks_and_places_on_the_right_objects_scores_them_all_and_a
         goal_rgb = w.render(goal.camera).rgb
     entries = []
     for k, (r, g) in enumerate(zip(real.objects, goal.objects, strict=True)):
-        entries.append({"word": r.word, "pick": {"position": _pixel_of(f.body_ids == bodies[k], real.camera, 0.44)},
+        entries.append({"word": r.word, "instance": r.instance, "step": k + 1, "staged": False,
+                        "pick": {"position": _pixel_of(f.body_ids == bodies[k], real.camera, 0.44)},
                         "place": {"position": _pixel_of(goal.masks[g.word][0], goal.camera, 0.44)}})
     s = paper.score_pair(real, f.body_ids, bodies, goal_rgb, {"objects": entries, "unmatched": []})
     assert (s["unsure"], s["right"], s["objects"], s["causes"]) == (False, 3, 3, [])
+    # A swap's object, staged on a free spot and then taken on from there to its goal, is scored on both.
+    spot = {"position": [0.0, 0.0, 0.44]}  # the free spot: neither a pick nor a place that is scored
+    staged = [{**entries[0], "place": spot, "staged": True}, *entries[1:],
+              {**entries[0], "pick": spot, "step": 4}]
+    s = paper.score_pair(real, f.body_ids, bodies, goal_rgb, {"objects": staged, "unmatched": []})
+    assert (s["right"], s["causes"]) == (3, [])
+    s = paper.score_pair(real, f.body_ids, bodies, goal_rgb, {"objects": staged[:-1], "unmatched": []})
+    assert s["right"] == 2 and s["causes"] == ["region on the wrong object"]  # left at its free spot
     entries[1]["place"], entries[2]["place"] = entries[2]["place"], entries[1]["place"]  # cutlery swapped
     s = paper.score_pair(real, f.body_ids, bodies, goal_rgb, {"objects": entries, "unmatched": []})
     assert s["right"] == 1 and s["causes"] == ["region on the wrong object"] * 2

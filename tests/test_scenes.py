@@ -203,11 +203,15 @@ def test_a_pick_takes_the_object_under_it_once() -> None:
         instance_at(scene, "apple", at(orange.x, orange.y))  # an apple region spilling onto the orange
     shift = np.eye(4)
     shift[:3, 3] = cam.camera_from_table[:3, :3] @ np.array([0.0, -0.1, 0.0])  # 10 cm along -y on the table
-    taken: set = set()
-    moved, first = pick_and_place(scene, "apple", at(-0.1, 0.0), shift, taken)
-    again, second = pick_and_place(moved, "apple", at(-0.1, -0.1), shift, taken)  # where it now stands
+    taken: dict = {}
+    moved, first = pick_and_place(scene, "apple", at(-0.1, 0.0), shift, taken, ("apple", 0))
+    # Where it now stands: another entry (the matcher saw two apples in one) leaves it; the same entry's
+    # second move (a swap's, on from its free spot) takes it on.
+    again, second = pick_and_place(moved, "apple", at(-0.1, -0.1), shift, taken, ("apple", 1))
     assert first == apple.instance and second is None and again is moved
     assert moved.objects[0].y == pytest.approx(-0.1, abs=1e-9) and moved.objects[0].x == pytest.approx(-0.1)
+    on, third = pick_and_place(moved, "apple", at(-0.1, -0.1), shift, taken, ("apple", 0))
+    assert third == apple.instance and on.objects[0].y == pytest.approx(-0.2, abs=1e-9)
     # Judged per object: the spurious entry on the orange judges nothing; the orange has no entry of its own.
     entries = [("apple", at(-0.1, 0.0), True), ("apple", at(orange.x, orange.y), False)]
     assert objects_in_place(scene, entries) == [True, False]

@@ -80,10 +80,11 @@ def test_executing_the_plan_brings_the_objects_to_their_goal_positions(toy, mode
     for _ in range(3):  # re-observations, as bench/toy.py allows
         if plan.done:
             break
-        taken: set = set()
+        taken: dict = {}
         for m in plan.match.objects:  # as the sim robot does
             with contextlib.suppress(KeyError):  # a spurious instance: nothing of its word at its pick position
-                scene, _ = pick_and_place(scene, m.word, m.pick.position, np.asarray(m.transform), taken)
+                scene, _ = pick_and_place(scene, m.word, m.pick.position, np.asarray(m.transform), taken,
+                                                  (m.word, m.instance))
         plan = rearrange(toy, prompt, scene.rgb, goal=plan.goal, **kw)
     entries = [(m.word, m.pick.position, ok) for m, ok in zip(plan.match.objects, plan.within, strict=True)]
     report = [(m.word, m.instance, {k: round(v, 3) for k, v in m.delta.items()}) for m in plan.match.objects]
@@ -114,11 +115,12 @@ def test_the_loop_brings_the_objects_to_a_known_goal_layout(toy, mode):
     for _ in range(3):
         if plan.done:
             break
-        taken: set = set()
+        taken: dict = {}
         for m, ok in zip(plan.match.objects, plan.within, strict=True):
             if not ok:
                 with contextlib.suppress(KeyError):
-                    scene, _ = pick_and_place(scene, m.word, m.pick.position, np.asarray(m.transform), taken)
+                    scene, _ = pick_and_place(scene, m.word, m.pick.position, np.asarray(m.transform), taken,
+                                                  (m.word, m.instance))
         plan = rearrange(toy, prompt, scene.rgb, **kw)
     errors = [round(float(np.hypot(o.x - t.x, o.y - t.y)), 3) for o, t in zip(scene.objects, target.objects,
                                                                               strict=True)]

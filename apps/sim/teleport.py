@@ -37,7 +37,7 @@ class TeleportBody:
 
     def execute(self, plan: pb.Plan, say: Callable[[str], None]) -> list[tuple[str, int]]:
         """Move each object the plan says is not in place; pixel-unit plans are not executable."""
-        moved: set[tuple[str, int]] = set()
+        moved: dict[tuple[str, int], tuple[str, int]] = {}  # object -> the entry that moved it
         said: list[tuple[str, int]] = []  # the plan's entries it executed, as the plan names them
         for obj in moves(plan, say):
             pick = np.array([obj.pick.position.x, obj.pick.position.y, obj.pick.position.z])
@@ -45,7 +45,7 @@ class TeleportBody:
             try:
                 if self.policy == "named":
                     self.scene, target = pick_and_place(self.scene, obj.word, pick, convert.transform_matrix(obj),
-                                                        moved)
+                                                        moved, (obj.word, obj.instance))
                 else:
                     target = self._take_under(pick, obj, moved, say)
                 if target is None:
@@ -59,18 +59,17 @@ class TeleportBody:
             say(f"moved {obj.word} {obj.instance} by dx={obj.dx:+.3f} dy={obj.dy:+.3f} theta={obj.theta:+.2f}")
         return said
 
-    def _take_under(self, pick: np.ndarray, obj: pb.ObjectPlan, taken: set[tuple[str, int]],
+    def _take_under(self, pick: np.ndarray, obj: pb.ObjectPlan, taken: dict[tuple[str, int], tuple[str, int]],
                     say: Callable[[str], None]) -> int | None:
         """Close the gripper at the pick position and move what it holds, whichever object that is."""
         under = object_under(self.scene, pick)
         if under is None:
             raise KeyError(f"nothing under the pick position {np.round(pick, 3).tolist()}")
-        if under in taken:
-            return None
+        if taken.setdefault(under, (obj.word, obj.instance)) != (obj.word, obj.instance):
+            return None  # another entry moved it: the matcher saw it as two instances
         if under[0] != obj.word:
             self.counts.took_wrong += 1
             say(f"the pick for {obj.word} {obj.instance} took {under[0]} {under[1]}")
-        taken.add(under)
         self.scene = apply_camera_transform(self.scene, under[0], under[1], convert.transform_matrix(obj))
         return under[1]
 

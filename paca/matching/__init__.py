@@ -16,7 +16,7 @@ from paca.matching.instances import (
     split_merged,
 )
 from paca.matching.match import match
-from paca.matching.order import OrderConfig, arrange
+from paca.matching.order import OrderConfig, arrange, whole_moves
 from paca.matching.planar import PlanarFit, boundary_points, fit_planar, icp_2d, rigid_fit_2d
 from paca.matching.poses import grasp_frame, quaternion_from_matrix
 from paca.matching.reasons import (
@@ -125,5 +125,6 @@ __all__ = [
     "rotation_about",
     "split_instances",
     "split_merged",
+    "whole_moves",
     "within_tolerance",
 ]

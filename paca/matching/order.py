@@ -20,8 +20,10 @@ phase runs after the pairing:
 2. **Order.** A move whose place lies on an object still to move goes after that object's move, and so
    does one going onto a support that moves; an object standing on another that moves goes first (if it
    has no move itself, the support's move says it `carries` it). A cycle (two objects swapping places)
-   sends one of its moves to the nearest free spot of the table instead (`staged`): the next look takes
-   it on to its goal. With no free spot, both are reported.
+   sends one of its moves to the nearest free spot of the table first (`staged`), and a second move of
+   the same object takes it on to its goal once the other has left, in the same plan, so that one pass
+   can finish a swap; one staged in vain (another of its cycle broke it) gets its straight move back.
+   Where the move on cannot be ordered, the next look takes it on. With no free spot, both are reported.
 3. **Steps.** Moves are numbered 1, 2, ... in that order (`ObjectMatch.step`), and `objects` holds
    them so, the entries already in place last (step 0).
 
@@ -38,7 +40,7 @@ from __future__ import annotations
 import graphlib
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage, signal
@@ -81,6 +83,12 @@ class _Geo:
     def __init__(self, plane: TablePlane, k: Intrinsics, depth: np.ndarray) -> None:
         self.plane, self.k, self.depth = plane, k, depth
         self.e1, self.e2 = plane.basis()
+        self.rot_table = np.stack([self.e1, self.e2, plane.normal])
+
+    def delta(self, t: np.ndarray, pick: Pose, place: Pose) -> dict[str, float]:
+        """`table_delta` of a move from `pick` to `place` by `t`."""
+        return table_delta(t, np.asarray(pick.position, dtype=np.float64),
+                           np.asarray(place.position, dtype=np.float64), self.plane.normal, self.rot_table)
 
     def lift(self, cells: np.ndarray) -> np.ndarray:
         """(e1, e2) points on the table plane as camera-frame points."""
@@ -183,12 +191,15 @@ class _Object:
     entry: ObjectMatch | None = None
     place: np.ndarray | None = None  # cell keys at its place, if it moves
     place_cells: np.ndarray | None = None
+    then: _Object | None = None  # a staged object's second move: from its free spot on to its goal
 
     @property
     def moves(self) -> bool:
         return self.place is not None
 
     def final(self) -> np.ndarray:
+        if self.then is not None:
+            return self.then.final()
         return self.place if self.place is not None else self.now
 
 
@@ -242,9 +253,28 @@ def arrange(result: MatchResult, stands: Mapping[tuple[str, int], Footprint | No
         if len(result.unmatched) == reported:
             break
     _overlaps(objects, cfg)
-    moving = [o.entry for o in objects.values() if o.moves and o.entry is not None] + \
+    moving = [o.entry for o in _movers(objects) if o.entry is not None] + \
         [m for m in moving if (m.word, m.instance) not in objects and m in result.objects]
-    _number(result, sorted(moving, key=lambda m: order.get((m.word, m.instance), len(order))))
+    _number(result, sorted(moving, key=lambda m: order.get(id(m), len(order))))
+
+
+def _movers(objects: dict[tuple[str, int], _Object]) -> list[_Object]:
+    """Every move: each moving object's, then the second moves of those staged on the way."""
+    return [o for o in objects.values() if o.moves] + [o.then for o in objects.values() if o.then is not None]
+
+
+def whole_moves(entries: list[ObjectMatch]) -> list[ObjectMatch]:
+    """One entry per object: a swap's object, staged then on from its free spot, as the one move from
+    where it stood to its goal (the first pick, the last place, the transforms composed; `delta` the last
+    move's)."""
+    out: dict[tuple[str, int], ObjectMatch] = {}
+    for m in sorted(entries, key=lambda m: m.step):
+        key = (m.word, m.instance)
+        if key in out:
+            first = out[key]
+            m = replace(m, pick=first.pick, pick_pixel=first.pick_pixel, transform=m.transform @ first.transform)
+        out[key] = m
+    return list(out.values())
 
 
 def _number(result: MatchResult, moving: list[ObjectMatch]) -> None:
@@ -295,11 +325,11 @@ def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _
 
 def _overlaps(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> None:
     """Note on each move whose place was kept on another object more than a sliver of it."""
-    for a in objects.values():
-        if not a.moves or a.entry is None:
+    for a in _movers(objects):
+        if a.entry is None:
             continue
         for b in objects.values():
-            share = 0.0 if b is a else _overlap(a.place, b.final())
+            share = 0.0 if b is a or b.then is a else _overlap(a.place, b.final())
             if share > cfg.note_share and _clashes(a, a.place, b, cfg):
                 a.entry.overlaps = (f"its place is {share:.0%} of the smaller footprint on {b.key[0]}#{b.key[1]}, "
                                     "and no shift within the tolerance clears it: it is set down partly on it")
@@ -402,64 +432,104 @@ def _shift_place(obj: _Object, cells_by: np.ndarray, geo: _Geo) -> None:
     shift = d[0] * geo.e1 + d[1] * geo.e2
     m.transform = m.transform.copy()
     m.transform[:3, 3] += shift
-    place = np.asarray(m.place.position, dtype=np.float64) + shift
-    m.place = Pose(place, np.asarray(m.place.orientation, dtype=np.float64))
-    rot_table = np.stack([geo.e1, geo.e2, geo.plane.normal])
+    m.place = Pose(np.asarray(m.place.position, dtype=np.float64) + shift,
+                   np.asarray(m.place.orientation, dtype=np.float64))
     turn = m.delta.get("theta", 0.0)  # the turn stays the one judged (a track's is its average)
-    m.delta = table_delta(m.transform, np.asarray(m.pick.position, dtype=np.float64), place, geo.plane.normal,
-                          rot_table)
+    m.delta = geo.delta(m.transform, m.pick, m.place)
     m.delta["theta"] = turn
     obj.place_cells = obj.place_cells + d
     obj.place = obj.place + int(cells_by[0]) * _SCALE + int(cells_by[1])
 
 
 def _order(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo,
-           cfg: OrderConfig) -> dict[tuple[str, int], int]:
-    """Moves in an order the arm can carry out; a swap goes through a free spot. Returns each move's rank."""
-    staged: set[tuple[str, int]] = set()
+           cfg: OrderConfig) -> dict[int, int]:
+    """Moves in an order the arm can carry out; a swap goes through a free spot and on. Returns each move's
+    rank, by `id` of its entry."""
+    staged: list[tuple[str, int]] = []
     while True:
-        graph: dict[tuple[str, int], set[tuple[str, int]]] = {o.key: set() for o in objects.values() if o.moves}
-        for a in objects.values():
-            for b in objects.values():
-                if a is b:
-                    continue
-                if a.moves and b.moves:
-                    onto = _supports(b, a, a.place, b.place, cfg)
-                    if onto or _overlap(a.place, b.now) > cfg.block_share:
-                        graph[a.key].add(b.key)  # a waits until b has left its spot (or stands at its goal)
-                if b.moves and _supports(b, a, a.now, b.now, cfg) and a.footprint.height > b.footprint.height:
-                    if a.moves:
-                        graph[b.key].add(a.key)  # a stands on b: a first
-                    elif a.key not in b.entry.carries:
-                        b.entry.carries.append(a.key)  # a stays where it is, and rides along
+        nodes, graph = _graph(objects, cfg)
         try:
             ranked = list(graphlib.TopologicalSorter(graph).static_order())
         except graphlib.CycleError as exc:
             cycle = exc.args[1]
-            fresh = [key for key in cycle if key not in staged]
-            if not fresh:
+            legs = [key for key in cycle if len(key) == 3]
+            fresh = [key for key in cycle if key not in staged and len(key) == 2]
+            if fresh and _stage(objects[fresh[0]], objects, geo, cfg):
+                staged.append(fresh[0])
+            elif legs:
+                objects[legs[0][:2]].then = None  # it waits at its free spot: the next look takes it on
+            elif fresh:
+                _drop(result, objects[fresh[0]], (
+                    "its place is taken by an object whose own place is this one's, and no free spot of the "
+                    f"table within {cfg.free_reach_m * 100:.0f} cm can take it meanwhile"))
+            else:
                 # A free spot cannot break a cycle that one object standing on another makes: staging them
                 # again and again hung the matcher past every deadline.
                 _drop(result, objects[cycle[0]], (
                     f"it and {', '.join(f'{w}#{i}' for w, i in cycle[1:-1])} each wait for another to move "
                     "first, also with every one of them sent to a free spot"))
-            elif _stage(objects[fresh[0]], objects, geo, cfg):
-                staged.add(fresh[0])
-            else:
-                _drop(result, objects[fresh[0]], (
-                    "its place is taken by an object whose own place is this one's, and no free spot of the "
-                    f"table within {cfg.free_reach_m * 100:.0f} cm can take it meanwhile"))
+            continue
+        if any(_unstage(objects[key], objects, geo, cfg) for key in staged):
+            staged = [key for key in staged if objects[key].entry is not None and objects[key].entry.staged]
             continue
         first = {m.word: i for i, m in enumerate(result.objects)}  # ties keep the matcher's order
-        ranked.sort(key=lambda key: (_depth(key, graph), first.get(key[0], 0), key[1]))
-        return {key: i for i, key in enumerate(ranked)}
+        ranked.sort(key=lambda key: (_depth(key, graph), first.get(key[0], 0), key[1], len(key)))
+        return {id(nodes[key].entry): i for i, key in enumerate(ranked)}
 
 
-def _depth(key: tuple[str, int], graph: Mapping[tuple[str, int], set[tuple[str, int]]]) -> int:
+def _graph(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> tuple[dict[tuple, _Object],
+                                                                                  dict[tuple, set[tuple]]]:
+    """Every move (a staged object's second move keyed `(word, instance, "on")`) and the moves it waits for."""
+    nodes: dict[tuple, _Object] = {o.key: o for o in objects.values()}
+    nodes |= {(*o.key, "on"): o.then for o in objects.values() if o.then is not None}
+    graph: dict[tuple, set[tuple]] = {k: set() for k, o in nodes.items() if o.moves}
+    for ka, a in nodes.items():
+        for kb, b in nodes.items():
+            if a.key == b.key:
+                continue
+            if a.moves and b.moves:
+                onto = _supports(b, a, a.place, b.place, cfg)
+                if onto or _overlap(a.place, b.now) > cfg.block_share:
+                    graph[ka].add(kb)  # a waits until b has left its spot (or stands at its goal)
+            if ka in objects and kb in objects and b.moves and _supports(b, a, a.now, b.now, cfg) and \
+                    a.footprint.height > b.footprint.height:
+                if a.moves:
+                    graph[kb].add(ka)  # a stands on b: a first
+                else:
+                    for entry in (b.entry, b.then.entry if b.then else None):
+                        if entry is not None and a.key not in entry.carries:
+                            entry.carries.append(a.key)  # a stays where it is, and rides along
+    for o in objects.values():
+        if o.then is not None:
+            graph[(*o.key, "on")].add(o.key)  # on from the free spot once there
+    return nodes, graph
+
+
+def _unstage(obj: _Object, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig) -> bool:
+    """Give a staged object its straight move back where the order stands without the detour (it was
+    staged before another of its cycle that broke it); True if so."""
+    if obj.then is None or obj.entry is None or not obj.entry.staged:
+        return False
+    staged, spot, cells, then = replace(obj.entry), obj.place, obj.place_cells, obj.then
+    obj.entry.transform, obj.entry.place = then.entry.transform @ staged.transform, then.entry.place
+    obj.entry.delta = {**geo.delta(obj.entry.transform, obj.entry.pick, obj.entry.place),
+                       "theta": then.entry.delta["theta"]}
+    obj.entry.staged, obj.place, obj.place_cells, obj.then = False, then.place, then.place_cells, None
+    try:
+        graphlib.TopologicalSorter(_graph(objects, cfg)[1]).prepare()
+        return True
+    except graphlib.CycleError:
+        obj.entry.transform, obj.entry.place, obj.entry.delta, obj.entry.staged = \
+            staged.transform, staged.place, staged.delta, True
+        obj.place, obj.place_cells, obj.then = spot, cells, then
+        return False
+
+
+def _depth(key: tuple, graph: Mapping[tuple, set[tuple]]) -> int:
     """How many moves must come before this one, at least (a chain's length)."""
-    seen: dict[tuple[str, int], int] = {}
+    seen: dict[tuple, int] = {}
 
-    def walk(k: tuple[str, int]) -> int:
+    def walk(k: tuple) -> int:
         if k not in seen:
             seen[k] = 0
             seen[k] = 1 + max((walk(d) for d in graph.get(k, ())), default=-1)
@@ -469,7 +539,8 @@ def _depth(key: tuple[str, int], graph: Mapping[tuple[str, int], set[tuple[str, 
 
 
 def _stage(obj: _Object, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig) -> bool:
-    """Send `obj`'s move to the nearest free spot instead (its goal next look); False if there is none."""
+    """Send `obj`'s move to the nearest free spot instead, and from there a second move on to its goal
+    (`_Object.then`, ordered like any other); False if there is no free spot."""
     m = obj.entry
     reach = int(cfg.free_reach_m / QUANTUM_M + 1e-9)
     if reach >= 1:
@@ -478,20 +549,26 @@ def _stage(obj: _Object, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg
         taken = np.zeros(shifts.window_shape, bool)
         for o in objects.values():
             if o is not obj:
-                taken |= shifts.image(o.now if o.place is None else np.concatenate([o.now, o.place]), clear)
+                taken |= shifts.image(np.concatenate([o.now, o.final()]), clear)
+                if o.then is not None:
+                    taken |= shifts.image(o.place, clear)
         off, blind = geo.table_shares(shifts, cfg.table_drop_m)
         shift = shifts.nearest((shifts.count(taken) == 0) & (off == 0) & (blind <= cfg.unread_share), reach)
         if shift is not None:
             d = np.asarray(shift, dtype=np.float64) * QUANTUM_M
             t = np.eye(4)
             t[:3, 3] = d[0] * geo.e1 + d[1] * geo.e2
-            pick = np.asarray(m.pick.position, dtype=np.float64)
-            place = pick + t[:3, 3]
-            rot_table = np.stack([geo.e1, geo.e2, geo.plane.normal])
-            m.transform, m.staged = t, True
-            m.place = Pose(place, np.asarray(m.pick.orientation, dtype=np.float64))
-            m.delta = table_delta(t, pick, place, geo.plane.normal, rot_table)  # place_pixel stays the goal's
-            obj.place_cells, obj.place = obj.cells + d, obj.now + shift[0] * _SCALE + shift[1]
+            spot = Pose(np.asarray(m.pick.position, dtype=np.float64) + t[:3, 3],
+                        np.asarray(m.pick.orientation, dtype=np.float64))
+            on = replace(m, pick=spot, transform=m.transform @ np.linalg.inv(t), carries=list(m.carries))
+            on.delta = {**geo.delta(on.transform, spot, m.place), "theta": m.delta.get("theta", 0.0)}  # as judged
+            u, v = spatial.project(spot.position[None], geo.k)
+            on.pick_pixel = (float(u[0]), float(v[0]))
+            obj.then = _Object(obj.key, obj.footprint, obj.cells + d, obj.now + shift[0] * _SCALE + shift[1], on,
+                               obj.place, obj.place_cells)
+            m.transform, m.staged, m.place = t, True, spot
+            m.delta = geo.delta(t, m.pick, spot)  # place_pixel stays the goal's
+            obj.place_cells, obj.place = obj.cells + d, obj.then.now
             return True
     return False
 
@@ -500,7 +577,7 @@ def _drop(result: MatchResult, obj: _Object, detail: str) -> None:
     """`obj`'s move leaves the plan, reported as place_taken: it stays where it stands."""
     result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reasons.PLACE_TAKEN, detail))
     result.objects = [m for m in result.objects if m is not obj.entry]
-    obj.place = obj.place_cells = None
+    obj.place = obj.place_cells = obj.then = None
     obj.entry = None
 
 

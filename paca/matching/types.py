@@ -61,7 +61,8 @@ class ObjectMatch:
     `readings` is how many looks of a task the move averages (paca.matching.track): more than one while
     the object stood still between them.
     `step` is the move's place in the order an arm carries the plan out (1, 2, ...; 0 when it is in place),
-    `staged` that its place is a free spot on the way to its goal (a swap: the next look takes it on),
+    `staged` that its place is a free spot on the way to its goal (a swap: a later entry of the same object
+    takes it on from there),
     `carries` the objects standing on it that ride along, `disturbed` why it is not in place whatever its
     pose (it tipped over, or rests on another object), `overlaps` that its place lies a little on another
     object and no shift within the tolerance clears it (the arm sets it down partly on it), and `height`

@@ -396,16 +396,16 @@ def object_under(scene: Scene, point: np.ndarray) -> tuple[str, int] | None:
 
 
 def pick_and_place(scene: Scene, word: str, pick: np.ndarray, camera_transform: np.ndarray,
-                   taken: set[tuple[str, int]]) -> tuple[Scene, int | None]:
+                   taken: dict[tuple[str, int], tuple[str, int]], entry: tuple[str, int]) -> tuple[Scene, int | None]:
     """One plan entry executed: take the `word` at the pick position and move it by the plan's transform.
 
-    Returns the instance moved, or None when that object was taken already this round (the matcher
-    saw it as two instances); `taken` collects what was moved.
+    Returns the instance moved, or None when another entry took that object already this round (the
+    matcher saw it as two instances); `taken` maps what was moved to the entry (word, instance) that moved
+    it, which may move it again (a swap's object, on from its free spot).
     """
     target = instance_at(scene, word, pick)
-    if (word, target) in taken:
+    if taken.setdefault((word, target), entry) != entry:
         return scene, None
-    taken.add((word, target))
     return apply_camera_transform(scene, word, target, camera_transform), target
 
 
