@@ -80,6 +80,18 @@ def test_a_place_on_an_object_still_to_move_waits_for_it():
     assert steps(res) == [("orange", 1), ("apple", 2)]
 
 
+def test_a_place_against_an_object_still_to_move_waits_for_it():
+    """Set down 3 mm from the orange (no share of its footprint), the apple would roll against it when the
+    orange is picked: it waits for the orange to leave."""
+    real = table(obj("apple", -0.15, 0.12), obj("orange", 0.0, 0.0))
+    goal = table(obj("apple", -0.076, 0.0), obj("orange", 0.15, -0.15))  # footprints 3 mm apart
+    res = plan(real, goal)
+    assert not res.unmatched
+    assert steps(res) == [("orange", 1), ("apple", 2)]
+    overlapping_only = plan(real, goal, config=MatchConfig(order=OrderConfig(block_gap_m=0.0)))
+    assert steps(overlapping_only) == [("apple", 1), ("orange", 2)]
+
+
 def test_a_swap_goes_through_a_free_spot_clear_of_everything_and_on_to_its_goal_in_the_same_plan():
     real = table(obj("apple", -0.1, 0.0), obj("orange", 0.1, 0.0), obj("mug", 0.0, 0.17))
     goal = table(obj("apple", 0.1, 0.0), obj("orange", -0.1, 0.0), obj("mug", 0.0, 0.17))

@@ -17,9 +17,9 @@ phase runs after the pairing:
    putting it there, no overlap. Of two moves contesting a place, the better
    fit keeps it. An arm puts down what it carries where the plan says: a plate set a tenth onto a banana
    rests tilted on it.
-2. **Order.** A move whose place lies on an object still to move goes after that object's move, and so
-   does one going onto a support that moves; an object standing on another that moves goes first (if it
-   has no move itself, the support's move says it `carries` it). A cycle (two objects swapping places)
+2. **Order.** A move whose place lies on (or against) an object still to move goes after that object's
+   move, and so does one going onto a support that moves; an object standing on another that moves goes
+   first (if it has no move itself, the support's move says it `carries` it). A cycle (two objects swapping places)
    sends one of its moves to the nearest free spot of the table first (`staged`), and a second move of
    the same object takes it on to its goal once the other has left, in the same plan, so that one pass
    can finish a swap; one staged in vain (another of its cycle broke it) gets its straight move back.
@@ -64,7 +64,9 @@ class OrderConfig:
     place_gap_m: float = 0.006  # a place nearer another object than this is shifted off it, if the shift is small
     nudge_of_tolerance: float = 1.0  # by at most this share of the translation tolerance
     max_shift_searches: int = 6  # clashes per plan that look for a shift; later ones are judged as they are
-    block_share: float = 0.05  # a place this much on an object still to move waits for it
+    # A place within this of an object still to move waits for it: a round object set down against another
+    # (a share of its footprint too small to count as on it) rolls away when the other is picked.
+    block_gap_m: float = 0.006
     support_share: float = 0.8  # of the upper footprint within the lower one: it lies on it
     support_height_m: float = 0.03  # a support is flat: its top at most this high
     support_area: float = 1.5  # and at least this many times the area of what lies on it
@@ -210,6 +212,12 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> float:
     return len(np.intersect1d(a, b, assume_unique=True)) / min(len(a), len(b))
 
 
+def _touches(a: np.ndarray, b: np.ndarray, gap_m: float) -> bool:
+    """Cells `a` come within `gap_m` of cells `b` (or overlap them)."""
+    small, large = (a, b) if len(a) <= len(b) else (b, a)
+    return bool(len(small) and np.intersect1d(_grown(small, gap_m), large, assume_unique=True).size)
+
+
 def _within(upper: np.ndarray, lower: np.ndarray) -> float:
     return len(np.intersect1d(upper, lower, assume_unique=True)) / max(len(upper), 1)
 
@@ -347,8 +355,7 @@ def _clashes(a: _Object, place: np.ndarray, b: _Object, cfg: OrderConfig, there:
     """`a` at `place` comes within the gap of `b` where `b` will be (`there`, else its final spot), and
     neither is the other's flat support."""
     there = b.final() if there is None else there
-    small, large = (place, there) if len(place) <= len(there) else (there, place)
-    if not np.intersect1d(_grown(small, cfg.place_gap_m), large, assume_unique=True).size:
+    if not _touches(place, there, cfg.place_gap_m):
         return False
     return not (_supports(b, a, place, there, cfg) or (b.moves and _supports(a, b, there, place, cfg)))
 
@@ -489,7 +496,7 @@ def _graph(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> tuple[d
                 continue
             if a.moves and b.moves:
                 onto = _supports(b, a, a.place, b.place, cfg)
-                if onto or _overlap(a.place, b.now) > cfg.block_share:
+                if onto or _touches(a.place, b.now, cfg.block_gap_m):
                     graph[ka].add(kb)  # a waits until b has left its spot (or stands at its goal)
             if ka in objects and kb in objects and b.moves and _supports(b, a, a.now, b.now, cfg) and \
                     a.footprint.height > b.footprint.height:
