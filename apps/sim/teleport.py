@@ -62,10 +62,10 @@ class TeleportBody:
     def _take_under(self, pick: np.ndarray, obj: pb.ObjectPlan, taken: dict[tuple[str, int], tuple[str, int]],
                     say: Callable[[str], None]) -> int | None:
         """Close the gripper at the pick position and move what it holds, whichever object that is."""
-        under = object_under(self.scene, pick)
+        under, entry = object_under(self.scene, pick), (obj.word, obj.instance)
         if under is None:
             raise KeyError(f"nothing under the pick position {np.round(pick, 3).tolist()}")
-        if taken.setdefault(under, (obj.word, obj.instance)) != (obj.word, obj.instance):
+        if taken.setdefault(under, entry) != entry:
             return None  # another entry moved it: the matcher saw it as two instances
         if under[0] != obj.word:
             self.counts.took_wrong += 1

@@ -490,13 +490,14 @@ def _graph(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> tuple[d
     nodes: dict[tuple, _Object] = {o.key: o for o in objects.values()}
     nodes |= {(*o.key, "on"): o.then for o in objects.values() if o.then is not None}
     graph: dict[tuple, set[tuple]] = {k: set() for k, o in nodes.items() if o.moves}
+    near = {k: _grown(o.place, cfg.block_gap_m) for k, o in nodes.items() if o.moves}  # once per move, not per pair
     for ka, a in nodes.items():
         for kb, b in nodes.items():
             if a.key == b.key:
                 continue
             if a.moves and b.moves:
                 onto = _supports(b, a, a.place, b.place, cfg)
-                if onto or _touches(a.place, b.now, cfg.block_gap_m):
+                if onto or np.intersect1d(near[ka], b.now, assume_unique=True).size:
                     graph[ka].add(kb)  # a waits until b has left its spot (or stands at its goal)
             if ka in objects and kb in objects and b.moves and _supports(b, a, a.now, b.now, cfg) and \
                     a.footprint.height > b.footprint.height:
