@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from paca.errors import InputError
-from paca.matching import SPLIT_INSTANCE, Tracks, check_moved, check_words, match
+from paca.matching import NOT_SEEN, SPLIT_INSTANCE, Tracks, check_moved, check_words, match
 from paca.rearrange import Tolerance, is_done, within_tolerance
 
 H = W = 64
@@ -65,6 +65,38 @@ def test_a_new_instance_gets_an_unused_id_and_a_vanished_one_keeps_its_own() -> 
     assert ids == {20: 0, 44: 1, 10: 2}
 
 
+def test_an_object_gone_from_view_keeps_the_task_from_done_while_its_track_is_kept() -> None:
+    """Two apples, both set at their goals; one rolls off the table. Read afresh, the apple left takes its
+    goal and the other goal apple reads as one drawn twice (no_real_instance, which does not block): done.
+    The track knows there were two: the gone one is not_seen, by its number, and the plan is not done."""
+    goal = {"apple": _rep(_disc(14, 14), _disc(48, 48))}
+    first = match(goal, {"apple": _rep(_disc(14, 14), _disc(48, 48))})
+    assert _done(first)
+    gone = next(m.instance for m in first.objects if math.dist(m.pick_pixel, (48, 48)) < 1.0)
+    left = {"apple": _rep(_disc(14, 14))}
+    assert _done(match(goal, left))
+    second = match(goal, left, track=first.track, moved=set())
+    lost = [u for u in second.unmatched if u.reason == NOT_SEEN]
+    assert [(u.word, u.instance) for u in lost] == [("apple", gone)] and f"apple#{gone}" in lost[0].detail
+    assert not _done(second)
+    third = match(goal, left, track=second.track, moved=set())  # still kept: still missing
+    assert [(u.word, u.instance) for u in third.unmatched if u.reason == NOT_SEEN] == [("apple", gone)]
+    # Back in view where it was, it keeps its number and the task is done again.
+    back = match(goal, {"apple": _rep(_disc(14, 14), _disc(48, 48))}, track=third.track, moved=set())
+    assert _done(back) and {m.instance for m in back.objects} == {0, 1}
+
+
+def test_an_object_set_down_far_from_its_place_is_not_read_as_gone() -> None:
+    """An apple the plan moved lands 40 px from its place, past the track's gate: a region new to the task
+    appears as the tracked one goes. One new region for one missing object: nothing is not_seen."""
+    goal = {"apple": _rep(_disc(14, 14), _disc(48, 48))}
+    first = match(goal, {"apple": _rep(_disc(14, 14), _disc(20, 48))})
+    moved = next(m.instance for m in first.objects if math.dist(m.pick_pixel, (20, 48)) < 1.0)
+    again = match(goal, {"apple": _rep(_disc(14, 14), _disc(50, 8))}, track=first.track, moved={("apple", moved)})
+    assert NOT_SEEN not in [u.reason for u in again.unmatched]
+    assert sorted(i.index for i in again.instances["real"]["apple"]) == [0, 2]
+
+
 def test_a_piece_split_off_an_object_in_place_does_not_block_done() -> None:
     goal = {"apple": _rep(_disc(30, 30))}
     first = match(goal, {"apple": _rep(_disc(30, 30))})
@@ -80,6 +112,9 @@ def test_a_piece_split_off_an_object_in_place_does_not_block_done() -> None:
     # It stays a piece while it lasts; a new one far from any apple in place is an object.
     third = match(goal, {"apple": _rep(_disc(30, 30), piece)}, track=again.track, moved=set())
     assert [u.reason for u in third.unmatched] == [SPLIT_INSTANCE]
+    # A piece that merges back into its apple was no object: its going is not an object gone.
+    merged = match(goal, {"apple": _rep(_disc(30, 30))}, track=third.track, moved=set())
+    assert merged.unmatched == [] and _done(merged)
     far = match(goal, {"apple": _rep(_disc(30, 30), _disc(8, 56, 3))}, track=first.track, moved=set())
     assert [u.reason for u in far.unmatched] == ["no_goal_instance"]
 

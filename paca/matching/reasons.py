@@ -14,7 +14,7 @@ SHARED_PICK = "shared_pick"  # its pick is another entry's object: that entry mo
 TOO_MANY_INSTANCES = "too_many_instances"  # components of a word past MatchConfig.max_instances_per_word
 SPLIT_INSTANCE = "split_instance"  # a re-observation's new piece of a region next to its word's instance in place
 PLACE_TAKEN = "place_taken"  # its place lies on another object where that one will stand (paca.matching.order)
-NOT_SEEN = "not_seen"  # a word of the task with no object of its own in view: every region of it is another's
+NOT_SEEN = "not_seen"  # a task's object out of view: a word all of whose regions are others', or a tracked one gone
 REASONS: tuple[str, ...] = (
     NO_GOAL_INSTANCE,
     NO_REAL_INSTANCE,

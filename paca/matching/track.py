@@ -16,11 +16,14 @@ back what the last plan returned, as it does the goal):
   had it in place or its reading moved less than the tolerance), its readings are one object's: the
   pick, the place and the turn are averaged over the looks since it last moved, so a noisy reading
   does not send it back and forth. A reading far from the average means it was moved after all.
+- **Gone.** An object matched before with no region now, while others of its word are seen, is
+  `not_seen` for as long as its track is kept: the task is not done without it.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
@@ -226,7 +229,31 @@ def follow(result: MatchResult, previous: Tracks | None, moved: Collection[tuple
         _splits(result, insts, states, fresh, old, split_gap)
     out.objects = [states[k] for k in sorted(states)]
     # Tracks not seen in this look are kept a while: an object occluded for one look keeps its id.
-    out.objects += [t for t in old if (t.word, t.id) not in states and look - t.seen <= cfg.keep_unseen]
+    unseen = [t for t in old if (t.word, t.id) not in states and look - t.seen <= cfg.keep_unseen]
+    out.objects += unseen
+    new = Counter(w for w, n, _ in fresh if states[(w, n)].split_of is None)
+    result.unmatched += _out_of_view(unseen, insts, new, look)
+    return out
+
+
+def _out_of_view(unseen: list[Track], insts: dict[str, list[Instance]], new: Counter, look: int) -> list[Unmatched]:
+    """Objects of the task this look shows no region of, where others of their word are seen.
+
+    Two apples, one rolled off the table: the one seen takes its goal and the other goal apple reads as one
+    the goal drew twice, which does not block done; the track knows there were two. A region new to the task
+    in this look may be the missing one set down far from its place, so each new region excuses one. A word
+    with no region at all is `word_not_in_real` already; a piece of another's region was no object.
+    """
+    out = []
+    for word in dict.fromkeys(t.word for t in unseen):
+        if not insts.get(word):
+            continue
+        missing = sorted((t for t in unseen if t.word == word and t.goal_instance is not None and t.split_of is None),
+                         key=lambda t: -t.seen)
+        out += [Unmatched(word, "real", t.id, reasons.NOT_SEEN,
+                          f"{word}#{t.id}, seen {look - t.seen} look(s) ago, has no region in this one: it fell off "
+                          "the table, is hidden, or lies within another's region")
+                for t in missing[:max(0, len(missing) - new[word])]]
     return out
 
 
