@@ -243,6 +243,8 @@ def _out_of_view(unseen: list[Track], insts: dict[str, list[Instance]], new: Cou
     the goal drew twice, which does not block done; the track knows there were two. A region new to the task
     in this look may be the missing one set down far from its place, so each new region excuses one. A word
     with no region at all is `word_not_in_real` already; a piece of another's region was no object.
+    A first look that reads one object as two regions (a banana in two pieces) cannot be told from two
+    objects by the track alone: the piece the next look no longer shows holds done back while it is kept.
     """
     out = []
     for word in dict.fromkeys(t.word for t in unseen):
@@ -252,7 +254,7 @@ def _out_of_view(unseen: list[Track], insts: dict[str, list[Instance]], new: Cou
                          key=lambda t: -t.seen)
         out += [Unmatched(word, "real", t.id, reasons.NOT_SEEN,
                           f"{word}#{t.id}, seen {look - t.seen} look(s) ago, has no region in this one: it fell off "
-                          "the table, is hidden, or lies within another's region")
+                          "the table, is hidden, lies within another's region, or was a piece of one")
                 for t in missing[:max(0, len(missing) - new[word])]]
     return out
 
