@@ -215,7 +215,12 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> float:
 def _touches(a: np.ndarray, b: np.ndarray, gap_m: float) -> bool:
     """Cells `a` come within `gap_m` of cells `b` (or overlap them)."""
     small, large = (a, b) if len(a) <= len(b) else (b, a)
-    return bool(len(small) and np.intersect1d(_grown(small, gap_m), large, assume_unique=True).size)
+    return bool(len(small)) and _meets(_grown(small, gap_m), large)
+
+
+def _meets(grown: np.ndarray, cells: np.ndarray) -> bool:
+    """Cells already grown by a gap (`_grown`) overlap `cells`: `_touches` for a set grown once."""
+    return bool(np.intersect1d(grown, cells, assume_unique=True).size)
 
 
 def _within(upper: np.ndarray, lower: np.ndarray) -> float:
@@ -497,7 +502,7 @@ def _graph(objects: dict[tuple[str, int], _Object], cfg: OrderConfig) -> tuple[d
                 continue
             if a.moves and b.moves:
                 onto = _supports(b, a, a.place, b.place, cfg)
-                if onto or np.intersect1d(near[ka], b.now, assume_unique=True).size:
+                if onto or _meets(near[ka], b.now):
                     graph[ka].add(kb)  # a waits until b has left its spot (or stands at its goal)
             if ka in objects and kb in objects and b.moves and _supports(b, a, a.now, b.now, cfg) and \
                     a.footprint.height > b.footprint.height:
