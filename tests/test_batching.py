@@ -207,16 +207,21 @@ def test_the_oldest_job_always_runs(tiny):
 
 
 def test_a_job_past_its_deadline_leaves_at_the_next_tick_and_frees_its_rows(tiny):
+    """The deadline passes between ticks by moving it, not by racing the clock (fast machines finish first)."""
     scheduler = StepScheduler(tiny)
     slow = scheduler.submit(goal_program(tiny, PROMPT, OBJECTS, steps=50, image=scene()),
-                            deadline=time.monotonic() + 0.3)
+                            deadline=time.monotonic() + 3600)
     other = scheduler.submit(real_program(tiny, scene(), PROMPT, OBJECTS, steps=10))
     stats = []
     scheduler.on_tick = stats.append
+    scheduler.tick()
+    assert stats[-1].rows == 3  # the goal's two guidance rows beside the inversion's one
+    slow.deadline = time.monotonic() - 0.5
     scheduler.run()
     assert isinstance(slow.error, deadline.DeadlineExceeded) and "generate job" in str(slow.error)
+    assert "step 1 of 50" in str(slow.error)
     assert other.error is None and other.result.psnr > 0
-    assert stats[-1].rows == 1  # once it left, its two rows are gone from the calls
+    assert len(stats) > 2 and all(s.rows == 1 for s in stats[1:])  # once it left, its two rows are gone
 
 
 def test_a_cancelled_job_stops(tiny):
