@@ -111,7 +111,7 @@ def judge_part(n: int, modes: tuple[str, ...], scenes: tuple[str, ...] = SCENES)
             for i in range(n):
                 scene = paper_scene(name, mode, SEEDS["judge"] + i)
                 frame, bodies = _engine_frame(scene)
-                reading = read_instances(frame.rgb, expected_counts(scene), scene.camera)
+                reading = read_instances(frame.rgb, expected_counts(scene), scene.camera, scene.table_size)
                 row["verdicts"].update(reading.verdict.values())
                 for k, obj in enumerate(scene.objects):
                     row["objects"] += 1
@@ -162,7 +162,7 @@ def _goal_cause(reading: Reading, word: str) -> str | None:
 
 def score_pair(scene, body_ids: np.ndarray, bodies: list[int], goal_rgb: np.ndarray, resp: dict) -> dict:
     """One pair: objects matched right, and a cause for each one that was not (None when unsure)."""
-    reading = read_instances(goal_rgb, expected_counts(scene), scene.camera)
+    reading = read_instances(goal_rgb, expected_counts(scene), scene.camera, scene.table_size)
     if reading.unsure:
         return {"unsure": True, "whole": False, "objects": len(scene.objects), "right": 0, "causes": []}
     real = np.full(body_ids.shape, -1, int)
@@ -328,7 +328,7 @@ def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ..
                         row["loop_causes"]["no plan"] += 1
                         continue
                     goal_rgb = np.asarray(Image.open(io.BytesIO(plans[0].goal_image.data)).convert("RGB"))
-                    reading = read_instances(goal_rgb, expected_counts(scene), looks[0].camera)
+                    reading = read_instances(goal_rgb, expected_counts(scene), looks[0].camera, scene.table_size)
                     if reading.unsure:
                         row["unsure"] += 1
                         continue

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from apps.sim.physics.world import PhysicsWorld
+from paca.scenes.objects import COLOURS
 from paca.scenes.paper import (
     PAPER_SCENES,
     expected_counts,
@@ -19,6 +20,7 @@ from paca.scenes.paper import (
     paper_scene,
     paper_words,
     read_instances,
+    sees_table,
 )
 from paca.scenes.world import world_scene
 
@@ -42,12 +44,41 @@ def test_the_judge_finds_every_object_of_an_engine_render_where_the_engine_has_i
         scene = paper_scene(name, mode, SEED)
         with PhysicsWorld.from_scene(scene) as world:
             frame = world.render(scene.camera)
-        reading = read_instances(frame.rgb, expected_counts(scene), scene.camera)
+        reading = read_instances(frame.rgb, expected_counts(scene), scene.camera, scene.table_size)
         assert reading.counts_agree, (name, reading.verdict)
         for word, blobs in reading.blobs.items():
             truth = [object_reading(o)[0] for o in scene.objects if o.word == word]
             for i, j in paper.pair_up(truth, [b.centre for b in blobs]):
                 assert np.linalg.norm(truth[i] - blobs[j].centre) < tolerance_m, (name, word)
+
+
+def test_the_table_the_judge_reads_is_the_table_the_engine_draws():
+    scene = paper_scene("office", "6dof", SEED)
+    with PhysicsWorld.from_scene(scene) as world:
+        ids = world.render(scene.camera).body_ids
+        table = ids == world.table
+    on = sees_table(scene.camera, scene.table_size, 0.0, margin=0.0)
+    room = ids == -1
+    assert room.sum() > 500  # the room beyond the table is a quarter of the oblique view
+    assert (on & room).sum() <= 0.01 * room.sum() and (on & table).sum() >= 0.99 * table.sum()  # edge pixels
+    top_down = paper_scene("office", "3dof", SEED)
+    assert sees_table(top_down.camera, top_down.table_size, 0.0, margin=0.0).all()
+
+
+def test_the_judge_reads_the_table_not_the_room_beyond_it_in_the_keyboards_shade():
+    """A goal that draws the room a little off its colour must not read as a second keyboard."""
+    for seed in range(SEED, SEED + 4):
+        scene = paper_scene("office", "6dof", seed)
+        with PhysicsWorld.from_scene(scene) as world:
+            frame = world.render(scene.camera)
+        rgb = frame.rgb.copy()
+        rgb[frame.body_ids == -1] = np.asarray(COLOURS["keyboard"]) * 0.9
+        endless = read_instances(rgb, expected_counts(scene), scene.camera, (100.0, 100.0))
+        assert endless.verdict["keyboard"] == "drawn twice", seed  # the premise: the room reads as a keyboard
+        reading = read_instances(rgb, expected_counts(scene), scene.camera, scene.table_size)
+        assert reading.counts_agree, (seed, reading.verdict)
+        truth = next(object_reading(o)[0] for o in scene.objects if o.word == "keyboard")
+        assert np.linalg.norm(reading.blobs["keyboard"][0].centre - truth) < 0.035, seed
 
 
 def test_wilson_interval_matches_the_closed_form():
@@ -129,7 +160,7 @@ def test_the_judge_tells_a_table_in_place_from_one_placed_or_turned_off_its_goal
     turned 60 degrees (its centre kept) is turned off: the two causes the paper's criterion counts apart."""
     goal = paper_scene("office", "3dof", SEED)
     with PhysicsWorld.from_scene(goal) as world:
-        reading = read_instances(world.render(goal.camera).rgb, expected_counts(goal), goal.camera)
+        reading = read_instances(world.render(goal.camera).rgb, expected_counts(goal), goal.camera, goal.table_size)
         states = world.states()
     assert reading.counts_agree, reading.verdict
     assert reading.blobs["keyboard"][0].axis is not None  # a turn the judge reads

@@ -47,6 +47,16 @@ class Camera:
         normal = rot.T @ np.array([0.0, 0.0, 1.0])
         return normal, float(self.table_from_camera[2, 3])
 
+    def table_points(self, us: np.ndarray, vs: np.ndarray, z: float = 0.0) -> np.ndarray:
+        """Where the rays through pixels (us, vs) meet the plane at height z, (..., 2); NaN where they miss."""
+        us, vs = np.asarray(us, float), np.asarray(vs, float)
+        rays = np.stack([(us - self.cx) / self.fx, (vs - self.cy) / self.fy, np.ones_like(us)], -1)
+        d = rays @ self.table_from_camera[:3, :3].T
+        down = d[..., 2] < -1e-9
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(down, (z - self.position[2]) / d[..., 2], np.nan)
+        return self.position[:2] + t[..., None] * d[..., :2]
+
     def project(self, points_table: np.ndarray) -> np.ndarray:
         """Pixel coordinates (N, 2) and camera depth (N,) of table-frame points, as (N, 3) [u, v, z]."""
         pts = np.asarray(points_table, dtype=np.float64).reshape(-1, 3)

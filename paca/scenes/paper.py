@@ -50,6 +50,8 @@ ELONGATED = 1.5  # footprints whose principal spreads differ by this much have a
 FLAT_M = 0.02  # objects lower than this show their top only
 SHADES = {"flat": (0.85, 1.0), "tall": (0.6, 1.0)}
 MAX_COLOUR_DISTANCE = 40.0  # as colour_segmentation's
+ON_TABLE_SHARE = 0.2  # fewer of a component's pixels over the table top: the room (a mug, the tallest: 0.37 at least)
+TABLE_MARGIN_M = 0.01  # a pixel's reach at the oblique camera's far edge: a rim drawn a little wide still counts
 
 
 def paper_words(name: str, seed: int) -> list[str]:
@@ -63,13 +65,19 @@ def paper_scene(name: str, mode: str, seed: int, **kwargs) -> Scene:
     return world_scene(paper_words(name, seed), mode, seed, **kwargs)
 
 
-def table_point(camera: Camera, u: float, v: float, z: float = 0.0) -> np.ndarray | None:
-    """Where the ray through pixel (u, v) meets the plane at height z over the table, or None."""
-    d = camera.table_from_camera[:3, :3] @ np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
-    if d[2] > -1e-9:
-        return None
-    t = (z - camera.position[2]) / d[2]
-    return np.array([camera.position[0] + t * d[0], camera.position[1] + t * d[1]])
+def sees_table(camera: Camera, table_size: tuple[float, float], top: float,
+               margin: float = TABLE_MARGIN_M) -> np.ndarray:
+    """(H, W) bool: pixels whose ray passes over the table between its surface and height `top`.
+
+    An object on the table can only be drawn there; beyond it the oblique camera sees the room, whose
+    colour lies near the keyboard's, so the reading of a word keeps to these pixels.
+    """
+    vs, us = np.mgrid[:camera.height, :camera.width]
+    half = np.asarray(table_size, float) / 2 + margin
+    out = np.zeros(us.shape, bool)
+    for z in np.linspace(0.0, top, 4):
+        out |= (np.abs(camera.table_points(us, vs, z)) <= half).all(-1)  # NaN compares False
+    return out
 
 
 def footprint(obj: SceneObject, step: float = 0.002) -> np.ndarray:
@@ -193,7 +201,8 @@ def segment(image: np.ndarray, words: Sequence[str]) -> dict[str, np.ndarray]:
 def _blob(word: str, mask: np.ndarray, camera: Camera) -> Blob:
     vs, us = np.nonzero(mask)
     z = _half_height(word)
-    pts = np.array([p for p in (table_point(camera, u, v, z) for u, v in zip(us, vs, strict=True)) if p is not None])
+    pts = camera.table_points(us, vs, z)
+    pts = pts[np.isfinite(pts).all(-1)]
     centre, axis = planar_reading(pts) if len(pts) else (np.full(2, np.nan), None)
     return Blob(word, mask, int(mask.sum()), centre, axis)
 
@@ -209,15 +218,23 @@ def _verdict(areas: list[int], expected: int, single: float) -> str:
     return "left out"
 
 
-def read_instances(image: np.ndarray, expected: dict[str, tuple[int, float]], camera: Camera) -> Reading:
-    """The instances of each word in `image`: expected is word -> (instances, one instance's area in px)."""
+def read_instances(image: np.ndarray, expected: dict[str, tuple[int, float]], camera: Camera,
+                   table_size: tuple[float, float]) -> Reading:
+    """The instances of each word in `image`: expected is word -> (instances, one instance's area in px).
+
+    The oblique camera sees the room beyond the table, nine levels from the keyboard's colour: a word is
+    read only where the camera sees the table up to the word's height (`sees_table`), and a component
+    with most of its pixels beyond the table top (a rim of room over its far edge) is the room.
+    """
     words = list(expected)
     masks = segment(image, words)
+    top = sees_table(camera, table_size, 0.0, margin=0.0)
     out = Reading()
     for word in words:
-        labels, n = ndimage.label(masks[word], structure=np.ones((3, 3), bool))
+        seen = masks[word] & sees_table(camera, table_size, 2 * _half_height(word))
+        labels, n = ndimage.label(seen, structure=np.ones((3, 3), bool))
         comps = [labels == k for k in range(1, n + 1)]
-        comps = [c for c in comps if c.sum() >= SPECKLE_PX]
+        comps = [c for c in comps if c.sum() >= SPECKLE_PX and (c & top).sum() >= ON_TABLE_SHARE * c.sum()]
         count, single = expected[word]
         out.verdict[word] = _verdict([int(c.sum()) for c in comps], count, single)
         solid = sorted((c for c in comps if c.sum() >= SOLID_SHARE * single), key=lambda c: -int(c.sum()))

@@ -109,15 +109,6 @@ def _resolve_words(objects: str | Sequence[str]) -> list[str]:
     return list(objects)
 
 
-def _table_point(camera: Camera, u: float, v: float) -> tuple[float, float] | None:
-    """Where the ray through pixel (u, v) meets the table top, or None if it misses."""
-    d = camera.table_from_camera[:3, :3] @ np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
-    if d[2] > -1e-9:
-        return None
-    t = -camera.position[2] / d[2]
-    return float(camera.position[0] + t * d[0]), float(camera.position[1] + t * d[1])
-
-
 def _on_table(obj: SceneObject, table_size: tuple[float, float]) -> bool:
     """Its whole footprint on the table top: an object overhanging the edge is no table to tidy."""
     corners = obj.footprint_corners()
@@ -166,10 +157,10 @@ def _place_randomly(
             u = float(rng.uniform(0.1, 0.9)) * (camera.width - 1)
             v = float(rng.uniform(0.1, 0.9)) * (camera.height - 1)
             theta = float(rng.uniform(-np.pi, np.pi))
-            xy = _table_point(camera, u, v)
-            if xy is None or abs(xy[0]) > hx or abs(xy[1]) > hy:
+            xy = camera.table_points(u, v)
+            if not abs(xy[0]) <= hx or not abs(xy[1]) <= hy:  # NaN: the ray misses the table
                 continue
-            cand = objs[i].moved(xy[0], xy[1], theta)
+            cand = objs[i].moved(float(xy[0]), float(xy[1]), theta)
             if _on_table(cand, table_size) and _in_view(camera, cand, margin_px) and _fits(cand, placed, gap):
                 placed.append(cand)
                 out[i] = cand
