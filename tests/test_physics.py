@@ -67,12 +67,12 @@ def test_the_engine_sees_the_toy_worlds_table_as_its_ray_caster_does(mode):
     scene = world_scene(["apple", "fork", "plate"], mode, 3)
     with PhysicsWorld.from_scene(scene) as world:
         frame = world.render(scene.camera)
-        assert np.abs(frame.rgb.astype(int) - scene.rgb.astype(int)).mean() < 4.0  # levels per channel
+        assert np.abs(frame.rgb.astype(int) - scene.rgb.astype(int)).mean() < 1.0  # levels per channel
         both = (frame.depth > 0) & (scene.depth_clean > 0)
         assert both.mean() > 0.5
         assert np.median(np.abs(frame.depth - scene.depth_clean)[both]) < 1e-3
         for k, obj in enumerate(scene.objects):
-            assert iou(frame.body_ids == world.bodies[k], scene.ids == k) > 0.7, obj.word
+            assert iou(frame.body_ids == world.bodies[k], scene.ids == k) > 0.98, obj.word  # to the pixel
         for obj, state in zip(scene.objects, world.states(), strict=True):  # the seed's layout, at rest
             assert math.hypot(state.x - obj.x, state.y - obj.y) < 1e-3 and state.upright and state.on_table
 

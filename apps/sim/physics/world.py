@@ -64,13 +64,14 @@ class BodyState:
 def gl_matrices(camera: Camera, near: float = NEAR_M, far: float = FAR_M) -> tuple[list[float], list[float]]:
     """pybullet's (view, projection) matrices for an OpenCV camera: same pose, same K, same pixel centres.
 
-    The tiny renderer puts pixel row v at GL y = 1 - 2 (v + 1) / H and column u at x = 2 (u + 0.5) / W - 1
-    (measured: with these the rendered depth of a tilted table equals the ray caster's to 1 um).
+    The tiny renderer puts pixel row v at GL y = 1 - 2 (v + 1) / H and column u at x = 2 u / W - 1
+    (measured: with these the rendered depth of a tilted table equals the ray caster's to 1 um, and
+    the objects' pixels are the ray caster's to the pixel in both views).
     """
     view = np.diag([1.0, -1.0, -1.0, 1.0]) @ camera.camera_from_table
     w, h = camera.width, camera.height
     proj = np.array([
-        [2 * camera.fx / w, 0.0, 1 - 2 * (camera.cx + 0.5) / w, 0.0],
+        [2 * camera.fx / w, 0.0, 1 - 2 * camera.cx / w, 0.0],
         [0.0, 2 * camera.fy / h, 2 * (camera.cy + 1.0) / h - 1, 0.0],
         [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],
         [0.0, 0.0, -1.0, 0.0]])
