@@ -38,7 +38,7 @@ def test_scenes_are_seeded_and_hold_the_papers_objects():
     assert {w for opts in PAPER_SCENES["office"] for w in opts} == {"mug", "keyboard", "mouse"}
 
 
-@pytest.mark.parametrize(("mode", "tolerance_m"), [("3dof", 0.015), ("6dof", 0.035)])
+@pytest.mark.parametrize(("mode", "tolerance_m"), [("3dof", 0.008), ("6dof", 0.025)])
 def test_the_judge_finds_every_object_of_an_engine_render_where_the_engine_has_it(mode, tolerance_m):
     for name in PAPER_SCENES:
         scene = paper_scene(name, mode, SEED)
@@ -50,6 +50,18 @@ def test_the_judge_finds_every_object_of_an_engine_render_where_the_engine_has_i
             truth = [object_reading(o)[0] for o in scene.objects if o.word == word]
             for i, j in paper.pair_up(truth, [b.centre for b in blobs]):
                 assert np.linalg.norm(truth[i] - blobs[j].centre) < tolerance_m, (name, word)
+
+
+def test_the_judge_reads_an_oblique_object_where_it_stands_not_nearer_the_camera():
+    """An oblique view's near pixels cover less table: read them unweighted and a keyboard sits 2 cm near."""
+    errors: dict[str, list[float]] = {"keyboard": [], "mug": [], "mouse": []}
+    for seed in range(SEED, SEED + 8):
+        scene = paper_scene("office", "6dof", seed)
+        reading = read_instances(scene.rgb, expected_counts(scene), scene.camera, scene.table_size)
+        for obj in scene.objects:
+            errors[obj.word].append(float(np.linalg.norm(reading.blobs[obj.word][0].centre - object_reading(obj)[0])))
+    for word, e in errors.items():
+        assert np.mean(e) < 0.008, (word, e)  # a pixel at the table's far edge is 1 cm
 
 
 def test_the_table_the_judge_reads_is_the_table_the_engine_draws():

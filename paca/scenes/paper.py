@@ -51,6 +51,7 @@ FLAT_M = 0.02  # objects lower than this show their top only
 SHADES = {"flat": (0.85, 1.0), "tall": (0.6, 1.0)}
 MAX_COLOUR_DISTANCE = 40.0  # as colour_segmentation's
 ON_TABLE_SHARE = 0.2  # fewer of a component's pixels over the table top: the room (a mug, the tallest: 0.37 at least)
+READ_HEIGHT = 0.65  # share of a word's height its pixels are read at: what an oblique view sees is mostly its top
 TABLE_MARGIN_M = 0.01  # a pixel's reach at the oblique camera's far edge: a rim drawn a little wide still counts
 
 
@@ -89,12 +90,12 @@ def footprint(obj: SceneObject, step: float = 0.002) -> np.ndarray:
     return pts[[obj.holds(float(x), float(y)) for x, y in pts]]
 
 
-def planar_reading(points: np.ndarray) -> tuple[np.ndarray, float | None]:
+def planar_reading(points: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, float | None]:
     """(centre, axis angle mod pi or None when the spread is too round to say) of a set of table points."""
-    centre = points.mean(0)
+    centre = np.average(points, axis=0, weights=weights)
     if len(points) < 3:
         return centre, None
-    evals, evecs = np.linalg.eigh(np.cov((points - centre).T))
+    evals, evecs = np.linalg.eigh(np.cov((points - centre).T, aweights=weights))
     if evals[0] <= 0 or math.sqrt(evals[1] / evals[0]) < ELONGATED:
         return centre, None
     major = evecs[:, 1]
@@ -108,7 +109,7 @@ class Blob:
     word: str
     mask: np.ndarray
     area: int
-    centre: np.ndarray  # table-frame metres, at half the word's height
+    centre: np.ndarray  # table-frame metres, its pixels read at READ_HEIGHT of the word's height
     axis: float | None  # its long axis's turn mod pi; None for round footprints
 
 
@@ -141,14 +142,14 @@ class Reading:
         return out, flat
 
 
-def _half_height(word: str) -> float:
-    return build_object(word, 0, np.random.default_rng(0), size_jitter=0.0).top / 2
+def _top(word: str) -> float:
+    return build_object(word, 0, np.random.default_rng(0), size_jitter=0.0).top
 
 
 def _palette(words: Sequence[str], narrow: bool) -> tuple[np.ndarray, np.ndarray]:
     colours, labels = [], []
     for k, w in enumerate(words):
-        lo, hi = SHADES["flat" if narrow and 2 * _half_height(w) < FLAT_M else "tall"]
+        lo, hi = SHADES["flat" if narrow and _top(w) < FLAT_M else "tall"]
         for c in {p.colour for p in build_object(w, 0, np.random.default_rng(0)).primitives} | {COLOURS[w]}:
             colours += [np.asarray(c, float) * s for s in np.linspace(lo, hi, 5)]
             labels += [k] * 5
@@ -198,12 +199,21 @@ def segment(image: np.ndarray, words: Sequence[str]) -> dict[str, np.ndarray]:
     return {w: label == k for k, w in enumerate(words)}
 
 
+def _pixel_area(camera: Camera, us: np.ndarray, vs: np.ndarray, z: float) -> np.ndarray:
+    """The table area each pixel covers at height z: an oblique view's near pixels cover less, so an
+    unweighted mean of its pixels' points sits nearer the camera than the object (2 cm for a keyboard)."""
+    corners = [camera.table_points(us + du, vs + dv, z) for du, dv in ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5),
+                                                                        (-0.5, 0.5))]
+    x, y = np.stack([c[..., 0] for c in corners]), np.stack([c[..., 1] for c in corners])
+    return 0.5 * np.abs((x * np.roll(y, -1, 0) - np.roll(x, -1, 0) * y).sum(0))
+
+
 def _blob(word: str, mask: np.ndarray, camera: Camera) -> Blob:
     vs, us = np.nonzero(mask)
-    z = _half_height(word)
-    pts = camera.table_points(us, vs, z)
-    pts = pts[np.isfinite(pts).all(-1)]
-    centre, axis = planar_reading(pts) if len(pts) else (np.full(2, np.nan), None)
+    z = READ_HEIGHT * _top(word)
+    pts, area = camera.table_points(us, vs, z), _pixel_area(camera, us, vs, z)
+    keep = np.isfinite(pts).all(-1) & np.isfinite(area)
+    centre, axis = planar_reading(pts[keep], area[keep]) if keep.any() else (np.full(2, np.nan), None)
     return Blob(word, mask, int(mask.sum()), centre, axis)
 
 
@@ -231,7 +241,7 @@ def read_instances(image: np.ndarray, expected: dict[str, tuple[int, float]], ca
     top = sees_table(camera, table_size, 0.0, margin=0.0)
     out = Reading()
     for word in words:
-        seen = masks[word] & sees_table(camera, table_size, 2 * _half_height(word))
+        seen = masks[word] & sees_table(camera, table_size, _top(word))
         labels, n = ndimage.label(seen, structure=np.ones((3, 3), bool))
         comps = [labels == k for k in range(1, n + 1)]
         comps = [c for c in comps if c.sum() >= SPECKLE_PX and (c & top).sum() >= ON_TABLE_SHARE * c.sum()]
