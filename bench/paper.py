@@ -251,6 +251,28 @@ class Look:
     counts: dict = field(default_factory=dict)
 
 
+def _placements(look: Look, reading: Reading) -> list[tuple[str, np.ndarray, float | None]]:
+    """(word, goal centre - executed centre, turn off in degrees or None) of each object paired to its goal."""
+    out = []
+    for word, blobs in reading.blobs.items():
+        objs = [o for o in look.objects if o.word == word]
+        readings = [object_reading(o) for o in objs]
+        for i, j in pair_up([r[0] for r in readings], [b.centre for b in blobs]):
+            turn = None
+            if readings[i][1] is not None and blobs[j].axis is not None:
+                turn = math.degrees(abs(fold_turn(readings[i][1] - blobs[j].axis, TWOFOLD)))
+            out.append((word, blobs[j].centre - readings[i][0], turn))
+    return out
+
+
+def _misses(placements: list[tuple[str, np.ndarray, float | None]], mode: str) -> list[tuple[str, float]]:
+    """(word, metres) each object is off its goal by the mode's measure: absolute in 3-DoF, relative in 6-DoF."""
+    if not placements:
+        return []
+    ref = np.zeros(2) if mode == "3dof" else np.mean([d for _, d, _ in placements], axis=0)
+    return [(w, float(np.linalg.norm(d - ref))) for w, d, _ in placements]
+
+
 def judge_table(look: Look, reading: Reading, mode: str) -> tuple[bool, str | None]:
     """(success, cause) of one table against the goal's reading, by the paper's criteria."""
     for w in reading.verdict:
@@ -258,22 +280,14 @@ def judge_table(look: Look, reading: Reading, mode: str) -> tuple[bool, str | No
             return False, cause
     if any(not s.upright or not s.on_table for s in look.states):
         return False, "object dropped or knocked"
-    offsets, turns = [], []
-    for word, blobs in reading.blobs.items():
-        objs = [o for o in look.objects if o.word == word]
-        readings = [object_reading(o) for o in objs]
-        for i, j in pair_up([r[0] for r in readings], [b.centre for b in blobs]):
-            offsets.append(blobs[j].centre - readings[i][0])
-            if readings[i][1] is not None and blobs[j].axis is not None:
-                turns.append(math.degrees(abs(fold_turn(readings[i][1] - blobs[j].axis, TWOFOLD))))
-    if mode == "3dof":
-        if not all(np.linalg.norm(d) <= POSITION_M for d in offsets):
-            return False, "placed off its goal"
-        # every centre in place: the turn alone failed it (a mouse's, say, that its outline reads round)
-        return (True, None) if all(t <= ROTATION_DEG for t in turns) else (False, "turned off its goal")
-    mean = np.mean(offsets, axis=0)
-    ok = all(np.linalg.norm(d - mean) <= RELATIVE_M for d in offsets)
-    return ok, None if ok else "placed off its goal"
+    placements = _placements(look, reading)
+    limit = POSITION_M if mode == "3dof" else RELATIVE_M
+    if not all(off <= limit for _, off in _misses(placements, mode)):
+        return False, "placed off its goal"
+    # every centre in place: in 3-DoF the turn alone failed it (a mouse's, say, that its outline reads round)
+    if mode == "3dof" and not all(t <= ROTATION_DEG for _, _, t in placements if t is not None):
+        return False, "turned off its goal"
+    return True, None
 
 
 def _cause(look: Look, before: dict, resp_unmatched: list, fallback: str | None) -> str | None:
@@ -340,8 +354,10 @@ def execution_part(trials: int, steps: int, base_port: int, modes: tuple[str, ..
                         if not ok:
                             unmatched = [u for p in plans[:at] for u in p.unmatched]
                             row[f"{key}_causes"][_cause(look, looks[0].counts, unmatched, why)] += 1
+                    worst = max(_misses(_placements(looks[min(LOOKS, len(looks) - 1)], reading), mode),
+                                key=lambda m: m[1], default=("-", math.nan))
                     print(f"  execution {mode} {name} {i}: {result.final_state}, {len(plans)} plans, "
-                          f"{len(looks)} looks", flush=True)
+                          f"{len(looks)} looks; last look's worst {worst[0]} {worst[1] * 100:.1f} cm off", flush=True)
                 row["s"] = (time.perf_counter() - t0) / max(trials, 1)
                 out[(mode, name)] = row
                 sure = row["trials"] - row["unsure"]
