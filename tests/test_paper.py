@@ -64,6 +64,26 @@ def test_the_judge_reads_an_oblique_object_where_it_stands_not_nearer_the_camera
         assert np.mean(e) < 0.008, (word, e)  # a pixel at the table's far edge is 1 cm
 
 
+def test_one_grey_piece_read_as_the_others_kind_is_unsure_but_a_piece_drawn_twice_is_not():
+    confused = paper_scene("dining", "6dof", SEED + 2)  # a fork and a knife: the fork's lit top reads as a knife
+    assert sorted(confused.words) == ["fork", "knife", "plate"]
+    reading = read_instances(confused.rgb, expected_counts(confused), confused.camera, confused.table_size)
+    assert reading.verdict == {"plate": "ok", "fork": "unsure", "knife": "unsure"} and reading.unsure
+    scene = paper_scene("dining", "6dof", SEED + 3)  # a knife and a spoon, read right
+    assert read_instances(scene.rgb, expected_counts(scene), scene.camera, scene.table_size).counts_agree
+    vs, us = np.nonzero(scene.masks["knife"][0])
+    said = []
+    for dv in range(-40, 41, 6):  # a second knife on every free spot of the table
+        for du in range(-40, 41, 6):
+            v, u = vs + dv, us + du
+            if v.min() < 0 or u.min() < 0 or v.max() >= 64 or u.max() >= 64 or (scene.ids[v, u] != -1).any():
+                continue
+            rgb = scene.rgb.copy()
+            rgb[v, u] = scene.rgb[vs, us]
+            said.append(read_instances(rgb, expected_counts(scene), scene.camera, scene.table_size).verdict["knife"])
+    assert len(said) > 20 and said.count("drawn twice") >= 0.9 * len(said) and "unsure" not in said
+
+
 def test_the_table_the_judge_reads_is_the_table_the_engine_draws():
     scene = paper_scene("office", "6dof", SEED)
     with PhysicsWorld.from_scene(scene) as world:

@@ -119,7 +119,9 @@ class Reading:
 
     Against the count that the scene implies: no solid component is 'left out'; more solid components
     than instances 'drawn twice'; fewer, with one the size of two instances, 'unsure' (touching ones
-    read as one); fewer otherwise 'left out'. A trial with any 'unsure' word is counted apart.
+    read as one); fewer otherwise 'left out'. Words whose shades overlap (the cutlery's greys) with one
+    'left out' and another 'drawn twice' are 'unsure': one piece read as the other's kind looks just so.
+    A trial with any 'unsure' word is counted apart.
     """
 
     blobs: dict[str, list[Blob]] = field(default_factory=dict)
@@ -249,6 +251,10 @@ def read_instances(image: np.ndarray, expected: dict[str, tuple[int, float]], ca
         out.verdict[word] = _verdict([int(c.sum()) for c in comps], count, single)
         solid = sorted((c for c in comps if c.sum() >= SOLID_SHARE * single), key=lambda c: -int(c.sum()))
         out.blobs[word] = [_blob(word, c, camera) for c in solid]
+    for group in _confusable(words):
+        said = {out.verdict[words[k]] for k in group}
+        if {"left out", "drawn twice"} <= said:
+            out.verdict.update({words[k]: "unsure" for k in group if out.verdict[words[k]] != "ok"})
     return out
 
 
