@@ -79,7 +79,7 @@ PAPER = {  # per scene and mean, percent
 }
 POSITION_M = 0.03  # 3-DoF: a centre this close to its goal's is in place (under 4 px at 64 px)
 ROTATION_DEG = 20.0
-RELATIVE_M = 0.05  # 6-DoF: the reading's own centre error reaches 3 cm on the oblique view
+RELATIVE_M = 0.05  # 6-DoF: set when the reading erred up to 4 cm obliquely (now 1.7), kept to compare runs
 LOOKS = 3
 SEEDS = {"judge": UNSEEN + 50_000, "matching": UNSEEN + 20_000, "execution": UNSEEN + 30_000}
 DEPTH_REASONS = ("depth_missing", "depth_unaligned")
