@@ -236,7 +236,7 @@ def read_instances(image: np.ndarray, expected: dict[str, tuple[int, float]], ca
 
     The oblique camera sees the room beyond the table, nine levels from the keyboard's colour: a word is
     read only where the camera sees the table up to the word's height (`sees_table`), and a component
-    with most of its pixels beyond the table top (a rim of room over its far edge) is the room.
+    with under ON_TABLE_SHARE of its pixels over the table top (a rim of room over its far edge) is the room.
     """
     words = list(expected)
     masks = segment(image, words)
