@@ -18,8 +18,10 @@ sets: the toy model learns them from this office scene itself, a fourth set of i
 
 The reading (`read_instances`) is what an independent judge sees in an image: each pixel to the nearest
 colour of the scene's palette (as `colour_segmentation`, but words whose shades overlap, the cutlery's
-greys, are told apart by their components' lit tops: see `segment`), each word's mask split into
-instances by 8-connected components. It says where it is unsure instead of guessing (see `Reading`).
+greys, are told apart by their components' lit tops: see `segment`), each word's mask kept to the pixels
+that see the table (`sees_table`: an oblique camera also sees the room) and split into instances by
+8-connected components; a blob's centre is its pixels' table points, each weighed by the table it covers.
+It says where it is unsure instead of guessing (see `Reading`).
 """
 
 from __future__ import annotations
