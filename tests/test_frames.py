@@ -157,25 +157,31 @@ def test_outlines_are_judged_at_the_models_detail_not_the_frames(stack):
     scene = world_scene(None, "6dof", 2**31 + 10_002, frame=(848, 480))
     words = list(dict.fromkeys(scene.words))
     fx, fy, cx, cy = scene.intrinsics
-    body = dict(prompt=world_prompt(scene.words, "6dof"), objects=words, mode="6dof", seed=2, steps=STEPS,
-                goal_attempts=1,
-                frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
-                           intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy)))
-    r = httpx.post(stack["orchestrator"] + "/v1/rearrange", json=body, timeout=300)
-    assert r.status_code == 200, r.text
-    out = r.json()
-    scale = out["framing"]["scale"]
-    assert scale == pytest.approx(64 / 480)
 
     def order(rep: dict, detail: float) -> int:
         mask = codec.decode_mask(rep["region"], "region")
         inst = max(split_instances("x", mask, None), key=lambda i: i.area)
         return symmetry_order(inst.mask, inst.elongation, detail=detail)
 
-    reps = {"real": out["real_representations"], "goal": out["goal"]["representations"]}
-    judged = {o["word"]: o["symmetry"] for o in out["objects"]}
-    assert set(judged) == set(words)
-    at = {d: {w: pair_symmetry(order(reps["real"][w], d), order(reps["goal"][w], d)) for w in words}
-          for d in (scale, 1.0)}
-    assert judged == at[scale]
-    assert at[scale] != at[1.0]  # the frame's pixels would have judged otherwise
+    # The premise is a goal whose outline reads otherwise at the two details; which seed draws one is the
+    # model's (seed 2 for the committed toy model), so the test looks for it and fails if none does.
+    for seed in (2, 0, 1, 3, 4, 5):
+        body = dict(prompt=world_prompt(scene.words, "6dof"), objects=words, mode="6dof", seed=seed, steps=STEPS,
+                    goal_attempts=1,
+                    frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                               intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy)))
+        r = httpx.post(stack["orchestrator"] + "/v1/rearrange", json=body, timeout=300)
+        assert r.status_code == 200, r.text
+        out = r.json()
+        scale = out["framing"]["scale"]
+        assert scale == pytest.approx(64 / 480)
+        reps = {"real": out["real_representations"], "goal": out["goal"]["representations"]}
+        judged = {o["word"]: o["symmetry"] for o in out["objects"]}
+        assert set(judged) == set(words)
+        at = {d: {w: pair_symmetry(order(reps["real"][w], d), order(reps["goal"][w], d)) for w in words}
+              for d in (scale, 1.0)}
+        assert judged == at[scale], seed  # every plan is judged at the model's detail
+        if at[scale] != at[1.0]:  # the frame's pixels would have judged otherwise
+            break
+    else:
+        pytest.fail("no goal of seeds 0 to 5 drew an outline whose symmetry differs at the two details")
