@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 import pytest
+from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from paca.errors import InputError
@@ -441,6 +442,52 @@ def test_6dof_recovers_3d_transforms(oblique_pair) -> None:
         n = res.table_plane[0]
         np.testing.assert_allclose(m.transform[:3, :3] @ n, n, atol=1e-9)
         assert m.fitness > 0.5 and m.rmse < 0.008
+
+
+def _place_error(res: MatchResult, real: Scene, truth: list, word: str) -> float:
+    """How far the match of `word` sends the object's mid-height centre from where the true move does (m)."""
+    (m,) = [m for m in res.objects if m.word == word]
+    inst = scene_instance(real, m.word, m.pick_pixel)
+    obj, gt = real.objects[real.find(m.word, inst)], truth[real.find(m.word, inst)]
+    centre = real.poses[m.word][inst].camera_from_object @ np.array([0.0, 0.0, obj.top / 2, 1.0])
+    return float(np.linalg.norm((m.transform @ centre)[:3] - (gt.camera_transform @ centre)[:3]))
+
+
+def test_6dof_a_goal_drawn_too_near_the_camera_stands_as_tall_as_the_real(oblique_pair) -> None:
+    """A goal depth that draws the mug 7% too near along its rays (the toy depth model drew its top 1 to
+    4 cm high): an upright object keeps its height, so the goal is slid back along its rays to stand as
+    tall as the real mug and placed where the true move sends it, not 3.7 cm short towards the camera."""
+    real, goal, truth = oblique_pair
+    depth = goal.depth_clean.astype(np.float64)
+    depth[goal.masks["mug"][0]] *= 0.93
+    errors = {}
+    for limit in (MatchConfig().max_stand_rescale, 0.0):
+        res = match(oracle(goal), oracle(real), mode="6dof", real_depth=real.depth, goal_depth=depth,
+                    intrinsics=real.intrinsics, config=MatchConfig(max_stand_rescale=limit))
+        errors[limit] = _place_error(res, real, truth, "mug")
+    assert errors[MatchConfig().max_stand_rescale] < 0.01 and errors[0.0] > 0.03, errors
+
+
+def test_6dof_a_goal_region_that_takes_in_a_neighbour_is_placed_on_its_object(oblique_pair) -> None:
+    """The goal fork's region runs on into a piece of the mug beside it (a bridge of two pixels): goal
+    points over 1.5 times the real fork's height, and 2 cm over it, are the mug's, and are left out of its
+    fit, so it is placed within a centimetre; fitted with them, it was sent 8 cm off (17 cm with the
+    goal slid to the mug's height)."""
+    real, goal, truth = oblique_pair
+    fork, mug = goal.masks["fork"][0], goal.masks["mug"][0]
+    piece = mug & ndimage.binary_dilation(fork, iterations=10)
+    (fv, fu), (pv, pu) = np.nonzero(fork), np.nonzero(piece)
+    i, j = np.unravel_index(((fv[:, None] - pv) ** 2 + (fu[:, None] - pu) ** 2).argmin(), (len(fv), len(pv)))
+    bridge = cv2.line(np.zeros(fork.shape, np.uint8), (int(fu[i]), int(fv[i])), (int(pu[j]), int(pv[j])), 1, 2)
+    rep = oracle(goal)
+    rep["fork"]["region"] = fork | piece | bridge.astype(bool)
+    assert ndimage.label(rep["fork"]["region"], structure=np.ones((3, 3)))[1] == 1 and piece.sum() > 100
+    errors = []
+    for cfg in (MatchConfig(), MatchConfig(neighbour_rise=math.inf, neighbour_margin_m=math.inf)):
+        res = match(rep, oracle(real), mode="6dof", real_depth=real.depth, goal_depth=goal.depth_clean,
+                    intrinsics=real.intrinsics, config=cfg)
+        errors.append(_place_error(res, real, truth, "fork"))
+    assert errors[0] < 0.01 and errors[1] > 0.05, errors
 
 
 @pytest.mark.parametrize("bad", ["inverted", "other view"])

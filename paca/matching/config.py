@@ -39,6 +39,10 @@ class MatchConfig:
     footprint_cell: float = 0.0015  # metres: side of a footprint's cell on the table plane
     split_jump: float = 0.01  # metres: a depth step this large splits touching instances of one word
     twin_share: float = 0.1  # 6-DoF: fits within this share of the best residual are one reading (smallest turn)
+    neighbour_rise: float = 1.5  # 6-DoF: goal points over this many times the real top are a neighbour's ...
+    neighbour_margin_m: float = 0.02  # ... and over the real top by at least this (metres; spatial.stand_scale)
+    max_stand_rescale: float = 0.3  # 6-DoF: a goal instance slides along its rays at most this share to stand as tall
+    stand_top_ratio: float = 1.5  # ... and only where its top and the real one's are within this ratio
     support_share: float = 0.5  # a goal instance is placeable with real table under this share of its footprint
     support_drop: float = 0.03  # metres below the table plane that still count as table (or an object on it)
     seed: int = 0  # RANSAC's seed (table plane, depth alignment): the same input gives the same plan

@@ -199,16 +199,25 @@ def fit_6dof(
     extent = float(np.linalg.norm(np.ptp(src, axis=0)))
     cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
     order = pair_symmetry(r.symmetry, g.symmetry)
+    top = float(np.quantile(src @ geo.plane.normal + geo.plane.offset, spatial.TOP_QUANTILE))
+    neighbour = max(cfg.neighbour_rise * top, top + cfg.neighbour_margin_m)
+    if len(spatial.below(dst, geo.plane, neighbour)) < depth_points_needed(g, cfg):
+        neighbour = math.inf  # a region mostly over its real object's height: the assignment's to judge, not the fit's
+    scale = spatial.stand_scale(dst, src, geo.plane, neighbour, cfg.max_stand_rescale, cfg.stand_top_ratio)
+
+    def held(points: np.ndarray) -> np.ndarray:
+        return spatial.below(points, geo.plane, neighbour) * scale
+
     fit = spatial.register(
         src,
-        dst,
+        held(dst),
         geo.plane,
         voxel=cfg.voxel,
         cell=cell,
         real_core=spatial.lift_mask_dense(r.core_mask, geo.depth, geo.k, cell, origin=r.origin),
-        goal_core=spatial.lift_mask_dense(g.core_mask, goal_depth, geo.k, cell, origin=g.origin),
+        goal_core=held(spatial.lift_mask_dense(g.core_mask, goal_depth, geo.k, cell, origin=g.origin)),
         real_footprint=spatial.lift_mask_dense(r.mask, geo.depth, geo.k, cell, origin=r.origin),
-        goal_footprint=spatial.lift_mask_dense(g.mask, goal_depth, geo.k, cell, origin=g.origin),
+        goal_footprint=held(spatial.lift_mask_dense(g.mask, goal_depth, geo.k, cell, origin=g.origin)),
         twin_share=cfg.twin_share,
         symmetry=order,
     )

@@ -16,6 +16,8 @@ from paca.matching.instances import Footprint, Instance, describe
 from paca.matching.planar import chamfer, fit_planar, rigid_fit_2d
 from paca.matching.types import DepthAlignment, Intrinsics
 
+TOP_QUANTILE = 0.95  # an instance's top: the quantile of its heights over the table (a few points are noise)
+
 
 def backproject(u: np.ndarray, v: np.ndarray, z: np.ndarray, k: Intrinsics) -> np.ndarray:
     """Pinhole lift of pixels (u, v) at camera depth z to (N, 3) camera-frame points."""
@@ -231,6 +233,35 @@ def fit_table_plane(
     if offset < 0:
         n, offset = -n, -offset
     return TablePlane(n, offset, len(inl))
+
+
+def stand_scale(goal: np.ndarray, real: np.ndarray, plane: TablePlane, neighbour: float, limit: float,
+                agree: float) -> float:
+    """The factor along the camera's rays that sets a goal instance's top as high over the table as its real
+    one's (TOP_QUANTILE of their heights; goal points over `neighbour` left out), within 1 +- `limit`.
+    It is 1 where the real region is mostly table (its median under half its top) or the two tops are more
+    than `agree` times apart: one region then is not on its object (it lies on the table, or takes in a
+    taller neighbour) and says nothing of the goal's depth.
+
+    A 6-DoF goal's depth is a model's, aligned to the real depth on the table only: a drawn mug came out
+    2 to 3 cm high as a whole, and a point too high on its ray is also too near the camera, so an oblique
+    place fell 4 to 5 cm short. An upright object that slides on the table keeps its height; what stands
+    far higher than it is a neighbour the region took in (a mug's side in a mouse's).
+    """
+    h = goal @ plane.normal + plane.offset
+    h = h[h <= neighbour]
+    if not len(h) or not len(real):
+        return 1.0
+    heights = real @ plane.normal + plane.offset
+    h_r, h_g = float(np.quantile(heights, TOP_QUANTILE)), float(np.quantile(h, TOP_QUANTILE))
+    if min(h_r, h_g) <= 0 or np.median(heights) < 0.5 * h_r or max(h_r, h_g) > agree * min(h_r, h_g):
+        return 1.0
+    return float(np.clip((plane.offset - h_r) / max(plane.offset - h_g, 1e-9), 1 - limit, 1 + limit))
+
+
+def below(points: np.ndarray, plane: TablePlane, height: float) -> np.ndarray:
+    """The points no higher than `height` over the table."""
+    return points[points @ plane.normal + plane.offset <= height]
 
 
 def rotation_about(axis: np.ndarray, theta: float) -> np.ndarray:
@@ -584,7 +615,7 @@ def register(
     init_tab = np.eye(4)
     init_tab[:2, :2], init_tab[:2, 3] = r2, t2
     # Tops are visible from any view, unlike sides: their heights give the offset along the normal.
-    init_tab[2, 3] = float(np.quantile(heights_g, 0.95) - np.quantile(heights_r, 0.95))
+    init_tab[2, 3] = float(np.quantile(heights_g, TOP_QUANTILE) - np.quantile(heights_r, TOP_QUANTILE))
     init = plane.to_camera(init_tab)
 
     if fit2.turn_observed:
