@@ -8,8 +8,10 @@ import random
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from apps.sim.physics.world import PhysicsWorld
 from paca.scenes.objects import COLOURS
@@ -82,6 +84,66 @@ def test_one_grey_piece_read_as_the_others_kind_is_unsure_but_a_piece_drawn_twic
             rgb[v, u] = scene.rgb[vs, us]
             said.append(read_instances(rgb, expected_counts(scene), scene.camera, scene.table_size).verdict["knife"])
     assert len(said) > 20 and said.count("drawn twice") >= 0.9 * len(said) and "unsure" not in said
+
+
+def _slid_to_touch(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Mask b slid along the line between the centres until it touches a (8-connected), or None off the image."""
+    (va, ua), (vb, ub) = np.nonzero(a), np.nonzero(b)
+    d = np.array([va.mean() - vb.mean(), ua.mean() - ub.mean()])
+    d /= np.linalg.norm(d)
+    for t in np.arange(0.0, 80.0, 0.5):
+        v, u = np.round(vb + t * d[0]).astype(int), np.round(ub + t * d[1]).astype(int)
+        if v.min() < 0 or u.min() < 0 or v.max() >= a.shape[0] or u.max() >= a.shape[1]:
+            return None
+        moved = np.zeros_like(a)
+        moved[v, u] = True
+        if (ndimage.binary_dilation(moved, structure=np.ones((3, 3), bool)) & a).any():
+            return moved
+    return None
+
+
+@pytest.mark.parametrize("mode", ["3dof", "6dof"])
+def test_two_apples_drawn_touching_are_split_at_their_waist_but_one_drawn_large_is_unsure(mode):
+    """Goals draw twin fruit touching: one blob with a waist, split there with each centre where that apple
+    alone reads; one apple drawn 1.42 times as wide (the area of two) has no waist and is never read as two."""
+    touching, large = [], []
+    for seed in range(SEED, SEED + 40):
+        if sorted(paper_words("fruit", seed)) != ["apple", "apple", "plate"]:
+            continue
+        scene = paper_scene("fruit", mode, seed)
+        expected, one = expected_counts(scene), {"apple": (1, expected_counts(scene)["apple"][1])}
+        a, b = scene.masks["apple"]
+        others = (scene.ids != -1) & ~a & ~b
+        moved = _slid_to_touch(a, b)
+        if moved is None or (moved & others).any() or (moved & a).any():
+            continue
+        table = np.median(scene.rgb[scene.ids == -1], axis=0)
+        rgb = scene.rgb.copy()
+        rgb[b] = table
+        alone_a = read_instances(rgb, one, scene.camera, scene.table_size).blobs["apple"][0].centre
+        rgb[moved] = scene.rgb[b]
+        reading = read_instances(rgb, expected, scene.camera, scene.table_size)
+        rgb[a] = table
+        alone_b = read_instances(rgb, one, scene.camera, scene.table_size).blobs["apple"][0].centre
+        centres = [blob.centre for blob in reading.blobs["apple"]]
+        error = None
+        if reading.verdict["apple"] == "ok":
+            error = min(max(np.linalg.norm(centres[i] - alone_a), np.linalg.norm(centres[1 - i] - alone_b))
+                        for i in (0, 1))
+        touching.append(error)
+        (va, ua) = np.nonzero(a)
+        warp = cv2.getRotationMatrix2D((float(ua.mean()), float(va.mean())), 0.0, 1.42)
+        wide = cv2.warpAffine(a.astype(np.uint8), warp, a.shape[::-1], flags=cv2.INTER_NEAREST).astype(bool)
+        if (wide & others).any():
+            continue
+        rgb = scene.rgb.copy()
+        rgb[b] = table
+        rgb[wide] = cv2.warpAffine(scene.rgb, warp, a.shape[::-1], flags=cv2.INTER_NEAREST)[wide]
+        large.append(read_instances(rgb, expected, scene.camera, scene.table_size).verdict["apple"])
+    split = [e for e in touching if e is not None]
+    assert len(touching) >= 8 and len(split) >= 0.85 * len(touching), touching
+    assert max(split) < 0.003, split  # metres: the split gives each apple its own pixels, near enough
+    assert len(large) >= 8 and "ok" not in large and large.count("unsure") >= 0.8 * len(large), large
 
 
 def test_the_table_the_judge_reads_is_the_table_the_engine_draws():

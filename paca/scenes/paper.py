@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from paca.matching.instances import describe, split_merged
 from paca.scenes.camera import Camera
 from paca.scenes.objects import COLOURS, SceneObject, build_object
 from paca.scenes.render import BACKGROUND_COLOUR, TABLE_COLOUR
@@ -121,8 +122,9 @@ class Reading:
 
     Against the count that the scene implies: no solid component is 'left out'; more solid components
     than instances 'drawn twice'; fewer, with one the size of two instances, 'unsure' (touching ones
-    read as one); fewer otherwise 'left out'. Words whose shades overlap (the cutlery's greys) with one
-    'left out' and another 'drawn twice' are 'unsure': one piece read as the other's kind looks just so.
+    read as one) unless it splits at a waist into two (`_split_touching`); fewer otherwise 'left out'.
+    Words whose shades overlap (the cutlery's greys) with one 'left out' and another 'drawn twice' are
+    'unsure': one piece read as the other's kind looks just so.
     A trial with any 'unsure' word is counted apart.
     """
 
@@ -221,6 +223,21 @@ def _blob(word: str, mask: np.ndarray, camera: Camera) -> Blob:
     return Blob(word, mask, int(mask.sum()), centre, axis)
 
 
+def _split_touching(comp: np.ndarray, single: float) -> list[np.ndarray] | None:
+    """A component of two touching instances, split at its waist, or None where it shows none.
+
+    Two fruit drawn touching make one blob with a waist: eroded far enough (its distance transform cut
+    ever higher) it falls into two cores, and each pixel goes to its nearest (`split_merged`, as the
+    matcher splits touching regions). One blob drawn twice as large never falls apart, and stays unsure.
+    """
+    edt = ndimage.distance_transform_edt(comp)
+    for depth in np.arange(1.0, float(edt.max()), 0.5):
+        parts = split_merged([describe("", 0, comp, edt > depth)], 2, min_area=SPECKLE_PX)
+        if len(parts) == 2:
+            return [p.region for p in parts] if min(p.area for p in parts) >= SOLID_SHARE * single else None
+    return None
+
+
 def _verdict(areas: list[int], expected: int, single: float) -> str:
     solid = [a for a in areas if a >= SOLID_SHARE * single]
     if len(solid) == expected:
@@ -251,6 +268,12 @@ def read_instances(image: np.ndarray, expected: dict[str, tuple[int, float]], ca
         comps = [c for c in comps if c.sum() >= SPECKLE_PX and (c & top).sum() >= ON_TABLE_SHARE * c.sum()]
         count, single = expected[word]
         out.verdict[word] = _verdict([int(c.sum()) for c in comps], count, single)
+        if out.verdict[word] == "unsure":  # one short, with a component the size of two: touching ones?
+            comps.sort(key=lambda c: -int(c.sum()))
+            parts = _split_touching(comps[0], single)
+            if parts is not None:
+                comps = parts + comps[1:]
+                out.verdict[word] = _verdict([int(c.sum()) for c in comps], count, single)
         solid = sorted((c for c in comps if c.sum() >= SOLID_SHARE * single), key=lambda c: -int(c.sum()))
         out.blobs[word] = [_blob(word, c, camera) for c in solid]
     for group in _confusable(words):
