@@ -165,11 +165,11 @@ def test_outlines_are_judged_at_the_models_detail_not_the_frames(stack):
 
     # The premise is a goal whose outline reads otherwise at the two details; which seed draws one is the
     # model's (seed 2 for the committed toy model), so the test looks for it and fails if none does.
+    frame = dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
+                 intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy))
     for seed in (2, 0, 1, 3, 4, 5):
         body = dict(prompt=world_prompt(scene.words, "6dof"), objects=words, mode="6dof", seed=seed, steps=STEPS,
-                    goal_attempts=1,
-                    frame=dict(color=codec.encode_rgb(scene.rgb), depth=codec.encode_depth_mm(scene.depth),
-                               intrinsics=dict(fx=fx, fy=fy, cx=cx, cy=cy)))
+                    goal_attempts=1, frame=frame)
         r = httpx.post(stack["orchestrator"] + "/v1/rearrange", json=body, timeout=300)
         assert r.status_code == 200, r.text
         out = r.json()

@@ -203,7 +203,7 @@ def fit_6dof(
     neighbour = max(cfg.neighbour_rise * top, top + cfg.neighbour_margin_m)
     if len(spatial.below(dst, geo.plane, neighbour)) < depth_points_needed(g, cfg):
         neighbour = math.inf  # a region mostly over its real object's height: the assignment's to judge, not the fit's
-    scale = spatial.stand_scale(dst, src, geo.plane, neighbour, cfg.max_stand_rescale, cfg.stand_top_ratio)
+    scale = spatial.stand_scale(dst, src, geo.plane, top, neighbour, cfg.max_stand_rescale, cfg.stand_top_ratio)
 
     def held(points: np.ndarray) -> np.ndarray:
         return spatial.below(points, geo.plane, neighbour) * scale

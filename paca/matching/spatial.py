@@ -235,10 +235,10 @@ def fit_table_plane(
     return TablePlane(n, offset, len(inl))
 
 
-def stand_scale(goal: np.ndarray, real: np.ndarray, plane: TablePlane, neighbour: float, limit: float,
+def stand_scale(goal: np.ndarray, real: np.ndarray, plane: TablePlane, top: float, neighbour: float, limit: float,
                 agree: float) -> float:
     """The factor along the camera's rays that sets a goal instance's top as high over the table as its real
-    one's (TOP_QUANTILE of their heights; goal points over `neighbour` left out), within 1 +- `limit`.
+    one's, `top` (TOP_QUANTILE of their heights; goal points over `neighbour` left out), within 1 +- `limit`.
     It is 1 where the real region is mostly table (its median under half its top) or the two tops are more
     than `agree` times apart: one region then is not on its object (it lies on the table, or takes in a
     taller neighbour) and says nothing of the goal's depth.
@@ -252,11 +252,11 @@ def stand_scale(goal: np.ndarray, real: np.ndarray, plane: TablePlane, neighbour
     h = h[h <= neighbour]
     if not len(h) or not len(real):
         return 1.0
-    heights = real @ plane.normal + plane.offset
-    h_r, h_g = float(np.quantile(heights, TOP_QUANTILE)), float(np.quantile(h, TOP_QUANTILE))
-    if min(h_r, h_g) <= 0 or np.median(heights) < 0.5 * h_r or max(h_r, h_g) > agree * min(h_r, h_g):
+    h_g = float(np.quantile(h, TOP_QUANTILE))
+    on_table = np.median(real @ plane.normal + plane.offset) < 0.5 * top  # the real region is mostly table
+    if min(top, h_g) <= 0 or on_table or max(top, h_g) > agree * min(top, h_g):
         return 1.0
-    return float(np.clip((plane.offset - h_r) / max(plane.offset - h_g, 1e-9), 1 - limit, 1 + limit))
+    return float(np.clip((plane.offset - top) / max(plane.offset - h_g, 1e-9), 1 - limit, 1 + limit))
 
 
 def below(points: np.ndarray, plane: TablePlane, height: float) -> np.ndarray:
