@@ -18,8 +18,10 @@ $(STAMP): pyproject.toml scripts/system-packages.sh
 lint: setup
 	$(BIN)/ruff check .
 
+# Two workers, one torch thread each (tests/conftest.py): one per core of a two-core machine. Whole files go
+# to one worker, so a module's servers and fixtures start once.
 test: setup lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2 --dist loadfile
 
 demo: setup
 	$(BIN)/paca demo --out out/demo

@@ -4,7 +4,8 @@ import os
 
 # One torch thread per process, unless the caller says otherwise: the tests run services side by side
 # (in threads and in subprocesses, which inherit this), and on a small CPU their threads would fight
-# for the same cores (a 6-DoF loop test takes 1.5x as long with two threads on two cores).
+# for the same cores (a 6-DoF loop test takes 1.5x as long with two threads on two cores). `make test`
+# runs two such workers (pytest-xdist), one per core of a two-core machine.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import socket
