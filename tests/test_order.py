@@ -10,12 +10,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from paca.matching import NOT_SEEN, PLACE_TAKEN, SHARED_PICK, MatchConfig, OrderConfig, match
+from paca.matching import NOT_SEEN, OFF_TABLE, PLACE_TAKEN, SHARED_PICK, MatchConfig, OrderConfig, match
 from paca.matching.order import _SCALE, QUANTUM_M, _grown, _Shifts
 from paca.matching.tolerance import Tolerance
 from paca.rearrange import in_place, is_done
 from paca.scenes import Primitive, SceneObject, build_object, render_scene, top_down_camera
-from tests.test_matching import oracle
+from paca.scenes.world import world_camera, world_table
+from tests.test_matching import oracle, relative_depth
 
 CAM = top_down_camera(256)
 
@@ -280,3 +281,38 @@ def test_an_object_standing_where_the_plate_goes_and_going_onto_it_steps_aside_a
     assert [(m.word, m.staged) for m in moving] == [("apple", True), ("plate", False), ("apple", False)]
     for o, end in zip(real.objects, ends(res, real), strict=True):
         assert math.hypot(end[0] - 0.17, end[1]) < 0.01, o.word
+
+
+def test_a_place_hanging_past_the_table_edge_is_shifted_onto_it_or_reported():
+    """Seen obliquely (the toy world's 6-DoF table, 0.5 m deep, its side edges in view), a goal mug drawn at
+    the edge: its place is shifted onto the table within the tolerance, or reported off_table, never set
+    down hanging over the edge (a mug 2.7 cm over fell off the physics arm's table)."""
+    def oblique(*objects: SceneObject):
+        return render_scene([replace(o, instance=0) for o in objects], world_camera("6dof", 256),
+                            table_size=world_table("6dof"))
+
+    real = oblique(obj("mug", -0.1, 0.0), obj("apple", 0.1, -0.1))
+    edge, radius = world_table("6dof")[1] / 2, 0.04
+
+    def mug_end(goal_y: float, **kw) -> tuple[float, list]:
+        goal = oblique(obj("mug", 0.0, goal_y), obj("apple", 0.1, -0.1))
+        res = match(oracle(goal), oracle(real), mode="6dof", real_depth=real.depth,
+                    goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics, **kw)
+        return float(ends(res, real)[0][1]), [u for u in res.unmatched if u.word == "mug"]
+
+    off = MatchConfig(order=OrderConfig(edge_share=1.0))
+    # its centre 1.5 cm in from the edge: the mug's body 2.5 cm over it without the rule, under 1.5 cm (a
+    # tenth of its footprint) with it, by a shift within the 2 cm tolerance
+    y, _ = mug_end(0.235, config=off)
+    assert y + radius - edge > 0.02
+    y, unmatched = mug_end(0.235)
+    assert not unmatched and y >= 0.235 - 0.02 and y + radius - edge < 0.015
+    # the same with a 5 mm tolerance: no shift brings it on, so it stays where it stands, reported
+    y, unmatched = mug_end(0.235, tolerance=Tolerance(translation_m=0.005))
+    assert y == pytest.approx(0.0, abs=1e-6) and [u.reason for u in unmatched] == [OFF_TABLE]
+    assert "past the table's edge" in unmatched[0].detail
+    # its centre past the edge: planned there without the rule, reported with it
+    y, _ = mug_end(0.26, config=off)
+    assert y > edge
+    y, unmatched = mug_end(0.26)
+    assert y == pytest.approx(0.0, abs=1e-6) and [u.reason for u in unmatched] == [OFF_TABLE]

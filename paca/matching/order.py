@@ -12,7 +12,8 @@ phase runs after the pairing:
    least that clears every object, within the tolerance (so the next look finds it in place); two moves
    that meet are pushed apart (every shift is tested at once: `_Shifts`). With no such shift, a move
    more than `clash_share` of the smaller footprint on the other is reported `place_taken` instead;
-   one more than `note_share` says it `overlaps` the other (a goal search prefers a goal without). A flat
+   one more than `note_share` says it `overlaps` the other (a goal search prefers a goal without). A place
+   hanging past the table's edge is shifted onto the table the same way, or reported `off_table`. A flat
    support larger than the mover that it lies within (fruit on a plate, a pen on a book) is the goal
    putting it there, no overlap. Of two moves contesting a place, the better
    fit keeps it. An arm puts down what it carries where the plan says: a plate set a tenth onto a banana
@@ -73,6 +74,11 @@ class OrderConfig:
     free_clearance_m: float = 0.01  # a free spot keeps this far from every object
     free_reach_m: float = 0.29  # a free spot lies at most this far from where the object stands
     table_drop_m: float = 0.03  # a free spot's cells must show the table (or an object) no lower than this
+    # A place with more of its footprint than this past the table's edge (the view shows the floor there, or
+    # no reading wider than a dead spot) is shifted on, or reported: a mug set down 1 cm from the edge of a
+    # table seen obliquely hung 30% over it and fell off.
+    edge_share: float = 0.1
+    dead_spot_px: int = 3  # gaps in the readings up to about this wide are the sensor's, not the table's edge
     unread_share: float = 0.05  # and at most this share of them no depth (dead spots; past the table, many)
     height_change_m: float = 0.008  # a top this much higher or lower (and 20% of the height) than first seen
     height_change_share: float = 0.2
@@ -112,6 +118,13 @@ class _Geo:
         shape = shifts.window_shape
         off, blind = (~inside | (read & ~held)).reshape(shape), (inside & ~read).reshape(shape)
         return shifts.count(off) / shifts.n, shifts.count(blind) / shifts.n
+
+    def past_edge(self, shifts: _Shifts, drop: float, dead_spot_px: int) -> np.ndarray:
+        """Per shift of `shifts`' cells: the share of them the real view shows past the table's edge (below it,
+        or in a gap of the readings wider than a dead spot). Cells out of view are not judged."""
+        inside, _, held = spatial.grounded(self.lift(shifts.centres()), self.depth, self.k, self.plane, drop,
+                                           gaps_px=dead_spot_px)
+        return shifts.count((inside & ~held).reshape(shifts.window_shape)) / shifts.n
 
 
 def _keys(cells: np.ndarray) -> np.ndarray:
@@ -259,6 +272,7 @@ def arrange(result: MatchResult, stands: Mapping[tuple[str, int], Footprint | No
         if obj is not None:
             obj.place_cells = geo.moved(obj.cells, m.transform)
             obj.place = _keys(obj.place_cells)
+    _onto_table(result, objects, geo, cfg, cfg.nudge_of_tolerance * tolerance.translation_m)
     while True:  # a swap with no free spot is reported, and what would have gone where it stands is checked again
         _places(result, objects, geo, cfg, cfg.nudge_of_tolerance * tolerance.translation_m)
         reported = len(result.unmatched)
@@ -298,6 +312,27 @@ def _number(result: MatchResult, moving: list[ObjectMatch]) -> None:
     for m in rest:
         m.step = 0
     result.objects = moving + rest
+
+
+def _onto_table(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
+                nudge_m: float) -> None:
+    """Shift each move whose place hangs past the table's edge onto it by the least, within `nudge_m`, that
+    keeps it clear of every other object; report one that no such shift brings on as `off_table`."""
+    reach = int(nudge_m / QUANTUM_M + 1e-9)
+    for a in [o for o in objects.values() if o.moves]:
+        shifts = _Shifts(a.place, 0)
+        past = float(geo.past_edge(shifts, cfg.table_drop_m, cfg.dead_spot_px)[0, 0])
+        if past <= cfg.edge_share:
+            continue
+        if reach >= 1:
+            shifts, ok = _free(a, [b for b in objects.values() if b is not a], geo, cfg, reach)
+            shift = shifts.nearest(ok & (geo.past_edge(shifts, cfg.table_drop_m, cfg.dead_spot_px)
+                                         <= cfg.edge_share), reach)
+            if shift is not None:
+                _shift_place(a, np.asarray(shift), geo)
+                continue
+        _drop(result, a, (f"its place has {past:.0%} of its footprint past the table's edge, and no shift "
+                          f"within {nudge_m * 100:.0f} cm brings it onto the table"), reasons.OFF_TABLE)
 
 
 def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
@@ -586,9 +621,9 @@ def _stage(obj: _Object, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg
     return False
 
 
-def _drop(result: MatchResult, obj: _Object, detail: str) -> None:
-    """`obj`'s move leaves the plan, reported as place_taken: it stays where it stands."""
-    result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reasons.PLACE_TAKEN, detail))
+def _drop(result: MatchResult, obj: _Object, detail: str, reason: str = reasons.PLACE_TAKEN) -> None:
+    """`obj`'s move leaves the plan, reported as `reason`: it stays where it stands."""
+    result.unmatched.append(Unmatched(obj.key[0], "real", obj.key[1], reason, detail))
     result.objects = [m for m in result.objects if m is not obj.entry]
     obj.place = obj.place_cells = obj.then = None
     obj.entry = None
