@@ -283,16 +283,16 @@ def test_an_object_standing_where_the_plate_goes_and_going_onto_it_steps_aside_a
         assert math.hypot(end[0] - 0.17, end[1]) < 0.01, o.word
 
 
-def test_a_place_hanging_past_the_table_edge_is_shifted_onto_it_or_reported():
+def test_a_place_at_the_table_edge_is_shifted_in_or_reported():
     """Seen obliquely (the toy world's 6-DoF table, 0.5 m deep, its side edges in view), a goal mug drawn at
-    the edge: its place is shifted onto the table within the tolerance, or reported off_table, never set
-    down hanging over the edge (a mug 2.7 cm over fell off the physics arm's table)."""
+    the edge: its place is shifted in within the tolerance until its centre is about 3 cm from the edge, or
+    reported off_table, never set down hanging over it (a mug 1.3 cm in fell off the physics arm's table)."""
     def oblique(*objects: SceneObject):
         return render_scene([replace(o, instance=0) for o in objects], world_camera("6dof", 256),
                             table_size=world_table("6dof"))
 
     real = oblique(obj("mug", -0.1, 0.0), obj("apple", 0.1, -0.1))
-    edge, radius = world_table("6dof")[1] / 2, 0.04
+    edge = world_table("6dof")[1] / 2
 
     def mug_end(goal_y: float, **kw) -> tuple[float, list]:
         goal = oblique(obj("mug", 0.0, goal_y), obj("apple", 0.1, -0.1))
@@ -300,17 +300,20 @@ def test_a_place_hanging_past_the_table_edge_is_shifted_onto_it_or_reported():
                     goal_depth=relative_depth(goal.depth_clean), intrinsics=real.intrinsics, **kw)
         return float(ends(res, real)[0][1]), [u for u in res.unmatched if u.word == "mug"]
 
-    off = MatchConfig(order=OrderConfig(edge_share=1.0))
-    # its centre 1.5 cm in from the edge: the mug's body 2.5 cm over it without the rule, under 1.5 cm (a
-    # tenth of its footprint) with it, by a shift within the 2 cm tolerance
+    off = MatchConfig(order=OrderConfig(edge_margin_m=0.0))
+    # its centre 1.5 cm in from the edge: placed there without the rule, with it shifted in until no more than
+    # 5% of the 3.5 cm around its centre lies past the edge (about 3 cm in)
     y, _ = mug_end(0.235, config=off)
-    assert y + radius - edge > 0.02
+    assert y == pytest.approx(0.235, abs=0.003)
     y, unmatched = mug_end(0.235)
-    assert not unmatched and y >= 0.235 - 0.02 and y + radius - edge < 0.015
-    # the same with a 5 mm tolerance: no shift brings it on, so it stays where it stands, reported
+    assert not unmatched and 0.026 <= edge - y <= 0.036
+    # a mug 4 cm in is left where the goal puts it
+    y, unmatched = mug_end(0.21)
+    assert not unmatched and y == pytest.approx(0.21, abs=0.003)
+    # the same 1.5 cm in with a 5 mm tolerance: no shift brings it in, so it stays where it stands, reported
     y, unmatched = mug_end(0.235, tolerance=Tolerance(translation_m=0.005))
     assert y == pytest.approx(0.0, abs=1e-6) and [u.reason for u in unmatched] == [OFF_TABLE]
-    assert "past the table's edge" in unmatched[0].detail
+    assert "the table's edge" in unmatched[0].detail
     # its centre past the edge: planned there without the rule, reported with it
     y, _ = mug_end(0.26, config=off)
     assert y > edge

@@ -13,7 +13,7 @@ phase runs after the pairing:
    that meet are pushed apart (every shift is tested at once: `_Shifts`). With no such shift, a move
    more than `clash_share` of the smaller footprint on the other is reported `place_taken` instead;
    one more than `note_share` says it `overlaps` the other (a goal search prefers a goal without). A place
-   hanging past the table's edge is shifted onto the table the same way, or reported `off_table`. A flat
+   whose centre lies near the table's edge is shifted in the same way, or reported `off_table`. A flat
    support larger than the mover that it lies within (fruit on a plate, a pen on a book) is the goal
    putting it there, no overlap. Of two moves contesting a place, the better
    fit keeps it. An arm puts down what it carries where the plan says: a plate set a tenth onto a banana
@@ -74,10 +74,13 @@ class OrderConfig:
     free_clearance_m: float = 0.01  # a free spot keeps this far from every object
     free_reach_m: float = 0.29  # a free spot lies at most this far from where the object stands
     table_drop_m: float = 0.03  # a free spot's cells must show the table (or an object) no lower than this
-    # A place with more of its footprint than this past the table's edge (the view shows the floor there, or
-    # no reading wider than a dead spot) is shifted on, or reported: a mug set down 1 cm from the edge of a
-    # table seen obliquely hung 30% over it and fell off.
-    edge_share: float = 0.1
+    # A place whose footprint's centre (about where its weight acts) has the table's edge within this (the
+    # view shows the floor there, or no reading wider than a dead spot) is shifted in, or reported: on the
+    # physics arm a mug set down with its centre 1.3 cm from the edge fell off, and a mouse 2.0 cm in (its
+    # pick a centimetre off its own centre), where one 2.3 cm in stood. The footprint's own share over the
+    # edge does not tell them apart (30% and 32%: regions reach past objects).
+    edge_margin_m: float = 0.035
+    edge_share: float = 0.05  # of the cells within the margin: a few past the edge are the edge's own pixels
     dead_spot_px: int = 3  # gaps in the readings up to about this wide are the sensor's, not the table's edge
     unread_share: float = 0.05  # and at most this share of them no depth (dead spots; past the table, many)
     height_change_m: float = 0.008  # a top this much higher or lower (and 20% of the height) than first seen
@@ -316,23 +319,25 @@ def _number(result: MatchResult, moving: list[ObjectMatch]) -> None:
 
 def _onto_table(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
                 nudge_m: float) -> None:
-    """Shift each move whose place hangs past the table's edge onto it by the least, within `nudge_m`, that
-    keeps it clear of every other object; report one that no such shift brings on as `off_table`."""
+    """Shift each move whose place has its footprint's centre within `edge_margin_m` of the table's edge in
+    by the least, within `nudge_m`, that keeps it clear of every other object; report one that no such shift
+    brings in as `off_table`."""
     reach = int(nudge_m / QUANTUM_M + 1e-9)
     for a in [o for o in objects.values() if o.moves]:
-        shifts = _Shifts(a.place, 0)
-        past = float(geo.past_edge(shifts, cfg.table_drop_m, cfg.dead_spot_px)[0, 0])
-        if past <= cfg.edge_share:
+        near = _grown(_keys(a.place_cells.mean(axis=0, keepdims=True)), cfg.edge_margin_m)
+        shifts = _Shifts(near, reach)  # the same shifts as `_free`'s of the place, entry for entry
+        past = geo.past_edge(shifts, cfg.table_drop_m, cfg.dead_spot_px)
+        if past[reach, reach] <= cfg.edge_share:
             continue
         if reach >= 1:
-            shifts, ok = _free(a, [b for b in objects.values() if b is not a], geo, cfg, reach)
-            shift = shifts.nearest(ok & (geo.past_edge(shifts, cfg.table_drop_m, cfg.dead_spot_px)
-                                         <= cfg.edge_share), reach)
+            _, free = _free(a, [b for b in objects.values() if b is not a], geo, cfg, reach)
+            shift = shifts.nearest(free & (past <= cfg.edge_share), reach)
             if shift is not None:
                 _shift_place(a, np.asarray(shift), geo)
                 continue
-        _drop(result, a, (f"its place has {past:.0%} of its footprint past the table's edge, and no shift "
-                          f"within {nudge_m * 100:.0f} cm brings it onto the table"), reasons.OFF_TABLE)
+        _drop(result, a, (f"its place has its centre within {cfg.edge_margin_m * 100:.1f} cm of the table's "
+                          f"edge ({past[reach, reach]:.0%} of that disc past it), and no shift within "
+                          f"{nudge_m * 100:.0f} cm brings it in"), reasons.OFF_TABLE)
 
 
 def _places(result: MatchResult, objects: dict[tuple[str, int], _Object], geo: _Geo, cfg: OrderConfig,
