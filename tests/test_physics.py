@@ -119,6 +119,22 @@ def test_a_pick_on_the_bare_table_moves_nothing(said):
         body.close()
 
 
+def test_an_object_set_down_over_the_table_edge_falls_and_is_counted_dropped_not_knocked(said):
+    """The 6-DoF table (0.6 x 0.5 m): a mug set down with its centre 1 cm past the side edge falls from its
+    place, which the robot counts as a drop of that mug, not as a knock by the next move."""
+    body = PhysicsBody(world_scene(["mug", "apple"], "6dof", 1), "6dof", "suction")
+    try:
+        apple = body.world.state(1)
+        edge = body.world.table_size[1] / 2
+        over = entry(body, 0, 0.0, 0.0, 0.0, to=(0.0, edge + 0.01, body.world.objects[0].top))
+        after = entry(body, 1, 0.02 if apple.x < 0.2 else -0.02, 0.0, 0.0)
+        assert body.execute(plan_of(body, over, after), said) == [("mug", 0), ("apple", 0)]
+        assert not body.world.state(0).on_table and body.world.state(1).on_table
+        assert body.counts.dropped == 1 and body.counts.knocked == 0
+    finally:
+        body.close()
+
+
 @pytest.mark.parametrize("mode", ["3dof", "6dof"])
 def test_a_place_on_the_plate_leaves_the_object_resting_on_the_plate(mode, said):
     body = PhysicsBody(world_scene(["apple", "plate"], mode, 4), mode, "suction")

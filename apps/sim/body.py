@@ -34,7 +34,7 @@ class Counts:
     picks: int = 0
     took_nothing: int = 0  # the gripper closed on air (or on the table)
     took_wrong: int = 0  # it took an object of another word than the entry's
-    dropped: int = 0  # the object left the gripper before its place
+    dropped: int = 0  # the object left the gripper before its place, or fell from it once set down
     knocked: int = 0  # other objects moved more than 1 cm during a move
     unreachable: int = 0  # no joint angles put the tool at the pick or the place
     events: list[str] = field(default_factory=list)

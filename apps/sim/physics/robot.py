@@ -181,8 +181,12 @@ class PhysicsBody:
         self.arm.release()
         self.arm.move_line(_raised(place, carry))
         after = self.world.states()
+        if not (after[held].on_table and after[held].upright):  # set down over the edge, or on another's rim
+            self.counts.dropped += 1
+            how = "off the table" if not after[held].on_table else f"tipped {after[held].tilt_deg:.0f} degrees"
+            say(f"{name}: {got.word} {got.instance} fell from its place ({how})")
         for i, (b, a) in enumerate(zip(before, after, strict=True)):
-            if i != held and math.hypot(a.x - b.x, a.y - b.y) > KNOCK_M:
+            if i != held and b.on_table and math.hypot(a.x - b.x, a.y - b.y) > KNOCK_M:  # not one already falling
                 self.counts.knocked += 1
                 say(f"{name}: {a.word} {a.instance} was knocked {math.hypot(a.x - b.x, a.y - b.y) * 100:.1f} cm")
         say(f"moved {name} by dx={entry.dx:+.3f} dy={entry.dy:+.3f} theta={entry.theta:+.2f}")
