@@ -74,6 +74,7 @@ class OrderConfig:
     free_clearance_m: float = 0.01  # a free spot keeps this far from every object
     free_reach_m: float = 0.29  # a free spot lies at most this far from where the object stands
     table_drop_m: float = 0.03  # a free spot's cells must show the table (or an object) no lower than this
+    unread_share: float = 0.05  # and at most this share of them no depth (dead spots; past the table, many)
     # A place whose footprint's centre (about where its weight acts) has the table's edge within this (the
     # view shows the floor there, or no reading wider than a dead spot) is shifted in, or reported: on the
     # physics arm a mug set down with its centre 1.3 cm from the edge fell off, and a mouse 2.0 cm in (its
@@ -82,7 +83,6 @@ class OrderConfig:
     edge_margin_m: float = 0.035
     edge_share: float = 0.05  # of the cells within the margin: a few past the edge are the edge's own pixels
     dead_spot_px: int = 3  # gaps in the readings up to about this wide are the sensor's, not the table's edge
-    unread_share: float = 0.05  # and at most this share of them no depth (dead spots; past the table, many)
     height_change_m: float = 0.008  # a top this much higher or lower (and 20% of the height) than first seen
     height_change_share: float = 0.2
     rest_slack_m: float = 0.006  # a rise within this of a support's height is the support
@@ -275,9 +275,10 @@ def arrange(result: MatchResult, stands: Mapping[tuple[str, int], Footprint | No
         if obj is not None:
             obj.place_cells = geo.moved(obj.cells, m.transform)
             obj.place = _keys(obj.place_cells)
-    _onto_table(result, objects, geo, cfg, cfg.nudge_of_tolerance * tolerance.translation_m)
+    nudge_m = cfg.nudge_of_tolerance * tolerance.translation_m
+    _onto_table(result, objects, geo, cfg, nudge_m)
     while True:  # a swap with no free spot is reported, and what would have gone where it stands is checked again
-        _places(result, objects, geo, cfg, cfg.nudge_of_tolerance * tolerance.translation_m)
+        _places(result, objects, geo, cfg, nudge_m)
         reported = len(result.unmatched)
         order = _order(result, objects, geo, cfg)
         if len(result.unmatched) == reported:
