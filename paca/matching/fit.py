@@ -37,7 +37,7 @@ class TableGeometry:
 
     def height_plane(self, inst: Instance, points: np.ndarray) -> spatial.TablePlane:
         """The plane through the instance's visible top: the table plane raised by its median height."""
-        h = float(np.median(points @ self.plane.normal + self.plane.offset)) if len(points) else 0.0
+        h = float(np.median(self.plane.height(points))) if len(points) else 0.0
         return spatial.TablePlane(self.plane.normal, self.plane.offset - h, 0)
 
     def support(self, inst: Instance, depth: np.ndarray | None, drop: float) -> float:
@@ -48,10 +48,9 @@ class TableGeometry:
         shows its top past the edge, so its pixels alone would call it off the table. Without, as from
         above, its pixels are its footprint. Points outside the real image are not judged.
         """
-        n, offset = self.plane.normal, self.plane.offset
         if depth is None:
             pts = spatial.lift_mask(inst.mask, self.depth, self.k, inst.origin)
-            return int(np.count_nonzero(pts @ n + offset >= -drop)) / max(inst.area, 1)
+            return int(np.count_nonzero(self.plane.height(pts) >= -drop)) / max(inst.area, 1)
         pts = spatial.lift_mask(inst.mask, depth, self.k, inst.origin)
         inside, _, held = spatial.grounded(pts, self.depth, self.k, self.plane, drop)
         if not inside.any():
@@ -199,7 +198,7 @@ def fit_6dof(
     extent = float(np.linalg.norm(np.ptp(src, axis=0)))
     cell = float(np.clip(extent / 100.0, 1e-3, 3e-3))
     order = pair_symmetry(r.symmetry, g.symmetry)
-    top = float(np.quantile(src @ geo.plane.normal + geo.plane.offset, spatial.TOP_QUANTILE))
+    top = float(np.quantile(geo.plane.height(src), spatial.TOP_QUANTILE))
     neighbour = max(cfg.neighbour_rise * top, top + cfg.neighbour_margin_m)
     if len(spatial.below(dst, geo.plane, neighbour)) < depth_points_needed(g, cfg):
         neighbour = math.inf  # a region mostly over its real object's height: the assignment's to judge, not the fit's

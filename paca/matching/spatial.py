@@ -169,6 +169,10 @@ class TablePlane:
     offset: float
     inliers: int
 
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """(N,) metres of camera-frame points over the table: the camera's side is positive."""
+        return np.asarray(points) @ self.normal + self.offset
+
     def basis(self) -> tuple[np.ndarray, np.ndarray]:
         """In-plane axes: e1 = camera x projected on the table, e2 = n x e1 (right-handed, z = n)."""
         n = self.normal
@@ -248,12 +252,12 @@ def stand_scale(goal: np.ndarray, real: np.ndarray, plane: TablePlane, top: floa
     place fell 4 to 5 cm short. An upright object that slides on the table keeps its height; what stands
     far higher than it is a neighbour the region took in (a mug's side in a mouse's).
     """
-    h = goal @ plane.normal + plane.offset
+    h = plane.height(goal)
     h = h[h <= neighbour]
     if not len(h) or not len(real):
         return 1.0
     h_g = float(np.quantile(h, TOP_QUANTILE))
-    on_table = np.median(real @ plane.normal + plane.offset) < 0.5 * top  # the real region is mostly table
+    on_table = np.median(plane.height(real)) < 0.5 * top  # the real region is mostly table
     if min(top, h_g) <= 0 or on_table or max(top, h_g) > agree * min(top, h_g):
         return 1.0
     return float(np.clip((plane.offset - top) / max(plane.offset - h_g, 1e-9), 1 - limit, 1 + limit))
@@ -261,7 +265,7 @@ def stand_scale(goal: np.ndarray, real: np.ndarray, plane: TablePlane, top: floa
 
 def below(points: np.ndarray, plane: TablePlane, height: float) -> np.ndarray:
     """The points no higher than `height` over the table."""
-    return points[points @ plane.normal + plane.offset <= height]
+    return points[plane.height(points) <= height]
 
 
 def rotation_about(axis: np.ndarray, theta: float) -> np.ndarray:
@@ -388,8 +392,7 @@ def grounded(points: np.ndarray, depth: np.ndarray, k: Intrinsics, plane: TableP
     there (`read`), and whether that shows the table or an object on it (`held`: no lower than `drop` under
     the plane). With `gaps_px`, a foot in a gap of the readings up to about that wide (a sensor's dead spot,
     an edge it drops) counts as held: the void past the table's edge is wider."""
-    n, offset = plane.normal, plane.offset
-    base = points - np.outer(points @ n + offset, n)
+    base = points - np.outer(plane.height(points), plane.normal)
     ahead = base[:, 2] > 0
     u, v = project(np.where(ahead[:, None], base, 1.0), k)
     h, w = depth.shape
@@ -399,7 +402,7 @@ def grounded(points: np.ndarray, depth: np.ndarray, k: Intrinsics, plane: TableP
     z[inside] = depth[vi[inside], ui[inside]]
     seen = backproject(ui.astype(np.float64), vi.astype(np.float64), z, k)
     read = inside & (z > 0)
-    held = read & (seen @ n + offset >= -drop)
+    held = read & (plane.height(seen) >= -drop)
     gap = inside & ~read
     if gaps_px > 0 and gap.any():
         pad = 2 * gaps_px
@@ -456,7 +459,7 @@ def footprint(
     pts = lift_mask(inst.mask, depth, k, inst.origin)
     if len(pts) < min_points:
         return None
-    heights = pts @ plane.normal + plane.offset
+    heights = plane.height(pts)
     top = float(np.quantile(heights, 0.95))
     # For the pick, neighbours a step of half the object's height apart are its edge and the table, not one
     # surface: points between them would be a side that is not there. Under 1 cm a step is taken as one
@@ -470,7 +473,7 @@ def footprint(
         # The region bleeds onto the table around the object: seen off-axis, those table points land beyond
         # the object's edge on its far side (by the parallax of its height), and filling between them and
         # the object pulls the centre away from the camera (1.7 cm for an orange at 848x480).
-        above = dense @ plane.normal + plane.offset > max(TABLE_CLEARANCE, 0.25 * top)
+        above = plane.height(dense) > max(TABLE_CLEARANCE, 0.25 * top)
         if int(above.sum()) >= min_points:
             dense = dense[above]
         cast = _cast_on_top(_dropped_at_top(inst, depth, heights, top), k, plane, top, cell, inst.origin)
@@ -516,7 +519,7 @@ def cut_by_region(inst: Instance, depth: np.ndarray, k: Intrinsics, plane: Table
     win[v0 - top:v0 - top + h, u0 - left:u0 - left + w] = inst.mask
     ring = cv2.dilate(win, np.ones((2 * ring_px + 1,) * 2, np.uint8)).astype(bool) & ~win.astype(bool)
     pts = lift_mask(ring, depth, k, (top, left))
-    return bool(len(pts)) and float(np.mean(pts @ plane.normal + plane.offset > TABLE_CLEARANCE)) > share
+    return bool(len(pts)) and float(np.mean(plane.height(pts) > TABLE_CLEARANCE)) > share
 
 
 def clear_point(fp: Footprint, others: list[np.ndarray], clearance: float) -> np.ndarray:
