@@ -113,21 +113,23 @@ class _Geo:
         pts = self.lift(cells)
         return self.flat(pts @ t[:3, :3].T + t[:3, 3])
 
+    def _grounded(self, shifts: _Shifts, drop: float, gaps_px: int = 0) -> tuple[np.ndarray, ...]:
+        """`spatial.grounded` of the window's cells, as images of the window: (inside, read, held)."""
+        flags = spatial.grounded(self.lift(shifts.centres()), self.depth, self.k, self.plane, drop, gaps_px)
+        return tuple(f.reshape(shifts.window_shape) for f in flags)
+
     def table_shares(self, shifts: _Shifts, drop: float) -> tuple[np.ndarray, np.ndarray]:
         """Per shift of `shifts`' cells: the share of them out of the real view or seen below the table (past
         its edge), and the share without a depth reading (a sensor's dead spots and edges, or the void past
         the table)."""
-        inside, read, held = spatial.grounded(self.lift(shifts.centres()), self.depth, self.k, self.plane, drop)
-        shape = shifts.window_shape
-        off, blind = (~inside | (read & ~held)).reshape(shape), (inside & ~read).reshape(shape)
-        return shifts.count(off) / shifts.n, shifts.count(blind) / shifts.n
+        inside, read, held = self._grounded(shifts, drop)
+        return shifts.count(~inside | (read & ~held)) / shifts.n, shifts.count(inside & ~read) / shifts.n
 
     def past_edge(self, shifts: _Shifts, drop: float, dead_spot_px: int) -> np.ndarray:
         """Per shift of `shifts`' cells: the share of them the real view shows past the table's edge (below it,
         or in a gap of the readings wider than a dead spot). Cells out of view are not judged."""
-        inside, _, held = spatial.grounded(self.lift(shifts.centres()), self.depth, self.k, self.plane, drop,
-                                           gaps_px=dead_spot_px)
-        return shifts.count((inside & ~held).reshape(shifts.window_shape)) / shifts.n
+        inside, _, held = self._grounded(shifts, drop, dead_spot_px)
+        return shifts.count(inside & ~held) / shifts.n
 
 
 def _keys(cells: np.ndarray) -> np.ndarray:
