@@ -24,6 +24,8 @@ from proto import convert
 from proto import paca_pb2 as pb
 from proto.session import zenoh_config
 
+LAST_PLAN_WAIT_S = 5.0  # a final status that came before its plan waits this long for it
+
 
 @dataclass
 class Recording:
@@ -110,6 +112,11 @@ def replay(recording: Recording, connect: str, robot_id: str, *, task_id: str | 
                     changed.wait(1.0 / rate_hz)
             if out.final is not None:
                 break
+        # The bridge puts the last plan and the final status on two keys, which may arrive in either order: a
+        # final status first waits a moment for the plan it ends (`last`), if the task ended with one.
+        with changed:
+            changed.wait_for(lambda: any(p.last for p in out.plans), timeout=min(LAST_PLAN_WAIT_S,
+                                                                                max(deadline - time.monotonic(), 0)))
         token.undeclare()
         for sub in subs:
             sub.undeclare()
