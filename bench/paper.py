@@ -25,8 +25,9 @@ rows comes twice: over every pair or trial, and over those whose goal the readin
 object of the scene drawn once), the paper's matching condition: its pairs were goals "containing the same
 objects". `--goal-attempts N` lets PACA generate up to N goals per plan and keep the best by its own
 reading (`paca.rearrange.GoalSearch`, the services' default is 3); the paper, and the default here, is one.
-The mean column is the scenes' mean, as the paper's average is, then every pair or trial pooled: they
-differ where scenes have different counts (pairs the judge is unsure of are left out).
+The mean column is the scenes' mean, as the paper's average is, with its interval at the count the mean is
+worth (`scenes_mean`), then every pair or trial pooled: they differ where scenes have different counts (pairs
+the judge is unsure of are left out).
 
     python bench/paper.py                           # 150 pairs per scene, 10 layouts per scene and view
     python bench/paper.py --pairs 5 --trials 2 --steps 8 --skip judge
@@ -49,7 +50,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 from PIL import Image
-from scipy.stats import binomtest
+from scipy.stats import norm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from toy import UNSEEN, serve_all
@@ -85,12 +86,36 @@ SEEDS = {"judge": UNSEEN + 50_000, "matching": UNSEEN + 20_000, "execution": UNS
 DEPTH_REASONS = ("depth_missing", "depth_unaligned")
 
 
-def wilson(k: int, n: int) -> tuple[float, float]:
-    """95% Wilson interval of k successes in n (nan for none)."""
-    if n == 0:
+Z95 = float(norm.ppf(0.975))
+
+
+def wilson(k: float, n: float) -> tuple[float, float]:
+    """95% Wilson score interval of k successes in n (nan for none).
+
+    The closed form, so that k and n may be effective counts, not whole ones (`scenes_mean`).
+    """
+    if n <= 0:
         return math.nan, math.nan
-    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(ci.low), float(ci.high)
+    p, z2 = k / n, Z95 ** 2
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = Z95 / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def scenes_mean(per_scene: list[tuple[float, int] | None]) -> tuple[float, float, float, int] | None:
+    """The scenes' mean share, as the paper averages its columns, its 95% interval, and the scenes counted.
+
+    `per_scene` holds each scene's (share, count), None for a scene with nothing counted. The interval is
+    Wilson's at Kish's effective count for equal weights, k^2 / sum(1 / n_i): a mean that weighs a scene of
+    few trials as much as one of many is known no better than a single count of that size.
+    """
+    counted = [x for x in per_scene if x is not None and x[1] > 0]
+    if not counted:
+        return None
+    mean = statistics.fmean(share for share, _ in counted)
+    n_eff = len(counted) ** 2 / sum(1 / n for _, n in counted)
+    lo, hi = wilson(mean * n_eff, n_eff)
+    return mean, lo, hi, len(counted)
 
 
 def _engine_frame(scene):
@@ -400,11 +425,12 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
         for mode in modes:
             rows = [matching[(mode, s)] for s in scenes]
             cells = [_matching_cell(r) for r in rows]
-            mean = _shares_mean([r["shares"] for r in rows])
+            mean = _shares_mean([(r["shares"], r["right"], r["objects"]) for r in rows])
             lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
                          + f" | {mean} |")
             cells = [_whole_cell(r["whole"]) for r in rows]
-            mean = _shares_mean([[k / n for k, n in r["whole"]] for r in rows])
+            mean = _shares_mean([([k / n for k, n in r["whole"]], sum(k for k, _ in r["whole"]),
+                                  sum(n for _, n in r["whole"])) for r in rows])
             lines.append(f"| ours, {mode}, goals read whole | " + " | ".join(cells) + f" | {mean} |")
     if execution:
         lines += ["", head, sep]
@@ -415,7 +441,7 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
                 sure = [r["trials"] - r["unsure"] for r in rows]
                 for what, ns in ((_goals(goals), sure), ("goals read whole", [r["whole"] for r in rows])):
                     cells = [_pct(r[key], n) for r, n in zip(rows, ns, strict=True)]
-                    means = [r[key] / n if n else None for r, n in zip(rows, ns, strict=True)]
+                    means = [(r[key] / n, n) if n else None for r, n in zip(rows, ns, strict=True)]
                     mean = _mean_cell(means, _pct(sum(r[key] for r in rows), sum(ns)))
                     lines.append(f"| ours, {mode}, {label}, {what} | " + " | ".join(cells) + f" | {mean} |")
     causes = Counter()
@@ -438,24 +464,22 @@ def _paper_cells(label: str, scenes: tuple[str, ...]) -> str:
     return " | ".join(f"{v:.2f}%" for v in [*values, mean])
 
 
-def _mean(values: list[float]) -> float | None:
-    return statistics.fmean(values) if values else None
-
-
-def _mean_cell(per_scene: list[float | None], pooled: str) -> str:
-    """The scenes' mean (None: a scene with nothing to count), as the paper averages its columns, then
-    `pooled`: every pair or trial as one."""
-    means = [m for m in per_scene if m is not None]
-    if not means:
+def _mean_cell(per_scene: list[tuple[float, int] | None], pooled: str) -> str:
+    """The scenes' mean with its interval (`scenes_mean`), then `pooled`: every pair or trial as one."""
+    m = scenes_mean(per_scene)
+    if m is None:
         return "n/a"
-    some = "" if len(means) == len(per_scene) else f" ({len(means)} scenes)"
-    return f"{statistics.fmean(means):.1%}{some}; pooled {pooled}"
+    mean, lo, hi, k = m
+    some = "" if k == len(per_scene) else f" ({k} scenes)"
+    return f"{mean:.1%} [{lo:.0%}, {hi:.0%}]{some}; pooled {pooled}"
 
 
-def _shares_mean(per_scene: list[list[float]]) -> str:
-    """The mean cell of a matching row from each scene's per-pair shares."""
-    pooled = [x for shares in per_scene for x in shares]
-    return _mean_cell([_mean(shares) for shares in per_scene], f"{_share(pooled)} ({len(pooled)} pairs)")
+def _shares_mean(per_scene: list[tuple[list[float], int, int]]) -> str:
+    """The mean cell of a matching row from each scene's (per-pair shares, objects right, objects)."""
+    pooled = [x for shares, _, _ in per_scene for x in shares]
+    right, objects = sum(r for _, r, _ in per_scene), sum(n for _, _, n in per_scene)
+    return _mean_cell([(statistics.fmean(shares), n) if shares else None for shares, _, n in per_scene],
+                      _share_cell(pooled, right, objects, f"{len(pooled)} pairs"))
 
 
 def _goals(n: int) -> str:

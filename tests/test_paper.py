@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 from scipy import ndimage
+from scipy.stats import binomtest
 
 from apps.sim.physics.world import PhysicsWorld
 from paca.scenes.objects import COLOURS
@@ -179,6 +180,22 @@ def test_wilson_interval_matches_the_closed_form():
     lo, hi = paper.wilson(8, 10)
     assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
     assert np.isnan(paper.wilson(0, 0)[0])
+    for k, n in ((0, 7), (3, 7), (7, 7), (41, 150)):
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        assert paper.wilson(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+def test_the_scenes_mean_is_known_no_better_than_its_smallest_scene_allows():
+    """Equal counts: the mean is the pooled share and its interval the pooled one. A scene of one trial
+    weighs as much as one of three, so the mean's interval is wider than the pooled trials' would be."""
+    even = paper.scenes_mean([(2 / 3, 6)] * 3)
+    assert even[0] == pytest.approx(2 / 3) and even[1:3] == pytest.approx(paper.wilson(12, 18))
+    assert even[3] == 3
+    mean, lo, hi, k = paper.scenes_mean([(1 / 3, 3), (1.0, 1), (1 / 3, 3), None])
+    assert (mean, k) == (pytest.approx(5 / 9), 3)
+    assert (lo, hi) == pytest.approx(paper.wilson(5 / 9 * 5.4, 5.4))  # Kish's count: 3^2 / (1/3 + 1/1 + 1/3)
+    assert hi - lo > paper.wilson(3, 7)[1] - paper.wilson(3, 7)[0]
+    assert paper.scenes_mean([None, None]) is None
 
 
 def _pixel_of(mask: np.ndarray, camera, z: float) -> list[float]:
@@ -240,13 +257,16 @@ def test_rows_over_whole_goals_count_only_the_pairs_and_trials_whose_goal_holds_
     execution[("3dof", "fruit")].update(unsure=3, whole=1, loop=1)  # one sure trial, a success
     lines = paper.tables(None, matching, execution, ("3dof",), goals=3)
     row = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in lines if line.startswith("| ours")}
-    assert row["ours, toy on the physics arm, 3dof, best of 3 goals per plan"][-1] == "66.7%; pooled 66.7% (6 pairs) |"
+    assert row["ours, toy on the physics arm, 3dof, best of 3 goals per plan"][-1] == \
+        "66.7% [44%, 84%]; pooled 66.7% [44%, 84%] (6 pairs) |"
     assert row["ours, 3dof, goals read whole"][0].startswith("100.0% [44%, 100%] (1 pairs)")
     assert row["ours, 3dof, one pass, best of 3 goals per plan"][0].startswith("33.3% [6%, 79%] (1/3)")
     assert row["ours, 3dof, one pass, goals read whole"][0].startswith("50.0% [9%, 91%] (1/2)")
     # The mean is the scenes' mean, as the paper averages its columns; pooling weighs fruit's one trial less.
-    assert row["ours, 3dof, one pass, best of 3 goals per plan"][-1] == "55.6%; pooled 42.9% [16%, 75%] (3/7) |"
-    assert row["ours, 3dof, within 3 looks, goals read whole"][-1] == "100.0%; pooled 100.0% [57%, 100%] (5/5) |"
+    assert row["ours, 3dof, one pass, best of 3 goals per plan"][-1] == \
+        "55.6% [21%, 85%]; pooled 42.9% [16%, 75%] (3/7) |"
+    assert row["ours, 3dof, within 3 looks, goals read whole"][-1] == \
+        "100.0% [54%, 100%]; pooled 100.0% [57%, 100%] (5/5) |"
 
 
 def test_the_judge_tells_a_table_in_place_from_one_placed_or_turned_off_its_goal():
