@@ -1,12 +1,14 @@
 """The matcher as a real uvicorn server: both modes over HTTP, and every bad input's 422."""
 
 import math
+import time
 
 import httpx
 import numpy as np
 import pytest
 
-from paca import codec
+from paca import codec, deadline
+from paca.matching import match
 from paca.scenes import make_goal_pair, oblique_camera, top_down_camera
 from services.matcher.app import create_app
 from services.matcher.settings import MatcherSettings
@@ -141,3 +143,32 @@ def test_the_callers_budget_bounds_the_match(url, oblique, value):
         assert r.status_code == 400 and "x-paca-timeout-s" in r.json()["detail"], r.text
     else:
         assert r.status_code == 504 and "0.0001 s deadline" in r.json()["detail"], r.text
+
+
+def test_a_match_under_a_passed_deadline_stops_before_its_first_fit(oblique):
+    real, goal, _ = oblique
+    args = dict(mode="6dof", real_depth=real.depth, goal_depth=relative_depth(goal.depth_clean),
+                goal_depth_kind="relative", intrinsics=real.intrinsics)
+    with deadline.scope(time.monotonic() - 1.0), pytest.raises(deadline.DeadlineExceeded):
+        match(oracle(goal), oracle(real), **args)
+    assert len(match(oracle(goal), oracle(real), **args).objects) == 3  # outside a scope it runs to its end
+
+
+def test_a_match_its_caller_stopped_waiting_for_frees_the_matchers_slot():
+    """One slot: a match answered 504 at its caller's deadline stops at its next step. Had it run on to its
+    end, a quick match sent after the 504 would wait for the slot for most of the slow one's whole time,
+    longer than its own deadline of half that time."""
+    cam = oblique_camera(512, tilt_deg=40, distance=0.45)
+    slow = _base(*make_goal_pair(["fork", "book", "apple"], camera=cam, seed=8, noise=True, min_visible=0.98)[:2])
+    real, goal, _ = make_goal_pair(["apple", "plate"], camera=top_down_camera(64), seed=3)
+    quick = dict(mode="3dof", real=dict(objects=wire(oracle(real))), goal=dict(objects=wire(oracle(goal))))
+    with live_server(create_app(MatcherSettings(max_concurrency=1))) as u:
+        t0 = time.perf_counter()
+        assert httpx.post(u + "/v1/match", json=slow, timeout=120).status_code == 200
+        whole = time.perf_counter() - t0
+        assert whole > 1.0  # the premise: the slow match is slow next to the quick one (tens of ms)
+        r = httpx.post(u + "/v1/match", json=slow, headers={"x-paca-timeout-s": "0.2"}, timeout=60)
+        assert r.status_code == 504 and "matcher" in r.text, r.text
+        r = httpx.post(u + "/v1/match", json=quick, headers={"x-paca-timeout-s": f"{whole / 2:.2f}"}, timeout=60)
+        assert r.status_code == 200, r.text
+        assert len(r.json()["objects"]) == 2

@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from paca import deadline
 from paca.errors import InputError
 from paca.matching import reasons, spatial
 from paca.matching.assign import assign
@@ -67,6 +68,8 @@ def match(
     `scale`): outlines are judged for symmetry at that detail (paca.matching.symmetry).
     """
     cfg = config or MatchConfig()
+    # Under a service's deadline (`paca.deadline.scope`) each footprint, word and pair first checks it, so a
+    # match its caller stopped waiting for frees its worker within one step instead of running to its end.
     inputs = read_inputs(goal, real, mode, real_depth, goal_depth, intrinsics, goal_depth_kind, region_scale)
     detail = min(1.0, inputs.region_scale)  # a model finer than the frame draws no finer than its pixels
     min_area = area_floor(cfg, inputs.shape, detail)
@@ -90,6 +93,7 @@ def match(
     stands = pick_footprints(reals, geometry, cfg)
     cells = {key: spatial.footprint_cells(fp) for key, fp in stands.items() if fp is not None}
     for word in list(dict.fromkeys(list(inputs.real) + list(inputs.goal))):
+        deadline.check()
         if word not in inputs.goal or word not in inputs.real:
             result.unmatched += one_sided(word, reals, goals)
             continue
@@ -103,6 +107,7 @@ def match(
     one_move_per_object(result, {(i.word, i.index): i for insts in reals.values() for i in insts}, cfg)
     words_not_seen(result, reals)
     plane, k, depth = (None, None, None) if geometry is None else (geometry.plane, geometry.k, geometry.depth)
+    deadline.check()
     arrange(result, {(inst.word, inst.index): fp for inst, fp in standing}, plane, k, depth, tolerance, cfg.order)
     return result
 
@@ -203,6 +208,7 @@ def top_views(reals: Instances, goals: Instances, geometry: TableGeometry, real_
     for insts, depth in ((reals, real_depth), (goals, goal_depth)):
         for word_insts in insts.values():
             for inst in word_insts:
+                deadline.check()
                 inst.footprint = spatial.footprint(inst, depth, geometry.k, geometry.plane, cfg.footprint_cell,
                                                    depth_points_needed(inst, cfg))
 
@@ -213,6 +219,7 @@ def pick_footprints(reals: Instances, geometry: TableGeometry | None, cfg: Match
     if geometry is not None:
         for word_insts in reals.values():
             for inst in word_insts:
+                deadline.check()
                 stands[(inst.word, inst.index)] = spatial.footprint(
                     inst, geometry.depth, geometry.k, geometry.plane, cfg.footprint_cell,
                     depth_points_needed(inst, cfg), fill=True)
@@ -270,6 +277,7 @@ def fit_pairs(pairs: list[tuple[Instance, Instance, float]], mode: str, geometry
     the reason it has none in `result.unmatched`. `cells`: each real object's footprint cells, which a pick
     keeps clear of."""
     for real_inst, goal_inst, cost in pairs:
+        deadline.check()
         key = (real_inst.word, real_inst.index)
         grasp = Grasp(stands.get(key), [c for other, c in cells.items() if other != key])
         if mode == "3dof":

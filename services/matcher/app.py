@@ -9,6 +9,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, FastAPI, Request
 from starlette.concurrency import run_in_threadpool
 
+from paca.deadline import scope as deadline_scope
 from paca.matching import MatchConfig, match
 from paca.matching import Tolerance as LibTolerance
 from proto.http import MatchRequest, MatchResponse
@@ -39,16 +40,18 @@ SlotsDep = Annotated[asyncio.Semaphore, Depends(get_slots)]
 ConfigDep = Annotated[MatchConfig, Depends(get_config)]
 
 
-def _match(req: MatchRequest, config: MatchConfig) -> MatchResponse:
+def _match(req: MatchRequest, config: MatchConfig, deadline: float) -> MatchResponse:
+    """`deadline` (`time.monotonic()`): the match stops between two of its steps once past it."""
     t0 = time.perf_counter()
     track, moved = decode_track(req.track, req.moved, req.objects)
     real, goal, real_depth, goal_depth = decode_match(req)
     t1 = time.perf_counter()
     k = req.intrinsics
-    result = match(goal, real, mode=req.mode, real_depth=real_depth, goal_depth=goal_depth,
-                   intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind,
-                   config=config, track=track, moved=moved, tolerance=LibTolerance(**req.tolerance.model_dump()),
-                   region_scale=req.region_scale)
+    with deadline_scope(deadline):
+        result = match(goal, real, mode=req.mode, real_depth=real_depth, goal_depth=goal_depth,
+                       intrinsics=(k.fx, k.fy, k.cx, k.cy) if k else None, goal_depth_kind=req.goal.depth_kind,
+                       config=config, track=track, moved=moved, tolerance=LibTolerance(**req.tolerance.model_dump()),
+                       region_scale=req.region_scale)
     return match_response(result, {"decode": t1 - t0, "match": time.perf_counter() - t1})
 
 
@@ -57,20 +60,20 @@ async def match_route(req: MatchRequest, request: Request, settings: SettingsDep
                       config: ConfigDep) -> MatchResponse:
     """Pair goal and real instances per word; pick and place poses for each pair."""
     timeout_s = caller_timeout(request, settings.request_timeout_s)
-    deadline = asyncio.get_running_loop().time() + timeout_s
+    deadline, stop_at = asyncio.get_running_loop().time() + timeout_s, time.monotonic() + timeout_s
     try:
         async with asyncio.timeout_at(deadline):
             await slots.acquire()
     except TimeoutError as exc:
         raise DeadlineExceeded(f"waited past the {timeout_s:g} s deadline") from exc
-    # The slot is freed when the computation ends, not when the caller stops waiting for it: a
-    # match past its deadline still holds a CPU, so it still counts against max_concurrency.
-    work = asyncio.ensure_future(run_in_threadpool(_match, req, config))
-    work.add_done_callback(lambda _: slots.release())
+    # The slot is freed when the computation ends, not when the caller stops waiting for it: a match
+    # past its deadline holds a CPU until its next step, where it stops, so it counts until then.
+    work = asyncio.ensure_future(run_in_threadpool(_match, req, config, stop_at))
+    work.add_done_callback(lambda done: (slots.release(), done.cancelled() or done.exception()))
     try:
         async with asyncio.timeout_at(deadline):
             return await asyncio.shield(work)
-    except TimeoutError as exc:
+    except TimeoutError as exc:  # the wait's, or the match's own stop (paca.deadline's is a TimeoutError)
         raise DeadlineExceeded(f"no result within the {timeout_s:g} s deadline") from exc
 
 
