@@ -429,8 +429,7 @@ def tables(judge: dict | None, matching: dict | None, execution: dict | None, mo
             lines.append(f"| ours, toy on the physics arm, {mode}, {_goals(goals)} | " + " | ".join(cells)
                          + f" | {mean} |")
             cells = [_whole_cell(r["whole"]) for r in rows]
-            mean = _shares_mean([([k / n for k, n in r["whole"]], sum(k for k, _ in r["whole"]),
-                                  sum(n for _, n in r["whole"])) for r in rows])
+            mean = _shares_mean([_whole(r["whole"]) for r in rows])
             lines.append(f"| ours, {mode}, goals read whole | " + " | ".join(cells) + f" | {mean} |")
     if execution:
         lines += ["", head, sep]
@@ -492,11 +491,15 @@ def _share_cell(shares: list[float], right: int, objects: int, counted: str) -> 
     return f"{_share(shares)} [{lo:.0%}, {hi:.0%}] ({counted})"
 
 
+def _whole(pairs: list[tuple[int, int]]) -> tuple[list[float], int, int]:
+    """The (objects right, objects) of the pairs whose goal was read whole as per-pair shares, right, objects."""
+    return [k / n for k, n in pairs], sum(k for k, _ in pairs), sum(n for _, n in pairs)
+
+
 def _whole_cell(pairs: list[tuple[int, int]]) -> str:
     if not pairs:
         return "n/a (0 pairs)"
-    return _share_cell([k / n for k, n in pairs], sum(k for k, _ in pairs), sum(n for _, n in pairs),
-                       f"{len(pairs)} pairs")
+    return _share_cell(*_whole(pairs), f"{len(pairs)} pairs")
 
 
 def _matching_cell(r: dict) -> str:
