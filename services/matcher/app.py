@@ -55,6 +55,13 @@ def _match(req: MatchRequest, config: MatchConfig, deadline: float) -> MatchResp
     return match_response(result, {"decode": t1 - t0, "match": time.perf_counter() - t1})
 
 
+def _settle(work: asyncio.Future, slots: asyncio.Semaphore) -> None:
+    """Free the slot; a match stopped past its deadline, its caller already answered 504, is no loose error."""
+    slots.release()
+    if not work.cancelled():
+        work.exception()
+
+
 @router.post("/match")
 async def match_route(req: MatchRequest, request: Request, settings: SettingsDep, slots: SlotsDep,
                       config: ConfigDep) -> MatchResponse:
@@ -69,7 +76,7 @@ async def match_route(req: MatchRequest, request: Request, settings: SettingsDep
     # The slot is freed when the computation ends, not when the caller stops waiting for it: a match
     # past its deadline holds a CPU until its next step, where it stops, so it counts until then.
     work = asyncio.ensure_future(run_in_threadpool(_match, req, config, stop_at))
-    work.add_done_callback(lambda done: (slots.release(), done.cancelled() or done.exception()))
+    work.add_done_callback(lambda done: _settle(done, slots))
     try:
         async with asyncio.timeout_at(deadline):
             return await asyncio.shield(work)
