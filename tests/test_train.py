@@ -14,11 +14,12 @@ import paca.models
 from paca.attention.representation import TAU_REGION
 from paca.goal import generate_goal
 from paca.models import ModelSpec, load_models
+from paca.models.tokenizer import build_tokenizer
 from paca.real import invert_real
 from paca.scenes.objects import SETS
 from paca.scenes.world import sample_words, world_scene
 from paca.train.data import TRAINING_SETS, build_data
-from paca.train.toy import attention_target
+from paca.train.toy import AttentionTerm, RecordingAttention, attention_target, toy_unet
 
 
 def test_short_training_saves_weights_that_load_through_from_pretrained(tmp_path):
@@ -71,6 +72,20 @@ def test_the_attention_target_puts_the_region_threshold_on_an_objects_edge():
     assert target[0, 0, 1:].abs().max().item() == 0.0
     assert target[0, 1, 2:4, 2:4].flatten().tolist() == pytest.approx([1.0] * 4)
     assert target[0, 1].sum().item() == pytest.approx(4.0)
+
+
+def test_the_attention_term_can_be_put_on_and_taken_off_again():
+    """Training records only the cross-attention; taken off, the UNet's own processors are back, every time."""
+    unet = toy_unet()
+    own = unet.attn_processors
+    for _ in range(2):
+        term = AttentionTerm(unet, build_tokenizer())
+        recording = [n for n, p in unet.attn_processors.items() if isinstance(p, RecordingAttention)]
+        assert recording and all(n.endswith("attn2.processor") for n in recording)
+        term.remove()
+        assert unet.attn_processors == own
+        term.remove()  # twice: still the UNet's own
+        assert unet.attn_processors == own
 
 
 def test_training_pairs_draw_the_paper_office_scene_and_keep_the_toy_world_tables():

@@ -154,7 +154,7 @@ class AttentionTerm:
         self.max_t = max_t
 
     def remove(self) -> None:
-        self.unet.set_attn_processor(self.original)
+        self.unet.set_attn_processor(dict(self.original))  # a copy: diffusers empties the dict it is given
 
     def token_weights(self, captions: list[str], words: list[list[str]], k: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, K, 77) averaging weights over each word's tokens, and (B, K) which words are present."""
