@@ -1,7 +1,7 @@
 """A per-thread deadline that long loops check between steps, so work past its deadline stops.
 
 Services set it around a request's work (`scope`); the denoising and inversion loops call `check`
-once per step, the matcher between words and between pairs. Without a scope nothing is checked:
+once per step, the matcher before each footprint, word and pair. Without a scope nothing is checked:
 notebooks and the CLI run to the end.
 """
 
