@@ -109,7 +109,7 @@ def scenes_mean(per_scene: list[tuple[float, int] | None]) -> tuple[float, float
     Wilson's at Kish's effective count for equal weights, k^2 / sum(1 / n_i): a mean that weighs a scene of
     few trials as much as one of many is known no better than a single count of that size.
     """
-    counted = [x for x in per_scene if x is not None and x[1] > 0]
+    counted = [x for x in per_scene if x is not None]
     if not counted:
         return None
     mean = statistics.fmean(share for share, _ in counted)
